@@ -1,0 +1,1 @@
+"""shield-data: SHIELD insertion learning toolkit."""
