@@ -255,7 +255,7 @@ class InsertionEnv(gym.Env):
         q = self.task.sample_reset(self.np_random, self.options)
         self.physics.reset(q)
         self._t = 0
-        self._wrench = np.zeros(6)
+        self._wrench = self.physics.data.sensordata[:6].copy()  # the F/T reading at rest, after mj_forward
         self._update_state()
         return self._obs(), self._info(success=False, fault=False)
 

@@ -1,0 +1,173 @@
+"""Episode -> LeRobot v3 dataset, through ``LeRobotDataset.create / add_frame / save_episode / finalize``.
+
+Each dataset row is one control step: ``observation.state`` (s_t), ``action`` (a_t), ``next.reward``
+(r_t), ``next.done`` (terminated or truncated after a_t), ``next.truncated``, and the HIL-SERL flags
+``complementary_info.is_intervention`` (a human -- demonstrator or corrector -- chose a_t) and
+``complementary_info.action_source`` (schema.ActionSource). The dataset is built in a sibling temporary
+directory and renamed into place only when finalised, so a killed conversion leaves no half dataset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import pathlib
+import shutil
+from collections.abc import Callable, Iterable, Iterator
+
+import numpy as np
+
+from shield_data import schema
+from shield_data.episode import Episode
+from shield_data.errors import DatasetError, LogError
+from shield_data.schema import ActionSource
+
+
+def dataset_features(action_names: list[str]) -> dict[str, dict]:
+    """LeRobot feature spec of a shield-data dataset."""
+    return {
+        schema.OBS_STATE: {"dtype": "float32", "shape": (len(schema.STATE_NAMES),), "names": schema.STATE_NAMES},
+        schema.ACTION: {"dtype": "float32", "shape": (len(action_names),), "names": list(action_names)},
+        schema.REWARD: {"dtype": "float32", "shape": (1,), "names": None},
+        schema.DONE: {"dtype": "bool", "shape": (1,), "names": None},
+        schema.TRUNCATED: {"dtype": "bool", "shape": (1,), "names": None},
+        schema.IS_INTERVENTION: {"dtype": "bool", "shape": (1,), "names": None},
+        schema.ACTION_SOURCE: {"dtype": "int64", "shape": (1,), "names": None},
+    }
+
+
+@dataclasses.dataclass
+class ConvertReport:
+    """What a conversion did: episodes and frames written, logs skipped and why."""
+
+    root: pathlib.Path
+    repo_id: str
+    episodes: int = 0
+    frames: int = 0
+    successes: int = 0
+    skipped: list[tuple[str, str]] = dataclasses.field(default_factory=list)
+    included_incomplete: list[str] = dataclasses.field(default_factory=list)
+
+
+def file_sha256(path: pathlib.Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _task_string(ep: Episode) -> str:
+    return str(ep.meta.get("task_description") or ep.meta.get("task") or "insertion")
+
+
+def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, root: pathlib.Path,
+                   fps: int, action_names: list[str]) -> ConvertReport:
+    """Write (episode, sidecar-info) pairs as a new LeRobot dataset at ``root``; refuses to overwrite."""
+    import datasets as hf_datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    hf_datasets.disable_progress_bars()
+    root = pathlib.Path(root)
+    if root.exists():
+        raise DatasetError(root, "exists already, not overwriting")
+    tmp = root.with_name(f".{root.name}.partial-{os.getpid()}")
+    for stale in root.parent.glob(f".{root.name}.partial-*"):
+        shutil.rmtree(stale, ignore_errors=True)  # left by a killed conversion
+    root.parent.mkdir(parents=True, exist_ok=True)
+    report = ConvertReport(root=root, repo_id=repo_id)
+    ds = LeRobotDataset.create(repo_id, fps=fps, features=dataset_features(action_names), root=tmp,
+                               use_videos=False, robot_type="shield_data_sim")
+    sidecar: list[dict] = []
+    try:
+        for ep, info in episodes:
+            state = ep.state()
+            task = _task_string(ep)
+            done = ep.terminated | ep.truncated
+            for k in range(ep.num_steps):
+                src = int(ep.source[k])
+                ds.add_frame({
+                    schema.OBS_STATE: state[k],
+                    schema.ACTION: np.asarray(ep.action[k], np.float32),
+                    schema.REWARD: np.array([ep.reward[k]], np.float32),
+                    schema.DONE: np.array([done[k]], bool),
+                    schema.TRUNCATED: np.array([ep.truncated[k]], bool),
+                    schema.IS_INTERVENTION: np.array([src != ActionSource.AGENT], bool),
+                    schema.ACTION_SOURCE: np.array([src], np.int64),
+                    "task": task,
+                })
+            ds.save_episode()
+            sidecar.append({
+                "episode_index": report.episodes,
+                "task": ep.meta.get("task"),
+                "success": ep.success,
+                "steps": ep.num_steps,
+                "source_counts": ep.source_counts(),
+                "final_state": state[-1].tolist(),
+                "meta": ep.meta,
+                **info,
+            })
+            report.episodes += 1
+            report.frames += ep.num_steps
+            report.successes += int(ep.success)
+        if report.episodes == 0:
+            raise DatasetError(root, "no episodes to write")
+        ds.finalize()
+        with open(tmp / schema.SHIELD_EPISODES_FILE, "w") as fh:
+            for row in sidecar:
+                fh.write(json.dumps(row) + "\n")
+        os.replace(tmp, root)
+    except BaseException:
+        try:
+            ds.finalize()
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
+                 progress: Callable[[Iterator], Iterator] | None = None) -> ConvertReport:
+    """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``."""
+    from shield_data.logs import list_episode_logs, read_episode
+    from shield_data.logs.mcap_log import IncompleteLogError
+
+    log_dir = pathlib.Path(log_dir)
+    paths = list_episode_logs(log_dir)
+    skipped: list[tuple[str, str]] = []
+    incomplete: list[str] = []
+    loaded: list[tuple[Episode, dict]] = []
+    it: Iterator = iter(paths)
+    if progress is not None:
+        it = progress(it)
+    fps: int | None = None
+    action_names: list[str] | None = None
+    for p in it:
+        try:
+            ep = read_episode(p, allow_incomplete=include_incomplete)
+        except IncompleteLogError as exc:
+            skipped.append((str(p), str(exc)))
+            continue
+        if not ep.complete:
+            incomplete.append(str(p))
+        if ep.num_steps == 0:
+            skipped.append((str(p), "no complete control steps"))
+            continue
+        hz = int(round(float(ep.meta.get("control_hz", 20))))
+        names = list(ep.meta.get("action_names") or [f"a{i}" for i in range(ep.action.shape[1])])
+        if fps is None:
+            fps, action_names = hz, names
+        elif hz != fps or names != action_names:
+            raise LogError(p, f"control rate {hz} Hz / actions {names} differ from the first log's "
+                              f"{fps} Hz / {action_names}; convert them into separate datasets")
+        loaded.append((ep, {"source_log": str(p.resolve()), "source_sha256": file_sha256(p),
+                            "complete_log": ep.complete}))
+    if not loaded:
+        raise LogError(log_dir, f"no convertible episode logs ({len(skipped)} skipped: "
+                                f"{skipped[0][1] if skipped else 'none found'})")
+    assert fps is not None and action_names is not None
+    report = write_episodes(loaded, repo_id=repo_id, root=root, fps=fps, action_names=action_names)
+    report.skipped, report.included_incomplete = skipped, incomplete
+    return report

@@ -1,0 +1,136 @@
+"""Run a policy in the insertion env and log every episode to its own MCAP file."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from shield_data import schema
+from shield_data.episode import Episode
+from shield_data.errors import ConfigError, LogExistsError
+from shield_data.logs import EpisodeWriter
+from shield_data.schema import ActionSource
+from shield_data.sim_collect.env import InsertionEnv
+from shield_data.sim_collect.policies import Policy
+
+
+LOG_CHUNK_BYTES = 32 * 1024
+"""MCAP chunk size of collected logs: about 30 control steps, the most a kill -9 can lose."""
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """A well-mixed 32-bit seed for episode ``index`` of a run seeded with ``seed``."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+@dataclasses.dataclass
+class EpisodeResult:
+    """What a finished episode reports to the caller (the log holds the rest)."""
+
+    index: int
+    seed: int
+    success: bool
+    steps: int
+    duration_s: float
+    terminated: bool
+    truncated: bool
+    sim_fault: bool
+    path: pathlib.Path | None
+    episode: Episode | None = None
+
+
+def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
+                out_path: pathlib.Path | None = None, policy_id: str | None = None,
+                options: dict[str, Any] | None = None, keep: bool = False,
+                extra_meta: dict[str, Any] | None = None) -> EpisodeResult:
+    """Run one episode; log it to ``out_path`` (MCAP) if given; return its result (and arrays if ``keep``)."""
+    obs, info = env.reset(seed=seed, options=options)
+    policy.reset(np.random.default_rng([seed, 1]), info)
+    meta = env.episode_meta()
+    meta.update(seed=seed, episode_index=index, policy=policy_id or policy.name, source="sim",
+                action_names=schema.ACTION_NAMES_XYZRZ, state_names=schema.STATE_NAMES,
+                log_format=schema.LOG_FORMAT_VERSION, **(extra_meta or {}))
+    rows: dict[str, list] = {k: [] for k in ("t", "pose_rel", "pose_abs", "vel", "wrench", "action",
+                                             "source", "reward", "term", "trunc")}
+    writer = (EpisodeWriter(out_path, meta_start=meta, chunk_size=LOG_CHUNK_BYTES, start_time_ns=env.t_ns)
+              if out_path is not None else None)
+
+    def record_state(t_ns: int, state: np.ndarray) -> None:
+        pose_abs = env.tcp_pose_abs()
+        if writer is not None:
+            writer.write_state(t_ns, state[0:6], pose_abs, state[6:12], state[12:18])
+        if keep:
+            rows["t"].append(t_ns); rows["pose_rel"].append(state[0:6].copy()); rows["pose_abs"].append(pose_abs)
+            rows["vel"].append(state[6:12].copy()); rows["wrench"].append(state[12:18].copy())
+
+    term = trunc = False
+    try:
+        record_state(env.t_ns, info["state"])
+        while True:
+            action, source = policy.act(obs, info)
+            t_ns = env.t_ns
+            obs, reward, term, trunc, info = env.step(action)
+            if writer is not None:
+                writer.write_step(t_ns, action, schema.ACTION_NAMES_XYZRZ, env.last_cmd, source)
+                writer.write_label(env.t_ns, reward, term, trunc)
+            if keep:
+                rows["action"].append(np.asarray(action, np.float32)); rows["source"].append(int(source))
+                rows["reward"].append(reward); rows["term"].append(term); rows["trunc"].append(trunc)
+            record_state(env.t_ns, info["state"])
+            if term or trunc:
+                break
+    except BaseException as exc:
+        if writer is not None:
+            writer.finish({"aborted": True, "error": repr(exc)})
+        raise
+    end = {"success": bool(info["success"]), "steps": info["step"], "terminated": term, "truncated": trunc,
+           "sim_fault": bool(info["sim_fault"]), "workspace_exit": bool(info.get("workspace_exit")),
+           "force_limit": bool(info.get("force_limit")), "duration_s": info["step"] / env.spec_task.control_hz}
+    if writer is not None:
+        writer.finish(end)
+    ep = None
+    if keep:
+        ep = Episode(meta={**meta, **end}, t_ns=np.array(rows["t"], np.int64), pose_rel=np.array(rows["pose_rel"]),
+                     pose_abs=np.array(rows["pose_abs"]), velocity=np.array(rows["vel"]),
+                     wrench=np.array(rows["wrench"]), action=np.array(rows["action"], np.float32).reshape(-1, 4),
+                     source=np.array(rows["source"], np.int8), reward=np.array(rows["reward"], np.float32),
+                     terminated=np.array(rows["term"], bool), truncated=np.array(rows["trunc"], bool))
+    return EpisodeResult(index=index, seed=seed, success=end["success"], steps=end["steps"],
+                         duration_s=end["duration_s"], terminated=term, truncated=trunc,
+                         sim_fault=end["sim_fault"], path=out_path, episode=ep)
+
+
+def episode_log_name(index: int) -> str:
+    return f"episode_{index:06d}.mcap"
+
+
+def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_dir: pathlib.Path,
+            policy_id: str | None = None, first_index: int = 0,
+            progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> list[EpisodeResult]:
+    """Run ``episodes`` episodes and write ``out_dir/episode_NNNNNN.mcap`` for each; refuses to overwrite."""
+    if episodes < 1:
+        raise ConfigError("episodes", episodes, "must be >= 1")
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    clash = [out_dir / episode_log_name(first_index + i) for i in range(episodes)
+             if (out_dir / episode_log_name(first_index + i)).exists()]
+    if clash:
+        raise LogExistsError(clash[0])
+    results = []
+    it: Iterator[int] = iter(range(episodes))
+    if progress is not None:
+        it = progress(it)
+    for i in it:
+        idx = first_index + i
+        results.append(run_episode(env, policy, seed=episode_seed(seed, idx), index=idx,
+                                   out_path=out_dir / episode_log_name(idx), policy_id=policy_id))
+    summary = {"episodes": len(results), "successes": sum(r.success for r in results), "seed": seed,
+               "policy": policy_id or policy.name, "task": env.spec_task.name, "written": time.time()}
+    (out_dir / f"collect_{first_index:06d}.json").write_text(json.dumps(summary, indent=1))
+    return results

@@ -1,0 +1,184 @@
+"""Policies that ship with the sim: a noisy scripted demonstrator and the integrator's spiral search.
+
+Every policy maps (observation, info) to (normalised action, ActionSource). ``info["state"]`` is the full
+``observation.state`` vector (schema.STATE_NAMES). Only the demonstrator, standing in for a human who can
+see the socket, reads the privileged ``info["hole_rel"]``; the spiral search uses pose and F/T only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Protocol
+
+import numpy as np
+
+from shield_data.schema import ActionSource
+
+_GRAVITY_FZ = 0.196  # the plug's weight as the wrist F/T reads it at rest (N); both baselines tare it
+
+
+class Policy(Protocol):
+    """A controller of the insertion env. ``reset`` gets the episode's own generator."""
+
+    name: str
+
+    def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None: ...
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]: ...
+
+
+def _servo(target: np.ndarray, pos: np.ndarray, gain: float, vmax: float) -> np.ndarray:
+    """Normalised velocity that moves ``pos`` towards ``target`` with a proportional gain (1/s)."""
+    return np.clip(gain * (target - pos) / vmax, -1.0, 1.0)
+
+
+@dataclasses.dataclass
+class DemonstratorConfig:
+    """A human-like teleoperator: a noisy estimate of the hole, approach, descend, small search on contact.
+
+    Attributes:
+        hole_noise: std of the operator's estimate of the hole position in x/y (m).
+        action_noise: std of the hand jitter added to every normalised action.
+        max_lin_speed: the env's speed that action 1.0 means (m/s), for the servo gain.
+        search_pitch: radius growth of the search circle per revolution (m).
+    """
+
+    hole_noise: float = 0.0004
+    action_noise: float = 0.06
+    max_lin_speed: float = 0.02
+    search_pitch: float = 0.0003
+    gain: float = 5.0
+    contact_force: float = 2.0
+
+
+class ScriptedDemonstrator:
+    """Noisy scripted demonstrator that stands in for the human teleoperator (ActionSource.DEMO)."""
+
+    name = "scripted"
+
+    def __init__(self, config: DemonstratorConfig | None = None) -> None:
+        self.cfg = config or DemonstratorConfig()
+
+    def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
+        c = self.cfg
+        self.rng = rng
+        h = np.asarray(info["hole_rel"], dtype=float)
+        self.est = h + np.array([*rng.normal(0.0, c.hole_noise, 2), 0.0])
+        self.phase = "align"
+        self.theta = 0.0
+        self.speed = rng.uniform(0.35, 0.7)  # how fast this operator descends (normalised)
+        self.hover = rng.uniform(0.001, 0.002)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
+        c = self.cfg
+        s = info["state"]
+        p, fz = s[:3], s[14] + _GRAVITY_FZ
+        depth = self.est[2] - p[2]  # how far the tip is below the hole mouth
+        a = np.zeros(4)
+        target = self.est[:2]
+        if self.phase == "align":
+            a[:2] = _servo(target, p[:2], c.gain, c.max_lin_speed)
+            a[2] = _servo(self.est[2] + self.hover, p[2], c.gain, c.max_lin_speed)[()]
+            if np.max(np.abs(target - p[:2])) < 0.0003:
+                self.phase = "descend"
+        elif self.phase == "descend":
+            a[:2] = _servo(target, p[:2], c.gain, c.max_lin_speed)
+            a[2] = -self.speed
+            if depth > 0.0015:
+                self.phase = "insert"
+            elif -fz > c.contact_force:
+                self.phase = "search"
+        elif self.phase == "search":
+            # Small circles of growing radius around the estimate while pressing lightly, as a person would.
+            r = c.search_pitch * (1.0 + self.theta / (2 * math.pi))
+            self.theta += 0.5
+            goal = target + r * np.array([math.cos(self.theta), math.sin(self.theta)])
+            a[:2] = _servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
+            a[2] = -0.15 if -fz < 4.0 else 0.05
+            if depth > 0.0015:
+                self.phase = "insert"
+        else:  # insert
+            a[:2] = 0.0
+            a[2] = -1.0
+        a[:3] += self.rng.normal(0.0, c.action_noise, 3)
+        a[3] = self.rng.normal(0.0, c.action_noise / 4)
+        return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.DEMO
+
+
+@dataclasses.dataclass
+class SpiralConfig:
+    """The integrator's spiral search with force regulation (paper Sec. V-B, after ABB's manual).
+
+    Attributes:
+        approach_speed: normalised speed along the board normal until contact.
+        contact_force: force (N) along the normal that ends the approach.
+        target_force: normal force (N) regulated during the spiral.
+        force_gain: normalised velocity per N of force error.
+        torque_gain: normalised rz velocity per N*m of torque about the normal (regulates it to 0).
+        pitch: radius growth per revolution of the Archimedean spiral (m); keep it <= the capture width.
+        spiral_speed: tangential speed along the spiral (m/s).
+        insert_travel: travel along the normal past the contact height that counts as found (m).
+        max_radius: the spiral restarts from the centre beyond this radius (m).
+    """
+
+    approach_speed: float = 0.4
+    contact_force: float = 3.0
+    target_force: float = 5.0
+    force_gain: float = 0.08
+    torque_gain: float = 2.0
+    pitch: float = 0.0005
+    spiral_speed: float = 0.010
+    insert_travel: float = 0.0015
+    max_radius: float = 0.005
+    max_lin_speed: float = 0.02
+    control_hz: float = 20.0
+
+
+class SpiralSearch:
+    """Approach, regulate the normal force, search on an Archimedean spiral, insert on a drop."""
+
+    name = "spiral"
+
+    def __init__(self, config: SpiralConfig | None = None) -> None:
+        self.cfg = config or SpiralConfig()
+
+    def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
+        self.phase = "approach"
+        self.theta = 0.0
+        self.center = np.zeros(2)
+        self.z_contact = 0.0
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
+        c = self.cfg
+        s = info["state"]
+        p = s[:3]
+        press = -(s[14] + _GRAVITY_FZ)  # force pushing along the normal (N)
+        a = np.zeros(4)
+        if self.phase == "approach":
+            a[2] = -c.approach_speed
+            if press > c.contact_force:
+                self.phase, self.center, self.z_contact = "spiral", p[:2].copy(), p[2]
+        elif self.phase == "spiral":
+            r = c.pitch * self.theta / (2 * math.pi)
+            if r > c.max_radius:
+                self.theta, r = 0.0, 0.0
+            self.theta += c.spiral_speed / c.control_hz / max(r, c.pitch)
+            goal = self.center + r * np.array([math.cos(self.theta), math.sin(self.theta)])
+            a[:2] = _servo(goal, p[:2], c.control_hz, c.max_lin_speed)
+            a[2] = np.clip(-c.force_gain * (c.target_force - press), -1.0, 1.0)
+            if self.z_contact - p[2] > c.insert_travel:
+                self.phase = "insert"
+        else:
+            a[2] = -1.0
+        a[3] = np.clip(-c.torque_gain * s[17], -1.0, 1.0)
+        return a.astype(np.float32), ActionSource.AGENT
+
+
+def make_scripted_policy(name: str, task_spec: Any) -> Policy:
+    """The shipped policy of this name, parameterised by the task's speeds."""
+    if name == "scripted":
+        return ScriptedDemonstrator(DemonstratorConfig(max_lin_speed=task_spec.max_lin_speed))
+    if name == "spiral":
+        return SpiralSearch(SpiralConfig(max_lin_speed=task_spec.max_lin_speed, control_hz=task_spec.control_hz))
+    raise KeyError(name)

@@ -1,0 +1,48 @@
+"""A trained (or training) actor network as a sim Policy, and resolution of ``--policy`` specs."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch
+
+from shield_data.errors import PolicyError
+from shield_data.schema import ActionSource
+from shield_data.sim_collect.policies import Policy, make_scripted_policy
+from shield_data.sim_collect.tasks import TaskSpec
+
+
+class ActorPolicy:
+    """Deterministic actor: reads the full ``observation.state`` (its encoder picks the modality)."""
+
+    def __init__(self, actor: torch.nn.Module, name: str = "agent", noise: float = 0.0) -> None:
+        self.actor, self.name, self.noise = actor, name, noise
+        self._rng: np.random.Generator | None = None
+
+    def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
+        self._rng = rng
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
+        a = self.actor(torch.from_numpy(np.asarray(info["state"], np.float32))).numpy()
+        if self.noise > 0 and self._rng is not None:
+            a = np.clip(a + self._rng.normal(0.0, self.noise, a.shape), -1.0, 1.0).astype(np.float32)
+        return a, ActionSource.AGENT
+
+
+def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
+    """``scripted`` | ``spiral`` | a training run directory -> (policy, policy id for logs)."""
+    if spec in ("scripted", "spiral"):
+        return make_scripted_policy(spec, task), spec
+    path = pathlib.Path(spec)
+    if not path.exists():
+        raise PolicyError(spec, "is neither 'scripted', 'spiral' nor an existing run directory")
+    from shield_data.training.ddpg import load_actor
+
+    actor, cfg = load_actor(path)
+    if cfg.get("task") and cfg["task"] != task.name:
+        raise PolicyError(spec, f"was trained on task {cfg['task']!r}, not {task.name!r}")
+    torch.set_num_threads(1)
+    return ActorPolicy(actor, name=f"ddpgfd:{path.name}"), f"ddpgfd:{path.resolve()}"

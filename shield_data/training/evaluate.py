@@ -1,0 +1,116 @@
+"""Evaluate a policy over N seeded episodes: k/n, Wilson 95% interval, insertion time; table and JSON."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from shield_data.errors import ConfigError
+from shield_data.sim_collect.collector import episode_seed, run_episode
+from shield_data.sim_collect.env import InsertionEnv
+from shield_data.sim_collect.policies import Policy
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclasses.dataclass
+class EvalConfig:
+    """Evaluation of one policy on one task.
+
+    Attributes:
+        policy: ``scripted``, ``spiral`` or a training run directory.
+        task: task name (``nist-usb``).
+        episodes: number of evaluation episodes.
+        seed: base seed; episode i uses a seed derived from (seed, i).
+        out: where RESULTS.json goes (refuses to overwrite); None writes nothing.
+        log_dir: if set, every evaluation episode is also logged to MCAP there.
+    """
+
+    policy: str
+    task: str = "nist-usb"
+    episodes: int = 200
+    seed: int = 0
+    out: pathlib.Path | None = None
+    log_dir: pathlib.Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError("episodes", self.episodes, "must be >= 1")
+
+
+def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, policy_id: str,
+                    log_dir: pathlib.Path | None = None,
+                    progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> dict[str, Any]:
+    """Run the episodes and summarise them (the RESULTS.json schema)."""
+    from shield_data.sim_collect.collector import episode_log_name
+
+    it: Iterator[int] = iter(range(episodes))
+    if progress is not None:
+        it = progress(it)
+    succ_times, outcomes = [], []
+    for i in it:
+        path = None if log_dir is None else pathlib.Path(log_dir) / episode_log_name(i)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        r = run_episode(env, policy, seed=episode_seed(seed, i), index=i, out_path=path, policy_id=policy_id)
+        outcomes.append({"seed": r.seed, "success": r.success, "steps": r.steps, "time_s": r.duration_s,
+                         "sim_fault": r.sim_fault})
+        if r.success:
+            succ_times.append(r.duration_s)
+    k = sum(o["success"] for o in outcomes)
+    lo, hi = wilson_interval(k, episodes)
+    return {
+        "task": env.spec_task.name,
+        "policy": policy_id,
+        "episodes": episodes,
+        "successes": k,
+        "success_rate": k / episodes,
+        "wilson95": [lo, hi],
+        "insertion_time_s": {"mean": float(np.mean(succ_times)) if succ_times else None,
+                             "median": float(np.median(succ_times)) if succ_times else None},
+        "epsilon": env.task.eps.tolist(),
+        "seed": seed,
+        "sim_faults": sum(o["sim_fault"] for o in outcomes),
+        "per_episode": outcomes,
+    }
+
+
+def results_table(results: list[dict[str, Any]]) -> str:
+    """A fixed-width table of several RESULTS dicts."""
+    head = f"{'policy':<28} {'task':<10} {'k/n':>9} {'success':>8} {'wilson95':>15} {'t_mean':>7} {'t_med':>7}"
+    lines = [head, "-" * len(head)]
+    for r in results:
+        t = r["insertion_time_s"]
+        fmt = lambda v: f"{v:.2f}s" if v is not None else "-"  # noqa: E731
+        name = r["policy"] if len(r["policy"]) <= 28 else "…" + r["policy"][-27:]
+        lines.append(f"{name:<28} {r['task']:<10} {r['successes']:>4}/{r['episodes']:<4} "
+                     f"{100 * r['success_rate']:>7.1f}% [{100 * r['wilson95'][0]:5.1f},{100 * r['wilson95'][1]:5.1f}]% "
+                     f"{fmt(t['mean']):>7} {fmt(t['median']):>7}")
+    return "\n".join(lines)
+
+
+def write_results(results: dict[str, Any], out: pathlib.Path) -> None:
+    out = pathlib.Path(out)
+    if out.exists():
+        from shield_data.errors import ShieldDataError
+
+        raise ShieldDataError(f"{out}: exists already, not overwriting")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(json.dumps(results, indent=1))
+    tmp.replace(out)

@@ -1,0 +1,188 @@
+"""DDPGfD, the SHIELD way: offline on a LeRobot dataset, then online in sim, one uniform never-evicting replay.
+
+Composition: ``DDPGLearner`` (learning) + ``UniformReplay`` seeded with the dataset's demonstrations as
+the agent's own data + an online actor with no exploration noise whose every episode is logged to MCAP
+and appended to the replay.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import pathlib
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from shield_data import schema
+from shield_data.datasets import load_replay
+from shield_data.errors import ConfigError, DatasetError
+from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
+from shield_data.sim_collect.env import InsertionEnv
+from shield_data.sim_collect.tasks import get_task
+from shield_data.training.actor_policy import ActorPolicy
+from shield_data.training.ddpg import DDPGConfig, DDPGLearner
+from shield_data.training.replay import UniformReplay
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """``shield-data train``: DDPGfD offline on a dataset, then online in sim.
+
+    Attributes:
+        dataset: root directory of the LeRobot dataset with the demonstrations.
+        out: run directory (checkpoints, config, online MCAP logs, training log); must not exist.
+        repo_id: the dataset's repo id (default ``local/<dataset dir name>``).
+        task: sim task for the online phase.
+        modality: observation spec the networks see (``pose`` | ``pose-ft``).
+        seed: seeds networks, minibatch sampling and online episodes.
+        offline_steps: gradient updates on the dataset before acting.
+        online_episodes: maximum online episodes.
+        online_minutes: wall-clock budget of the online phase.
+        updates_per_step: gradient updates per online env step.
+        target_success: stop early when the last ``window`` online episodes reach this success rate.
+        window: episodes in the rolling success window.
+        log_online: write every online episode to ``out/online_logs`` as MCAP.
+        checkpoint_every: online episodes between checkpoints.
+        torch_threads: torch intra-op threads of the learner.
+    """
+
+    dataset: pathlib.Path
+    out: pathlib.Path
+    repo_id: str | None = None
+    task: str = "nist-usb"
+    modality: str = "pose-ft"
+    seed: int = 0
+    offline_steps: int = 2000
+    online_episodes: int = 600
+    online_minutes: float = 8.0
+    updates_per_step: float = 1.0
+    target_success: float = 0.98
+    window: int = 50
+    log_online: bool = True
+    checkpoint_every: int = 10
+    torch_threads: int = 1
+    ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+
+    def __post_init__(self) -> None:
+        self.dataset, self.out = pathlib.Path(self.dataset), pathlib.Path(self.out)
+        get_task(self.task)
+        if self.modality not in schema.MODALITIES:
+            raise ConfigError("modality", self.modality, f"known: {sorted(schema.MODALITIES)}")
+        for f in ("offline_steps", "online_episodes"):
+            if getattr(self, f) < 0:
+                raise ConfigError(f, getattr(self, f), "must be >= 0")
+        if self.updates_per_step < 0:
+            raise ConfigError("updates_per_step", self.updates_per_step, "must be >= 0")
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["dataset"], d["out"] = str(self.dataset), str(self.out)
+        return d
+
+
+def _episodes_from_replay(rt) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, bool]]:
+    """Split bulk replay tensors into per-episode arrays for n-step targets."""
+    ep = rt.episode_index.numpy()
+    cuts = np.flatnonzero(np.diff(ep)) + 1
+    bounds = np.split(np.arange(len(ep)), cuts)
+    out = []
+    obs, nxt = rt.obs.numpy(), rt.next_obs.numpy()
+    for idx in bounds:
+        if len(idx) == 0:
+            continue
+        states = np.concatenate([obs[idx], nxt[idx[-1:]]], axis=0)
+        last = idx[-1]
+        out.append((states, rt.action.numpy()[idx], rt.reward.numpy()[idx], bool(rt.terminated[last]),
+                    rt.source.numpy()[idx], bool(rt.valid[last])))
+    return out
+
+
+def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run DDPGfD; returns a summary and leaves ``cfg.out`` with actor/critic safetensors + config.json."""
+    say = progress or (lambda s: None)
+    if cfg.out.exists() and any(cfg.out.iterdir()):
+        raise ConfigError("out", str(cfg.out), "exists already and is not empty, not overwriting")
+    torch.set_num_threads(cfg.torch_threads)
+    repo_id = cfg.repo_id or f"local/{cfg.dataset.name}"
+    rt = load_replay(repo_id, cfg.dataset)
+    if rt.state_names and rt.state_names != schema.STATE_NAMES:
+        raise DatasetError(cfg.dataset, f"observation.state names {rt.state_names} differ from {schema.STATE_NAMES}")
+    task = get_task(cfg.task)
+    indices = schema.state_indices(cfg.modality)
+    scale = [schema.STATE_SCALE[i] for i in indices]
+    action_dim = rt.action.shape[1]
+    learner = DDPGLearner(cfg.ddpg, action_dim, indices, scale, seed=cfg.seed)
+    replay = UniformReplay(len(schema.STATE_NAMES), action_dim, gamma=cfg.ddpg.gamma, n_step=cfg.ddpg.n_step)
+    for states, actions, rewards, term, sources, valid in _episodes_from_replay(rt):
+        replay.add_episode(states, actions, rewards, term, sources, bootstrap_last=valid)
+    rng = np.random.default_rng([cfg.seed, 7])
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    extra = {"task": cfg.task, "modality": cfg.modality, "obs_indices": indices, "obs_scale": scale,
+             "action_names": rt.action_names or schema.ACTION_NAMES_XYZRZ, "state_names": schema.STATE_NAMES,
+             "train": cfg.to_json()}
+    log_path = cfg.out / "train_log.jsonl"
+    log = open(log_path, "a")
+    t0 = time.perf_counter()
+    say(f"offline: {len(replay)} transitions from {replay.episodes} dataset episodes; {cfg.offline_steps} updates")
+    chunk = 500
+    done_steps = 0
+    while done_steps < cfg.offline_steps:
+        n = min(chunk, cfg.offline_steps - done_steps)
+        m = learner.run(replay, rng, n)
+        done_steps += n
+        log.write(json.dumps({"phase": "offline", "learner_steps": learner.steps, **m,
+                              "wall_s": time.perf_counter() - t0}) + "\n")
+    learner.save(cfg.out, extra)
+
+    env = InsertionEnv(task, cfg.modality)
+    policy = ActorPolicy(learner.actor, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
+    recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
+    online_dir = cfg.out / "online_logs"
+    t_online = time.perf_counter()
+    episodes = successes = 0
+    stop_reason = "online_episodes reached"
+    for i in range(cfg.online_episodes):
+        if time.perf_counter() - t_online > cfg.online_minutes * 60:
+            stop_reason = "online_minutes reached"
+            break
+        path = online_dir / episode_log_name(i) if cfg.log_online else None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        learner.actor.eval()
+        r = run_episode(env, policy, seed=episode_seed(cfg.seed + 1_000_003, i), index=i, out_path=path,
+                        policy_id=f"ddpgfd:{cfg.out.name}", keep=True,
+                        extra_meta={"learner_steps": learner.steps, "phase": "online"})
+        learner.actor.train()
+        ep = r.episode
+        assert ep is not None
+        replay.add_episode(ep.state(), ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
+        m = learner.run(replay, rng, int(round(r.steps * cfg.updates_per_step)))
+        episodes += 1
+        successes += int(r.success)
+        recent.append(r.success)
+        rate = sum(recent) / len(recent)
+        log.write(json.dumps({"phase": "online", "episode": i, "success": r.success, "steps": r.steps,
+                              "learner_steps": learner.steps, "recent_success": rate, "replay": len(replay),
+                              **m, "wall_s": time.perf_counter() - t0}) + "\n")
+        log.flush()
+        say(f"online ep {i}: {'ok ' if r.success else 'miss'} steps={r.steps:3d} recent={rate:.2f} "
+            f"replay={len(replay)} q={m.get('q_mean', 0):.3f}")
+        if (i + 1) % cfg.checkpoint_every == 0:
+            learner.save(cfg.out, extra)
+        if len(recent) == cfg.window and rate >= cfg.target_success:
+            stop_reason = f"recent success {rate:.2f} >= {cfg.target_success}"
+            break
+    log.close()
+    summary = {"offline_steps": cfg.offline_steps, "online_episodes": episodes, "online_successes": successes,
+               "learner_steps": learner.steps, "replay_size": len(replay),
+               "replay_source_counts": dict(zip([s.label for s in schema.ActionSource],
+                                                replay.source_counts.tolist())),
+               "stop_reason": stop_reason, "wall_s": time.perf_counter() - t0}
+    extra["summary"] = summary
+    learner.save(cfg.out, extra)
+    return summary
