@@ -108,6 +108,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     if cfg.out.exists() and any(cfg.out.iterdir()):
         raise ConfigError("out", str(cfg.out), "exists already and is not empty, not overwriting")
     torch.set_num_threads(cfg.torch_threads)
+    torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
     repo_id = cfg.repo_id or f"local/{cfg.dataset.name}"
     rt = load_replay(repo_id, cfg.dataset)
     if rt.state_names and rt.state_names != schema.STATE_NAMES:

@@ -79,15 +79,19 @@ WRENCH_UNITS = ["N"] * 3 + ["N·m"] * 3
 VEL_UNITS = ["m/s"] * 3 + ["rad/s"] * 3
 POSE_UNITS = ["m"] * 3 + ["rad"] * 3
 
+# Away from red/green/blue, which the 3-D view uses for the x/y/z axes.
 SOURCE_COLORS = {
-    ActionSource.AGENT: (66, 133, 244),
-    ActionSource.DEMO: (52, 168, 83),
-    ActionSource.CORRECTION: (234, 67, 53),
+    ActionSource.AGENT: (220, 220, 220),
+    ActionSource.DEMO: (255, 193, 7),
+    ActionSource.CORRECTION: (255, 0, 170),
 }
 _OTHER_COLOR = (150, 150, 150)
-_TCP_MARKER_RADIUS = 0.0015  # m: visible next to a ~1 cm hole without hiding it
+# Markers and the path are sized in screen points: a spiral search's pitch is below the 0.2 mm clearance,
+# so any radius in metres either hides the spiral or vanishes when zoomed out.
+_TCP_MARKER_RADIUS = rr.Radius.ui_points(6.0)
+_POSE_MARKER_RADIUS = rr.Radius.ui_points(4.0)
+_PATH_RADIUS = rr.Radius.ui_points(1.5)
 _AXIS_LENGTH = 0.01  # m
-_PATH_RADIUS = 0.0003  # m
 _VIEWER_FLUSH_TIMEOUT_S = 15.0
 
 
@@ -137,7 +141,7 @@ def record_episode(
     rec = rr.RecordingStream(recording_name, make_default=False, make_thread_default=False)
     if not rec.is_enabled():
         raise ViewError(f"{where}: rerun logging is disabled (RERUN=off in the environment?)")
-    blueprint = episode_blueprint(episode)
+    blueprint = episode_blueprint()
 
     tmp: pathlib.Path | None = None
     sinks: list[Any] = []
@@ -152,10 +156,10 @@ def record_episode(
             except Exception as exc:  # the viewer binary is missing or cannot start (no display, ...)
                 raise ViewError(f"{where}: cannot spawn the rerun viewer: {exc}") from exc
             sinks.append(rr.GrpcSink())
-        rec.set_sinks(*sinks, default_blueprint=blueprint)
         # Wall-clock log time says when this file was built, not when the episode ran: leave it out.
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
         rec.send_recording_name(_recording_label(episode))
         _log_episode(rec, episode, socket)
         _flush(rec, spawn=spawn, keep_file=out is not None, where=where)
@@ -172,7 +176,7 @@ def record_episode(
     return out
 
 
-def episode_blueprint(episode: Episode) -> rrb.Blueprint:
+def episode_blueprint() -> rrb.Blueprint:
     """The default layout: 3-D world and metadata on the left, time series on the right."""
     wrench = [f"{PLOTS_WRENCH}/{n}" for n in WRENCH_NAMES]
     vel = [f"{PLOTS_VELOCITY}/{n}" for n in VEL_NAMES]
@@ -245,14 +249,20 @@ def _socket_geometry(meta: dict[str, Any], where: object) -> tuple[np.ndarray, n
 
 
 # ---------------------------------------------------------------------------------------- logging
-def _log_episode(rec: rr.RecordingStream, ep: Episode, socket: tuple[np.ndarray, np.ndarray | None] | None) -> None:
+def _log_episode(
+    rec: rr.RecordingStream, ep: Episode, socket: tuple[np.ndarray, np.ndarray | None] | None
+) -> None:
     t = ep.num_steps
     t_ns = np.asarray(ep.t_ns, dtype=np.int64)
     elapsed = (t_ns - t_ns[0]).astype("timedelta64[ns]")
-    state_idx = [rr.TimeColumn(TIMELINE_STEP, sequence=np.arange(t + 1)),
-                 rr.TimeColumn(TIMELINE_TIME, duration=elapsed)]
-    step_idx = [rr.TimeColumn(TIMELINE_STEP, sequence=np.arange(t)),
-                rr.TimeColumn(TIMELINE_TIME, duration=elapsed[:t])]
+    state_idx = [
+        rr.TimeColumn(TIMELINE_STEP, sequence=np.arange(t + 1)),
+        rr.TimeColumn(TIMELINE_TIME, duration=elapsed),
+    ]
+    step_idx = [
+        rr.TimeColumn(TIMELINE_STEP, sequence=np.arange(t)),
+        rr.TimeColumn(TIMELINE_TIME, duration=elapsed[:t]),
+    ]
     source = np.asarray(ep.source, dtype=np.int64)
 
     # State series, T+1 points each.
@@ -269,24 +279,60 @@ def _log_episode(rec: rr.RecordingStream, ep: Episode, socket: tuple[np.ndarray,
     if t > 0:
         action = np.asarray(ep.action, dtype=np.float64)
         for name, column in zip(_action_names(ep), action.T, strict=True):
-            _scalar_series(rec, f"{PLOTS_ACTION}/{rr.escape_entity_path_part(name)}", f"{name} (normalised)",
-                           step_idx, column)
-        _scalar_series(rec, PLOT_REWARD, "reward", step_idx, np.asarray(ep.reward, dtype=np.float64),
-                       color=(251, 188, 4))
-        _scalar_series(rec, PLOT_SOURCE, "action source (0 agent, 1 demo, 2 correction)", step_idx,
-                       source.astype(np.float64), color=(120, 120, 120), steps=True)
+            _scalar_series(
+                rec,
+                f"{PLOTS_ACTION}/{rr.escape_entity_path_part(name)}",
+                f"{name} (normalised)",
+                step_idx,
+                column,
+            )
+        _scalar_series(
+            rec,
+            PLOT_REWARD,
+            "reward",
+            step_idx,
+            np.asarray(ep.reward, dtype=np.float64),
+            color=(80, 200, 120),
+        )
+        _scalar_series(
+            rec,
+            PLOT_SOURCE,
+            "action source (0 agent, 1 demo, 2 correction)",
+            step_idx,
+            source.astype(np.float64),
+            color=(120, 120, 120),
+            steps=True,
+        )
         correction = (source == ActionSource.CORRECTION).astype(np.float64)
-        _scalar_series(rec, PLOT_CORRECTION, "correction (1 = corrector acting)", step_idx, correction,
-                       color=SOURCE_COLORS[ActionSource.CORRECTION], steps=True)
+        _scalar_series(
+            rec,
+            PLOT_CORRECTION,
+            "correction (1 = corrector acting)",
+            step_idx,
+            correction,
+            color=SOURCE_COLORS[ActionSource.CORRECTION],
+            steps=True,
+        )
         _log_source_lane(rec, source, elapsed)
     _log_events(rec, ep, source, elapsed)
     _log_world(rec, ep, source, state_idx, socket)
-    rec.log(EPISODE_METADATA, rr.TextDocument(_metadata_markdown(ep), media_type=rr.MediaType.MARKDOWN),
-            static=True)
+    rec.log(
+        EPISODE_METADATA,
+        rr.TextDocument(_metadata_markdown(ep), media_type=rr.MediaType.MARKDOWN),
+        static=True,
+    )
 
 
-def _scalar_series(rec: rr.RecordingStream, path: str, label: str, index: Sequence[rr.TimeColumn],
-                   values: np.ndarray, *, color: tuple[int, int, int] | None = None, steps: bool = False) -> None:
+def _scalar_series(
+    rec: rr.RecordingStream,
+    path: str,
+    label: str,
+    index: Sequence[rr.TimeColumn],
+    values: np.ndarray,
+    *,
+    color: tuple[int, int, int] | None = None,
+    steps: bool = False,
+) -> None:
     style: dict[str, Any] = {"names": label}
     if color is not None:
         style["colors"] = [color]
@@ -297,15 +343,22 @@ def _scalar_series(rec: rr.RecordingStream, path: str, label: str, index: Sequen
 
 
 def _log_source_lane(rec: rr.RecordingStream, source: np.ndarray, elapsed: np.ndarray) -> None:
-    rec.log(EPISODE_SOURCE, rr.StateConfiguration(
-        values=[s.label for s in ActionSource],
-        labels=[s.label for s in ActionSource],
-        colors=[SOURCE_COLORS[s] for s in ActionSource],
-    ), static=True)
+    rec.log(
+        EPISODE_SOURCE,
+        rr.StateConfiguration(
+            values=[s.label for s in ActionSource],
+            labels=[s.label for s in ActionSource],
+            colors=[SOURCE_COLORS[s] for s in ActionSource],
+        ),
+        static=True,
+    )
     starts = _change_points(source)
     rec.send_columns(
         EPISODE_SOURCE,
-        indexes=[rr.TimeColumn(TIMELINE_STEP, sequence=starts), rr.TimeColumn(TIMELINE_TIME, duration=elapsed[starts])],
+        indexes=[
+            rr.TimeColumn(TIMELINE_STEP, sequence=starts),
+            rr.TimeColumn(TIMELINE_TIME, duration=elapsed[starts]),
+        ],
         columns=rr.StateChange.columns(state=[_source_label(source[k]) for k in starts]),
     )
 
@@ -339,13 +392,21 @@ def _log_events(rec: rr.RecordingStream, ep: Episode, source: np.ndarray, elapse
     steps = np.array([e[0] for e in events], dtype=np.int64)
     rec.send_columns(
         EPISODE_EVENTS,
-        indexes=[rr.TimeColumn(TIMELINE_STEP, sequence=steps), rr.TimeColumn(TIMELINE_TIME, duration=elapsed[steps])],
+        indexes=[
+            rr.TimeColumn(TIMELINE_STEP, sequence=steps),
+            rr.TimeColumn(TIMELINE_TIME, duration=elapsed[steps]),
+        ],
         columns=rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]),
     )
 
 
-def _log_world(rec: rr.RecordingStream, ep: Episode, source: np.ndarray, state_idx: Sequence[rr.TimeColumn],
-               socket: tuple[np.ndarray, np.ndarray | None] | None) -> None:
+def _log_world(
+    rec: rr.RecordingStream,
+    ep: Episode,
+    source: np.ndarray,
+    state_idx: Sequence[rr.TimeColumn],
+    socket: tuple[np.ndarray, np.ndarray | None] | None,
+) -> None:
     rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     pose = np.asarray(ep.pose_abs, dtype=np.float64)
     xyz = pose[:, :3]
@@ -353,42 +414,68 @@ def _log_world(rec: rr.RecordingStream, ep: Episode, source: np.ndarray, state_i
     # The path as one strip per run of equal action source, so corrections stand out in 3-D too.
     runs = _runs(source)
     if runs:
-        strips = [xyz[a: b + 1] for a, b, _ in runs]
+        strips = [xyz[a : b + 1] for a, b, _ in runs]
         colors = [_source_color(s) for _, _, s in runs]
         labels = [_source_label(s) for _, _, s in runs]
-        rec.log(WORLD_TCP_PATH, rr.LineStrips3D(strips, colors=colors, labels=labels, radii=_PATH_RADIUS,
-                                               show_labels=False), static=True)
+        rec.log(
+            WORLD_TCP_PATH,
+            rr.LineStrips3D(strips, colors=colors, labels=labels, radii=_PATH_RADIUS, show_labels=False),
+            static=True,
+        )
 
-    rec.log(WORLD_TCP, rr.TransformAxes3D(_AXIS_LENGTH), rr.Points3D([[0.0, 0.0, 0.0]], radii=_TCP_MARKER_RADIUS,
-                                                                     colors=[(255, 255, 255)], labels=["tcp"]),
-            static=True)
-    rec.send_columns(WORLD_TCP, indexes=state_idx,
-                     columns=rr.Transform3D.columns(translation=xyz, quaternion=_xyzw(pose[:, 3:7])))
+    rec.log(
+        WORLD_TCP,
+        rr.TransformAxes3D(_AXIS_LENGTH),
+        rr.Points3D([[0.0, 0.0, 0.0]], radii=_TCP_MARKER_RADIUS, colors=[(255, 255, 255)], labels=["tcp"]),
+        static=True,
+    )
+    rec.send_columns(
+        WORLD_TCP,
+        indexes=state_idx,
+        columns=rr.Transform3D.columns(translation=xyz, quaternion=_xyzw(pose[:, 3:7])),
+    )
 
     if socket is not None:
         sock_pose, hole = socket
-        rec.log(WORLD_SOCKET, rr.Transform3D(translation=sock_pose[:3], quaternion=_xyzw(sock_pose[None, 3:7])[0]),
-                rr.TransformAxes3D(_AXIS_LENGTH), static=True)
+        rec.log(
+            WORLD_SOCKET,
+            rr.Transform3D(translation=sock_pose[:3], quaternion=_xyzw(sock_pose[None, 3:7])[0]),
+            rr.TransformAxes3D(_AXIS_LENGTH),
+            static=True,
+        )
         if hole is not None:
             clearance = ep.meta.get("clearance")
             label = f"hole {hole[0] * 1e3:.2f} x {hole[1] * 1e3:.2f} mm"
             if isinstance(clearance, (int, float)):
                 label += f", clearance {clearance * 1e3:.2f} mm"
-            rec.log(WORLD_SOCKET, rr.Boxes3D(half_sizes=[[hole[0] / 2, hole[1] / 2, 0.0]], labels=[label],
-                                             colors=[(255, 165, 0)],
-                                             fill_mode=rr.components.FillMode.MajorWireframe), static=True)
+            rec.log(
+                WORLD_SOCKET,
+                rr.Boxes3D(
+                    half_sizes=[[hole[0] / 2, hole[1] / 2, 0.0]],
+                    labels=[label],
+                    colors=[(0, 200, 200)],
+                    fill_mode=rr.components.FillMode.MajorWireframe,
+                ),
+                static=True,
+            )
 
     for path, key in ((WORLD_RESET, "reset_pose"), (WORLD_NOMINAL, "nominal_pose")):
         p = _position(ep.meta.get(key))
         if p is not None:  # these poses are (x, y, z, angles...): only the position is drawn
-            rec.log(path, rr.Points3D([p], radii=0.0008, labels=[key.replace("_", " ")]), static=True)
+            rec.log(
+                path, rr.Points3D([p], radii=_POSE_MARKER_RADIUS, labels=[key.replace("_", " ")]), static=True
+            )
 
 
 # ---------------------------------------------------------------------------------------- helpers
 def _action_names(ep: Episode) -> list[str]:
     width = int(np.shape(ep.action)[1])
     names = ep.meta.get("action_names")
-    if isinstance(names, (list, tuple)) and len(names) == width and all(isinstance(n, str) and n for n in names):
+    if (
+        isinstance(names, (list, tuple))
+        and len(names) == width
+        and all(isinstance(n, str) and n for n in names)
+    ):
         return list(names)
     if width == len(ACTION_NAMES_XYZRZ):
         return list(ACTION_NAMES_XYZRZ)
@@ -419,6 +506,8 @@ def _change_points(values: np.ndarray) -> np.ndarray:
 def _runs(values: np.ndarray) -> list[tuple[int, int, int]]:
     """(start, stop, value) of each run of equal values; stop is exclusive."""
     starts = _change_points(values)
+    if len(starts) == 0:
+        return []
     stops = np.r_[starts[1:], len(values)]
     return [(int(a), int(b), int(values[a])) for a, b in zip(starts, stops, strict=True)]
 
@@ -470,8 +559,9 @@ def _metadata_markdown(ep: Episode) -> str:
     meta = ep.meta
     t_ns = np.asarray(ep.t_ns, dtype=np.int64)
     duration = float(t_ns[-1] - t_ns[0]) / 1e9
-    rows: list[tuple[str, Any]] = [(k, meta[k]) for k in ("task", "policy", "seed", "episode_index", "epsilon")
-                                   if k in meta]
+    rows: list[tuple[str, Any]] = [
+        (k, meta[k]) for k in ("task", "policy", "seed", "episode_index", "epsilon") if k in meta
+    ]
     rows += [
         ("steps", ep.num_steps),
         ("duration", f"{duration:.3f} s"),
@@ -480,8 +570,9 @@ def _metadata_markdown(ep: Episode) -> str:
         ("steps per source", ", ".join(f"{k} {v}" for k, v in ep.source_counts().items())),
         ("correction spans", len(_spans(np.asarray(ep.source) == ActionSource.CORRECTION))),
     ]
-    table = "\n".join(f"| {k} | {json.dumps(v, default=_jsonable) if not isinstance(v, str) else v} |"
-                      for k, v in rows)
+    table = "\n".join(
+        f"| {k} | {json.dumps(v, default=_jsonable) if not isinstance(v, str) else v} |" for k, v in rows
+    )
     body = json.dumps(meta, indent=2, sort_keys=True, default=_jsonable)
     return f"# Episode\n\n| field | value |\n|---|---|\n{table}\n\n## Metadata\n\n```json\n{body}\n```\n"
 
@@ -497,8 +588,11 @@ def _flush(rec: rr.RecordingStream, *, spawn: bool, keep_file: bool, where: obje
     except RuntimeError as exc:
         if not keep_file:
             raise ViewError(f"{where}: cannot stream to the rerun viewer: {exc}") from exc
-        warnings.warn(f"rerun viewer did not take the recording ({exc}); writing the file only",
-                      RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"rerun viewer did not take the recording ({exc}); writing the file only",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def _publish(tmp: pathlib.Path, out: pathlib.Path) -> None:

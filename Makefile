@@ -1,0 +1,24 @@
+# shield-data: `make demo` runs the whole pipeline on the embedded default; `make test` runs the test suite.
+# Both create .venv (Python 3.12) and install the pinned dependencies first if needed.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test bench lint clean
+setup:
+	@bash scripts/bootstrap.sh
+
+demo: setup
+	$(VENV)/bin/shield-data demo $(if $(OUT),--out $(OUT))
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) benchmarks/sim_speed.py
+
+lint: setup
+	$(VENV)/bin/ruff check shield_data tests benchmarks
+
+clean:
+	rm -rf demo_out .pytest_cache

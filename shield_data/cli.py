@@ -1,0 +1,339 @@
+"""The ``shield-data`` command line: each verb parses into its dataclass config and calls the library."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import pathlib
+import sys
+import time
+from collections.abc import Iterator, Sequence
+
+from shield_data.errors import ConfigError, ShieldDataError
+
+
+def _progress(desc: str, total: int):
+    from tqdm import tqdm
+
+    def wrap(it: Iterator) -> Iterator:
+        return iter(tqdm(it, total=total, desc=desc, unit="ep", dynamic_ncols=True, file=sys.stderr,
+                         disable=None))
+
+    return wrap
+
+
+# ------------------------------------------------------------------------------------------------ configs
+@dataclasses.dataclass
+class CollectConfig:
+    """``shield-data collect``: run a policy in sim and log each episode to MCAP.
+
+    Attributes:
+        task: task name.
+        policy: ``scripted`` | ``spiral`` | a training run directory.
+        episodes: number of episodes.
+        seed: base seed (episode i is seeded from (seed, i)).
+        out: log directory (one ``episode_NNNNNN.mcap`` per episode); existing logs are never overwritten.
+        epsilon: reset perturbation bound (x, y, z, rz) overriding the task's, or None.
+        modality: observation modality the env exposes (policies read the full state).
+    """
+
+    task: str
+    policy: str
+    episodes: int
+    seed: int
+    out: pathlib.Path
+    epsilon: tuple[float, float, float, float] | None = None
+    modality: str = "pose-ft"
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError("--episodes", self.episodes, "must be >= 1")
+
+
+@dataclasses.dataclass
+class ConvertConfig:
+    """``shield-data convert``: MCAP episode logs -> a LeRobot v3 dataset.
+
+    Attributes:
+        log_dir: directory of ``*.mcap`` episode logs.
+        repo_id: dataset repo id, e.g. ``local/name``.
+        root: dataset directory to create (must not exist).
+        include_incomplete: include the readable part of logs that lack a footer (crashed collection).
+    """
+
+    log_dir: pathlib.Path
+    repo_id: str
+    root: pathlib.Path
+    include_incomplete: bool = False
+
+    def __post_init__(self) -> None:
+        if "/" not in self.repo_id:
+            raise ConfigError("--repo-id", self.repo_id, "must look like 'user/name' (e.g. local/usb-demos)")
+
+
+@dataclasses.dataclass
+class ViewConfig:
+    """``shield-data view``: write a rerun recording of a log or a dataset episode.
+
+    Attributes:
+        input: an ``.mcap`` episode log or a LeRobot dataset directory.
+        episode: dataset episode index (datasets only).
+        save: ``.rrd`` path to write (must not exist).
+        spawn: open the rerun viewer instead of (or as well as) saving.
+    """
+
+    input: pathlib.Path
+    episode: int = 0
+    save: pathlib.Path | None = None
+    spawn: bool = False
+
+    def __post_init__(self) -> None:
+        if self.save is None and not self.spawn:
+            raise ConfigError("--save", None, "give --save OUT.rrd or --spawn")
+
+
+@dataclasses.dataclass
+class DemoConfig:
+    """``shield-data demo``: the whole pipeline on the embedded default preset.
+
+    Attributes:
+        out: output directory (default: a new ``demo_out/<timestamp>``); must be empty or absent.
+        demos: scripted demonstrations to collect.
+        eval_episodes: evaluation episodes per policy.
+        seed: base seed of the whole run.
+        online_minutes: wall-clock budget of the online training phase.
+        offline_steps: offline gradient updates on the demonstrations.
+    """
+
+    out: pathlib.Path | None = None
+    demos: int = 25
+    eval_episodes: int = 200
+    seed: int = 0
+    online_minutes: float = 7.0
+    offline_steps: int = 2000
+
+
+# -------------------------------------------------------------------------------------------------- verbs
+def cmd_collect(cfg: CollectConfig) -> int:
+    from shield_data.sim_collect.collector import collect
+    from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.actor_policy import resolve_policy
+
+    task = get_task(cfg.task)
+    if cfg.epsilon is not None:
+        task = task.replace(epsilon=tuple(cfg.epsilon))
+    policy, pid = resolve_policy(cfg.policy, task)
+    env = InsertionEnv(task, cfg.modality)
+    results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
+                      progress=_progress("collect", cfg.episodes))
+    k = sum(r.success for r in results)
+    print(f"collected {len(results)} episodes of {cfg.task} with {pid}: {k}/{len(results)} successful, "
+          f"{sum(r.steps for r in results)} control steps")
+    print(f"logs: {cfg.out.resolve()}")
+    return 0
+
+
+def cmd_convert(cfg: ConvertConfig) -> int:
+    from shield_data.converters import convert_logs
+    from shield_data.logs import list_episode_logs
+
+    n = len(list_episode_logs(cfg.log_dir))
+    rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root, include_incomplete=cfg.include_incomplete,
+                       progress=_progress("read logs", n))
+    for path, why in rep.skipped:
+        print(f"skipped {path}: {why}", file=sys.stderr)
+    for path in rep.included_incomplete:
+        print(f"included the readable part of incomplete log {path}", file=sys.stderr)
+    print(f"wrote {rep.episodes} episodes, {rep.frames} frames ({rep.successes} successful) as {cfg.repo_id}")
+    print(f"dataset: {pathlib.Path(cfg.root).resolve()}")
+    return 0
+
+
+def cmd_train(cfg) -> int:
+    from tqdm import tqdm
+
+    from shield_data.training.loop import train
+
+    bar = tqdm(total=cfg.online_episodes, desc="online", unit="ep", file=sys.stderr, disable=None)
+
+    def say(msg: str) -> None:
+        if msg.startswith("online ep"):
+            bar.update(1)
+            bar.set_postfix_str(msg.split(": ", 1)[1])
+        else:
+            tqdm.write(msg, file=sys.stderr)
+
+    summary = train(cfg, progress=say)
+    bar.close()
+    print(json.dumps(summary, indent=1))
+    print(f"run: {cfg.out.resolve()}")
+    return 0
+
+
+def cmd_eval(cfg) -> int:
+    from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.evaluate import evaluate_policy, results_table, write_results
+
+    if cfg.out is not None and pathlib.Path(cfg.out).exists():
+        raise ConfigError("--out", str(cfg.out), "exists already, not overwriting")
+    task = get_task(cfg.task)
+    policy, pid = resolve_policy(cfg.policy, task)
+    res = evaluate_policy(InsertionEnv(task), policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
+                          log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
+    print(results_table([res]))
+    if cfg.out is not None:
+        write_results(res, cfg.out)
+        print(f"results: {pathlib.Path(cfg.out).resolve()}")
+    return 0
+
+
+def _episode_for_view(cfg: ViewConfig):
+    from shield_data.errors import LogError
+
+    p = cfg.input
+    if p.is_dir():
+        from shield_data.converters.lerobot_reader import dataset_episode
+
+        return dataset_episode(p, cfg.episode)
+    if not p.exists():
+        raise LogError(p, "no such file or directory")
+    from shield_data.logs import read_episode
+
+    ep = read_episode(p, allow_incomplete=True)
+    if not ep.complete:
+        print(f"{p}: incomplete log (no footer); showing its {ep.num_steps} readable steps", file=sys.stderr)
+    return ep
+
+
+def cmd_view(cfg: ViewConfig) -> int:
+    from shield_data.viz import record_episode
+
+    ep = _episode_for_view(cfg)
+    out = record_episode(ep, cfg.save, spawn=cfg.spawn, recording_name=f"shield-data {cfg.input.name}")
+    if out is not None:
+        print(f"recording: {pathlib.Path(out).resolve()} ({ep.num_steps} steps); open it with `rerun {out}`")
+    return 0
+
+
+def cmd_demo(cfg: DemoConfig) -> int:
+    from shield_data.demo import run_demo
+
+    return run_demo(cfg)
+
+
+# ------------------------------------------------------------------------------------------------- parser
+def _floats4(text: str) -> tuple[float, float, float, float]:
+    parts = [p for p in text.replace(",", " ").split() if p]
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)")
+    if len(vals) != 4:
+        raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)")
+    return vals  # type: ignore[return-value]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="shield-data", description=__doc__)
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    c = sub.add_parser("collect", help="run a policy in sim and log episodes to MCAP")
+    c.add_argument("--task", required=True)
+    c.add_argument("--policy", required=True, help="scripted | spiral | RUN_DIR")
+    c.add_argument("--episodes", type=int, required=True)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", type=pathlib.Path, required=True, help="log directory")
+    c.add_argument("--epsilon", type=_floats4, default=None, help="reset perturbation bound 'x,y,z,rz'")
+    c.add_argument("--modality", default="pose-ft")
+
+    v = sub.add_parser("convert", help="convert MCAP episode logs into a LeRobot dataset")
+    v.add_argument("log_dir", type=pathlib.Path)
+    v.add_argument("--repo-id", required=True)
+    v.add_argument("--root", type=pathlib.Path, required=True)
+    v.add_argument("--include-incomplete", action="store_true")
+
+    t = sub.add_parser("train", help="DDPGfD: offline on a dataset, then online in sim")
+    t.add_argument("--dataset", type=pathlib.Path, required=True)
+    t.add_argument("--repo-id", default=None)
+    t.add_argument("--task", default="nist-usb")
+    t.add_argument("--modality", default="pose-ft")
+    t.add_argument("--out", type=pathlib.Path, required=True)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--offline-steps", type=int, default=2000)
+    t.add_argument("--online-episodes", type=int, default=600)
+    t.add_argument("--online-minutes", type=float, default=8.0)
+    t.add_argument("--updates-per-step", type=float, default=1.0)
+    t.add_argument("--target-success", type=float, default=0.98)
+    t.add_argument("--no-log-online", action="store_true", help="do not log online episodes to MCAP")
+
+    e = sub.add_parser("eval", help="evaluate a policy over N episodes")
+    e.add_argument("--policy", required=True, help="scripted | spiral | RUN_DIR")
+    e.add_argument("--task", default="nist-usb")
+    e.add_argument("--episodes", type=int, default=200)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--out", type=pathlib.Path, default=None, help="RESULTS.json")
+    e.add_argument("--log-dir", type=pathlib.Path, default=None, help="also log evaluation episodes to MCAP")
+
+    w = sub.add_parser("view", help="write a rerun recording of a log or a dataset episode")
+    w.add_argument("input", type=pathlib.Path, help="LOG.mcap or DATASET_DIR")
+    w.add_argument("--episode", type=int, default=0)
+    w.add_argument("--save", type=pathlib.Path, default=None)
+    w.add_argument("--spawn", action="store_true")
+
+    d = sub.add_parser("demo", help="the whole pipeline on the embedded default preset")
+    d.add_argument("--out", type=pathlib.Path, default=None)
+    d.add_argument("--demos", type=int, default=25)
+    d.add_argument("--eval-episodes", type=int, default=200)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--online-minutes", type=float, default=7.0)
+    return p
+
+
+def _config(args: argparse.Namespace):
+    if args.verb == "collect":
+        return CollectConfig(task=args.task, policy=args.policy, episodes=args.episodes, seed=args.seed,
+                             out=args.out, epsilon=args.epsilon, modality=args.modality), cmd_collect
+    if args.verb == "convert":
+        return ConvertConfig(log_dir=args.log_dir, repo_id=args.repo_id, root=args.root,
+                             include_incomplete=args.include_incomplete), cmd_convert
+    if args.verb == "train":
+        from shield_data.training.loop import TrainConfig
+
+        return TrainConfig(dataset=args.dataset, out=args.out, repo_id=args.repo_id, task=args.task,
+                           modality=args.modality, seed=args.seed, offline_steps=args.offline_steps,
+                           online_episodes=args.online_episodes, online_minutes=args.online_minutes,
+                           updates_per_step=args.updates_per_step, target_success=args.target_success,
+                           log_online=not args.no_log_online), cmd_train
+    if args.verb == "eval":
+        from shield_data.training.evaluate import EvalConfig
+
+        return EvalConfig(policy=args.policy, task=args.task, episodes=args.episodes, seed=args.seed,
+                          out=args.out, log_dir=args.log_dir), cmd_eval
+    if args.verb == "view":
+        return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn), cmd_view
+    return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,
+                      online_minutes=args.online_minutes), cmd_demo
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    args = build_parser().parse_args(argv)
+    try:
+        cfg, fn = _config(args)
+        return fn(cfg)
+    except ShieldDataError as exc:
+        print(f"shield-data {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"shield-data {args.verb}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""The embedded default preset: collect demos -> MCAP -> LeRobot -> DDPGfD -> evaluate against baselines."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import pathlib
+import sys
+import time
+
+from shield_data.errors import ConfigError
+
+
+def _stage(name: str, t0: float) -> None:
+    print(f"[{time.perf_counter() - t0:6.1f}s] {name}", file=sys.stderr, flush=True)
+
+
+def run_demo(cfg) -> int:
+    """Run the whole SHIELD pipeline on NIST USB with pose + F/T; print the results table and paths."""
+    from tqdm import tqdm
+
+    from shield_data.cli import _progress
+    from shield_data.converters import convert_logs
+    from shield_data.sim_collect.collector import collect
+    from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.policies import make_scripted_policy
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.evaluate import evaluate_policy, results_table, write_results
+    from shield_data.training.loop import TrainConfig, train
+    from shield_data.viz import record_episode
+
+    out = cfg.out or pathlib.Path("demo_out") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = pathlib.Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError("--out", str(out), "exists already and is not empty, not overwriting")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    task = get_task("nist-usb")
+    env = InsertionEnv(task, "pose-ft")
+    print(f"shield-data demo: task {task.name}, modality pose-ft, reset perturbation epsilon="
+          f"{list(task.epsilon)} (x, y, z m; rz rad), {cfg.demos} scripted demos, {cfg.eval_episodes} "
+          f"evaluation episodes per policy; output in {out.resolve()}", file=sys.stderr)
+
+    _stage(f"collect {cfg.demos} scripted demonstrations -> MCAP", t0)
+    logs = out / "demo_logs"
+    demo = make_scripted_policy("scripted", task)
+    res = collect(env, demo, episodes=cfg.demos, seed=cfg.seed, out_dir=logs, policy_id="scripted",
+                  progress=_progress("collect", cfg.demos))
+    print(f"  {sum(r.success for r in res)}/{len(res)} demonstrations successful", file=sys.stderr)
+
+    _stage("convert MCAP -> LeRobot dataset", t0)
+    ds_root = out / "dataset"
+    repo_id = "local/nist-usb-demos"
+    rep = convert_logs(logs, repo_id=repo_id, root=ds_root)
+    print(f"  {rep.episodes} episodes, {rep.frames} frames", file=sys.stderr)
+
+    _stage(f"train DDPGfD: {cfg.offline_steps} offline updates, then online for up to {cfg.online_minutes} min", t0)
+    run = out / "run"
+    bar = tqdm(desc="online", unit="ep", file=sys.stderr, disable=None)
+
+    def say(msg: str) -> None:
+        if msg.startswith("online ep"):
+            bar.update(1)
+            bar.set_postfix_str(msg.split(": ", 1)[1])
+        else:
+            tqdm.write("  " + msg, file=sys.stderr)
+
+    summary = train(TrainConfig(dataset=ds_root, repo_id=repo_id, out=run, task=task.name, modality="pose-ft",
+                                seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes),
+                    progress=say)
+    bar.close()
+    print(f"  {summary['online_episodes']} online episodes ({summary['online_successes']} successful), "
+          f"{summary['learner_steps']} updates, stopped: {summary['stop_reason']}", file=sys.stderr)
+
+    results = []
+    eval_seed = cfg.seed + 100_000
+    for spec in (str(run), "scripted", "spiral"):
+        _stage(f"evaluate {spec if spec != str(run) else 'trained policy'}: {cfg.eval_episodes} episodes", t0)
+        policy, pid = resolve_policy(spec, task)
+        r = evaluate_policy(env, policy, episodes=cfg.eval_episodes, seed=eval_seed,
+                            policy_id=pid if spec != str(run) else "ddpgfd (trained)",
+                            progress=_progress(f"eval {spec if spec != str(run) else 'ddpgfd'}", cfg.eval_episodes))
+        name = "ddpgfd" if spec == str(run) else spec
+        write_results(r, out / f"results_{name}.json")
+        results.append(r)
+
+    _stage("rerun recordings", t0)
+    from shield_data.logs import list_episode_logs, read_episode
+
+    rrd_demo = record_episode(read_episode(list_episode_logs(logs)[0]), out / "demo_episode.rrd")
+    online = list_episode_logs(run / "online_logs")
+    rrd_online = record_episode(read_episode(online[-1]), out / "last_online_episode.rrd")
+    total = time.perf_counter() - t0
+    (out / "summary.json").write_text(json.dumps({"train": summary, "results": [
+        {k: v for k, v in r.items() if k != "per_episode"} for r in results], "wall_s": total}, indent=1))
+
+    print()
+    print(f"SHIELD DDPGfD on {task.name} (pose + F/T), reset perturbation +-{task.epsilon[0] * 1e3:.1f} mm x/y, "
+          f"+-{task.epsilon[2] * 1e3:.1f} mm z; {cfg.eval_episodes} evaluation episodes each, same seeds")
+    print(results_table(results))
+    print()
+    print(f"wrote ({total / 60:.1f} min):")
+    for label, p in [("demonstration logs (MCAP)", logs), ("LeRobot dataset", ds_root), ("training run", run),
+                     ("online episode logs (MCAP)", run / "online_logs"),
+                     ("results JSON", out / "results_ddpgfd.json"), ("", out / "results_scripted.json"),
+                     ("", out / "results_spiral.json"), ("rerun recordings", rrd_demo), ("", rrd_online),
+                     ("summary", out / "summary.json")]:
+        print(f"  {label:<28} {pathlib.Path(p).resolve()}")
+    return 0
