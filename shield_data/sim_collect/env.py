@@ -64,7 +64,7 @@ class InsertionPhysics:
         self._warm[0] = d.qacc_warmstart
         self._rollout.rollout([m], [d], nstep, _CTRL_SPEC, self._state, self._warm, self._ctrl,
                               self._rstate, self._sensor, None)
-        return self._sensor[0].mean(axis=0)
+        return self._sensor[0].sum(axis=0) * (1.0 / nstep)
 
     # accessors -----------------------------------------------------------------------------------------
     @property
@@ -91,7 +91,7 @@ class InsertionPhysics:
 
     def max_penetration(self) -> float:
         d = self.data
-        return float(-d.contact.dist[: d.ncon].min()) if d.ncon else 0.0
+        return float(-d.contact.dist.min()) if d.ncon else 0.0
 
 
 def _euler_zyx_to_quat(rz: float, ry: float, rx: float) -> np.ndarray:
@@ -141,6 +141,8 @@ class InsertionTask:
         self.action_scale = 1.0
         self._r0 = np.eye(3)
         self._q0inv = np.array([1.0, 0, 0, 0])
+        self._cmd_index = np.array([0, 1, 2, 3, 3, 3])
+        self._cmd_mask = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 1.0])
 
     def sample_reset(self, rng: np.random.Generator, opts: ResetOptions) -> np.ndarray:
         self.eps = np.array(opts.epsilon if opts.epsilon is not None else self.spec.epsilon, dtype=float)
@@ -163,6 +165,17 @@ class InsertionTask:
         self.target_hi = np.array([q[0] + reach, q[1] + reach, q[2] + 0.01, q[3] + e[3] + 0.1, 0.05, 0.05])
         self.workspace_lo = self.target_lo - np.array([0.002, 0.002, 0.002, 0.1, 0.2, 0.2])
         self.workspace_hi = self.target_hi + np.array([0.002, 0.002, 0.002, 0.1, 0.2, 0.2])
+        sp = self.spec
+        self._cmd_scale = self.action_scale * np.array([sp.max_lin_speed] * 3 + [sp.max_rot_speed])
+        # cmd (reset-frame twist vx vy vz wx wy wz) -> joint rates (x y z rz ry rx) of the wrist frame
+        self._r0_6 = np.zeros((6, 6))
+        self._r0_6[:3, :3] = self._r0
+        self._r0_6[3, 5] = 1.0
+        self._period = 1.0 / sp.control_hz
+        self._rate = sp.control_hz
+        g = sp.max_target_gap
+        self._gap = np.array([g, g, g, 0.2, 0.2, 0.2])
+        self._hole_rel = self._r0.T @ -np.array([q[0], q[1], q[2] + sp.nominal_height])
         return q
 
     # ----------------------------------------------------------------------------------------- controls
@@ -170,22 +183,14 @@ class InsertionTask:
         """Impedance-target velocities for a normalised action, limited to the workspace and target gap.
 
         Returns (ctrl for the 6 joints, commanded twist in the reset frame in SI)."""
-        sp = self.spec
-        a = np.clip(action, -1.0, 1.0) * self.action_scale
-        v = self._r0 @ (a[:3] * sp.max_lin_speed)
-        ctrl = np.zeros(6)
-        ctrl[:3] = v
-        ctrl[3] = a[3] * sp.max_rot_speed
-        T = 1.0 / sp.control_hz
-        gap = sp.max_target_gap
-        nxt = act + ctrl * T
-        lo = np.maximum(self.target_lo, qpos - np.array([gap, gap, gap, 0.2, 0.2, 0.2]))
-        hi = np.minimum(self.target_hi, qpos + np.array([gap, gap, gap, 0.2, 0.2, 0.2]))
-        nxt = np.minimum(np.maximum(nxt, lo), hi)
-        ctrl = (nxt - act) / T
-        cmd = np.array([a[0] * sp.max_lin_speed, a[1] * sp.max_lin_speed, a[2] * sp.max_lin_speed,
-                        0.0, 0.0, a[3] * sp.max_rot_speed])
-        return ctrl, cmd
+        a = np.clip(action, -1.0, 1.0) * self._cmd_scale
+        cmd = a[self._cmd_index] * self._cmd_mask
+        ctrl = self._r0_6 @ cmd
+        nxt = act + ctrl * self._period
+        lo = np.maximum(self.target_lo, qpos - self._gap)
+        hi = np.minimum(self.target_hi, qpos + self._gap)
+        np.clip(nxt, lo, hi, out=nxt)
+        return (nxt - act) * self._rate, cmd
 
     # --------------------------------------------------------------------------------------- observation
     def relative_pose(self, qpos: np.ndarray) -> np.ndarray:
@@ -208,8 +213,7 @@ class InsertionTask:
 
     def hole_rel(self) -> np.ndarray:
         """Privileged: the hole mouth centre in the reset frame (scripted demonstrators only)."""
-        p = -np.array([self.reset_q[0], self.reset_q[1], self.reset_q[2] + self.spec.nominal_height])
-        return self._r0.T @ p
+        return self._hole_rel.copy()
 
     def insertion(self, qpos: np.ndarray) -> tuple[float, bool]:
         """(depth of the tip below the socket mouth, tip inside the hole's x/y)."""
@@ -265,13 +269,14 @@ class InsertionEnv(gym.Env):
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
         qpos = ph.qpos
-        fault = not (np.isfinite(qpos).all() and np.isfinite(self._wrench).all()) or (
+        fault = not math.isfinite(qpos.sum() + self._wrench.sum()) or (
             ph.max_penetration() > ph.penetration_limit)
         self._update_state()
         depth, inside = task.insertion(qpos)
         success = (not fault) and inside and depth >= task.success_depth
-        out = bool(np.any(qpos < task.workspace_lo) or np.any(qpos > task.workspace_hi))
-        over = float(np.linalg.norm(self._wrench[:3])) > self.spec_task.force_limit
+        out = bool((qpos < task.workspace_lo).any() or (qpos > task.workspace_hi).any())
+        f = self._wrench
+        over = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]) > self.spec_task.force_limit
         terminated = success or ((out or over) and not fault)
         truncated = (not terminated) and (fault or self._t >= self.max_steps)
         info = self._info(success=success, fault=fault)
@@ -282,7 +287,7 @@ class InsertionEnv(gym.Env):
     def _update_state(self) -> None:
         ph, task = self.physics, self.task
         s = self._state
-        if not np.isfinite(ph.qpos).all():
+        if not math.isfinite(ph.qpos.sum()):
             s[:] = 0.0
             return
         s[0:6] = task.relative_pose(ph.qpos)
