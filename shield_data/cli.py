@@ -215,10 +215,31 @@ def cmd_view(cfg: ViewConfig) -> int:
     from shield_data.viz import record_episode
 
     ep = _episode_for_view(cfg)
-    out = record_episode(ep, cfg.save, spawn=cfg.spawn, recording_name=f"shield-data {cfg.input.name}")
+    out = record_episode(ep, cfg.save, spawn=cfg.spawn, recording_name="shield_data")
     if out is not None:
         print(f"recording: {pathlib.Path(out).resolve()} ({ep.num_steps} steps); open it with `rerun {out}`")
     return 0
+
+
+@dataclasses.dataclass
+class CheckConfig:
+    """``shield-data check``: schema, stamps, NaN/inf, flags, rates, success rate and action ranges.
+
+    Attributes:
+        input: an ``.mcap`` log, a directory of logs, or a LeRobot dataset directory.
+        repo_id: the dataset's repo id (default ``local/<dir name>``).
+    """
+
+    input: pathlib.Path
+    repo_id: str | None = None
+
+
+def cmd_check(cfg: CheckConfig) -> int:
+    from shield_data.check import check_path
+
+    report = check_path(cfg.input, repo_id=cfg.repo_id)
+    print(report.table())
+    return 1 if report.errors else 0
 
 
 def cmd_demo(cfg: DemoConfig) -> int:
@@ -286,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--save", type=pathlib.Path, default=None)
     w.add_argument("--spawn", action="store_true")
 
+    k = sub.add_parser("check", help="check a log, a log directory or a dataset; non-zero exit on errors")
+    k.add_argument("input", type=pathlib.Path)
+    k.add_argument("--repo-id", default=None)
+
     d = sub.add_parser("demo", help="the whole pipeline on the embedded default preset")
     d.add_argument("--out", type=pathlib.Path, default=None)
     d.add_argument("--demos", type=int, default=25)
@@ -317,6 +342,8 @@ def _config(args: argparse.Namespace):
                           out=args.out, log_dir=args.log_dir), cmd_eval
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn), cmd_view
+    if args.verb == "check":
+        return CheckConfig(input=args.input, repo_id=args.repo_id), cmd_check
     return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,
                       online_minutes=args.online_minutes), cmd_demo
 

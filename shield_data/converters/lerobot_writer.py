@@ -130,7 +130,11 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
 
 def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
                  progress: Callable[[Iterator], Iterator] | None = None) -> ConvertReport:
-    """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``."""
+    """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``.
+
+    Each log is checked first (``shield_data.check``); logs with errors (a physics fault, NaN, broken
+    flags) and, unless ``include_incomplete``, logs without a footer are skipped and reported."""
+    from shield_data.check import CheckReport, check_episode
     from shield_data.logs import list_episode_logs, read_episode
     from shield_data.logs.mcap_log import IncompleteLogError
 
@@ -150,11 +154,16 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
         except IncompleteLogError as exc:
             skipped.append((str(p), str(exc)))
             continue
-        if not ep.complete:
-            incomplete.append(str(p))
         if ep.num_steps == 0:
             skipped.append((str(p), "no complete control steps"))
             continue
+        verdict = CheckReport(target=str(p))
+        check_episode(ep, str(p), verdict)
+        if verdict.errors:
+            skipped.append((str(p), "; ".join(f"{f.check}: {f.message}" for f in verdict.errors)))
+            continue
+        if not ep.complete:
+            incomplete.append(str(p))
         hz = int(round(float(ep.meta.get("control_hz", 20))))
         names = list(ep.meta.get("action_names") or [f"a{i}" for i in range(ep.action.shape[1])])
         if fps is None:

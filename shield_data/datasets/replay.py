@@ -99,10 +99,10 @@ def load_replay(repo_id: str, root: str | pathlib.Path | None = None) -> ReplayT
     next_obs[last] = obs[last]
     valid = np.ones(n, bool)
     final = _final_states(ds.root)
-    for i in np.flatnonzero(last & trunc):
+    for i in np.flatnonzero(last):
         if int(ep_idx[i]) in final:
             next_obs[i] = final[int(ep_idx[i])]
-        else:
+        elif trunc[i]:
             valid[i] = False
     terminated = done & ~trunc
     state_names = list(ds.meta.features[schema.OBS_STATE].get("names") or [])

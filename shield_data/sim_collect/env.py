@@ -96,7 +96,7 @@ class InsertionPhysics:
 
 def _euler_zyx_to_quat(rz: float, ry: float, rx: float) -> np.ndarray:
     q = np.empty(4)
-    mujoco.mju_euler2Quat(q, np.array([rz, ry, rx]), "ZYX")
+    mujoco.mju_euler2Quat(q, np.array([rz, ry, rx]), "zyx")  # intrinsic, as the joint chain
     return q
 
 
@@ -255,6 +255,10 @@ class InsertionEnv(gym.Env):
     # ------------------------------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        unknown = sorted(set(options or {}) - {f.name for f in dataclasses.fields(ResetOptions)})
+        if unknown:
+            raise ConfigError("options", unknown, f"unknown reset options; known: "
+                                                  f"{[f.name for f in dataclasses.fields(ResetOptions)]}")
         self.options = ResetOptions(**(options or {}))
         q = self.task.sample_reset(self.np_random, self.options)
         self.physics.reset(q)

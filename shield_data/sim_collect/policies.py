@@ -73,7 +73,7 @@ class ScriptedDemonstrator:
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
         c = self.cfg
         s = info["state"]
-        p, fz = s[:3], s[14] + _GRAVITY_FZ
+        p, fz = s[:3], s[14] - _GRAVITY_FZ
         depth = self.est[2] - p[2]  # how far the tip is below the hole mouth
         a = np.zeros(4)
         target = self.est[:2]
@@ -153,7 +153,7 @@ class SpiralSearch:
         c = self.cfg
         s = info["state"]
         p = s[:3]
-        press = -(s[14] + _GRAVITY_FZ)  # force pushing along the normal (N)
+        press = -(s[14] - _GRAVITY_FZ)  # force pushing along the normal (N)
         a = np.zeros(4)
         if self.phase == "approach":
             a[2] = -c.approach_speed

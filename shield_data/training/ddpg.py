@@ -83,11 +83,12 @@ class DDPGLearner:
 
     def step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         cfg = self.cfg
-        with torch.no_grad():
-            q1_next = self.critic_t(batch["next_obs"], self.actor_t(batch["next_obs"]))
-            y1 = batch["reward"] + batch["discount1"] * q1_next
-            qn_next = self.critic_t(batch["nobs"], self.actor_t(batch["nobs"]))
-            yn = batch["nreturn"] + batch["ndiscount"] * qn_next
+        with torch.no_grad():  # one target pass over s' and s_{t+n} together
+            both = torch.cat([batch["next_obs"], batch["nobs"]])
+            q_next = self.critic_t(both, self.actor_t(both))
+            b = batch["obs"].shape[0]
+            y1 = batch["reward"] + batch["discount1"] * q_next[:b]
+            yn = batch["nreturn"] + batch["ndiscount"] * q_next[b:]
         q = self.critic(batch["obs"], batch["action"])
         critic_loss = nn.functional.mse_loss(q, y1) + cfg.n_step_weight * nn.functional.mse_loss(q, yn)
         self.critic_opt.zero_grad(set_to_none=True)
@@ -107,7 +108,7 @@ class DDPGLearner:
                     pt.lerp_(p, cfg.tau)
         self.steps += 1
         self.last_metrics = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
-                             "q_mean": float(q.mean())}
+                             "q_mean": float(q.detach().mean())}
         return self.last_metrics
 
     def run(self, replay: UniformReplay, rng: np.random.Generator, num_steps: int) -> dict[str, float]:

@@ -53,18 +53,19 @@ class UniformReplay:
         disc1 = np.full(T, g, np.float32)
         if terminated:
             disc1[-1] = 0.0
-        # n-step: R_t = sum_{i<m} g^i r_{t+i}, with m = min(n, T - t); bootstrap from s_{t+m} unless terminal.
-        nret = np.zeros(T, np.float32)
-        ndisc = np.zeros(T, np.float32)
-        nidx = np.zeros(T, np.int64)
-        for t in range(T):
-            m = min(n, T - t)
-            nret[t] = float(np.dot(g ** np.arange(m), rewards[t:t + m]))
-            nidx[t] = t + m
-            ndisc[t] = 0.0 if (terminated and t + m == T) else g ** m
         keep = T if bootstrap_last or terminated else T - 1
         if keep <= 0:
             return
+        # n-step: R_t = sum_{i<m} g^i r_{t+i}, with m = min(n, keep - t); bootstrap from s_{t+m} unless
+        # terminal. The horizon stops at ``keep`` so no target bootstraps from an unknown final state.
+        nret = np.zeros(T, np.float32)
+        ndisc = np.zeros(T, np.float32)
+        nidx = np.zeros(T, np.int64)
+        for t in range(keep):
+            m = min(n, keep - t)
+            nret[t] = float(np.dot(g ** np.arange(m), rewards[t:t + m]))
+            nidx[t] = t + m
+            ndisc[t] = 0.0 if (terminated and t + m == T) else g ** m
         self._reserve(keep)
         i, d = self.size, self._data
         sl = slice(i, i + keep)
