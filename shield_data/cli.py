@@ -62,12 +62,14 @@ class ConvertConfig:
         repo_id: dataset repo id, e.g. ``local/name``.
         root: dataset directory to create (must not exist).
         include_incomplete: include the readable part of logs that lack a footer (crashed collection).
+        append: add the logs' episodes to an existing dataset (duplicates by source hash are refused).
     """
 
     log_dir: pathlib.Path
     repo_id: str
     root: pathlib.Path
     include_incomplete: bool = False
+    append: bool = False
 
     def __post_init__(self) -> None:
         if "/" not in self.repo_id:
@@ -143,7 +145,7 @@ def cmd_convert(cfg: ConvertConfig) -> int:
 
     n = len(list_episode_logs(cfg.log_dir))
     rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root, include_incomplete=cfg.include_incomplete,
-                       progress=_progress("read logs", n))
+                       append=cfg.append, progress=_progress("read logs", n))
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
     for path in rep.included_incomplete:
@@ -277,7 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("log_dir", type=pathlib.Path)
     v.add_argument("--repo-id", required=True)
     v.add_argument("--root", type=pathlib.Path, required=True)
-    v.add_argument("--include-incomplete", action="store_true")
+    v.add_argument("--include-incomplete", action="store_true",
+                   help="include the readable part of logs without a footer (default: skip them)")
+    v.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
 
     t = sub.add_parser("train", help="DDPGfD: offline on a dataset, then online in sim")
     t.add_argument("--dataset", type=pathlib.Path, required=True)
@@ -326,7 +330,7 @@ def _config(args: argparse.Namespace):
                              out=args.out, epsilon=args.epsilon, modality=args.modality), cmd_collect
     if args.verb == "convert":
         return ConvertConfig(log_dir=args.log_dir, repo_id=args.repo_id, root=args.root,
-                             include_incomplete=args.include_incomplete), cmd_convert
+                             include_incomplete=args.include_incomplete, append=args.append), cmd_convert
     if args.verb == "train":
         from shield_data.training.loop import TrainConfig
 

@@ -63,77 +63,141 @@ def _task_string(ep: Episode) -> str:
     return str(ep.meta.get("task_description") or ep.meta.get("task") or "insertion")
 
 
+def _add_episode(ds, ep: Episode, info: dict, episode_index: int) -> dict:
+    state = ep.state()
+    task = _task_string(ep)
+    done = ep.terminated | ep.truncated
+    for k in range(ep.num_steps):
+        src = int(ep.source[k])
+        ds.add_frame({
+            schema.OBS_STATE: state[k],
+            schema.ACTION: np.asarray(ep.action[k], np.float32),
+            schema.REWARD: np.array([ep.reward[k]], np.float32),
+            schema.DONE: np.array([done[k]], bool),
+            schema.TRUNCATED: np.array([ep.truncated[k]], bool),
+            schema.IS_INTERVENTION: np.array([src != ActionSource.AGENT], bool),
+            schema.ACTION_SOURCE: np.array([src], np.int64),
+            "task": task,
+        })
+    ds.save_episode()
+    return {
+        "episode_index": episode_index,
+        "task": ep.meta.get("task"),
+        "success": ep.success,
+        "steps": ep.num_steps,
+        "source": ep.meta.get("source", "sim"),
+        "source_counts": ep.source_counts(),
+        "final_state": state[-1].tolist(),
+        "meta": ep.meta,
+        **info,
+    }
+
+
+def read_sidecar(root: pathlib.Path) -> list[dict]:
+    """Per-episode rows of a dataset's ``meta/shield_episodes.jsonl`` (empty if absent)."""
+    path = pathlib.Path(root) / schema.SHIELD_EPISODES_FILE
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+_JOURNAL = ".shield-append-journal"
+
+
+def recover_interrupted_append(root: pathlib.Path) -> bool:
+    """Roll back an append that was killed: restore ``meta/`` and delete data files it added."""
+    root = pathlib.Path(root)
+    journal = root / _JOURNAL
+    if not journal.is_dir():
+        return False
+    before = set(json.loads((journal / "files.json").read_text()))
+    for p in sorted(root.rglob("*"), reverse=True):
+        rel = p.relative_to(root).as_posix()
+        if rel.startswith(_JOURNAL) or not p.is_file():
+            continue
+        if rel not in before:
+            p.unlink()
+    shutil.rmtree(root / "meta")
+    shutil.copytree(journal / "meta", root / "meta")
+    shutil.rmtree(journal)
+    return True
+
+
 def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, root: pathlib.Path,
-                   fps: int, action_names: list[str]) -> ConvertReport:
-    """Write (episode, sidecar-info) pairs as a new LeRobot dataset at ``root``; refuses to overwrite."""
+                   fps: int, action_names: list[str], append: bool = False) -> ConvertReport:
+    """Write (episode, sidecar-info) pairs as a LeRobot dataset at ``root``.
+
+    A new dataset is built in a sibling temporary directory and renamed into place when finalised; it
+    refuses an existing ``root``. With ``append`` the episodes are added to the existing dataset through
+    ``LeRobotDataset.resume`` (old data files are not rewritten); a journal of ``meta/`` lets a killed
+    append be rolled back on the next run."""
     import datasets as hf_datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     hf_datasets.disable_progress_bars()
     root = pathlib.Path(root)
-    if root.exists():
-        raise DatasetError(root, "exists already, not overwriting")
-    tmp = root.with_name(f".{root.name}.partial-{os.getpid()}")
-    for stale in root.parent.glob(f".{root.name}.partial-*"):
-        shutil.rmtree(stale, ignore_errors=True)  # left by a killed conversion
-    root.parent.mkdir(parents=True, exist_ok=True)
     report = ConvertReport(root=root, repo_id=repo_id)
-    ds = LeRobotDataset.create(repo_id, fps=fps, features=dataset_features(action_names), root=tmp,
-                               use_videos=False, robot_type="shield_data_sim")
-    sidecar: list[dict] = []
+    if append:
+        if not (root / "meta" / "info.json").is_file():
+            raise DatasetError(root, "cannot append: not an existing LeRobot dataset")
+        recover_interrupted_append(root)
+        sidecar = read_sidecar(root)
+        journal = root / _JOURNAL
+        files = [p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()]
+        shutil.copytree(root / "meta", journal / "meta")
+        (journal / "files.json").write_text(json.dumps(files))
+        ds = LeRobotDataset.resume(repo_id, root=root)
+        first = ds.meta.total_episodes
+        target = root
+    else:
+        if root.exists():
+            raise DatasetError(root, "exists already, not overwriting (use --append to add episodes)")
+        target = root.with_name(f".{root.name}.partial-{os.getpid()}")
+        for stale in root.parent.glob(f".{root.name}.partial-*"):
+            shutil.rmtree(stale, ignore_errors=True)  # left by a killed conversion
+        root.parent.mkdir(parents=True, exist_ok=True)
+        ds = LeRobotDataset.create(repo_id, fps=fps, features=dataset_features(action_names), root=target,
+                                   use_videos=False, robot_type="shield_data_sim")
+        sidecar, first = [], 0
     try:
+        if append and ds.meta.fps != fps:
+            raise DatasetError(root, f"cannot append {fps} Hz episodes to a {ds.meta.fps} Hz dataset")
         for ep, info in episodes:
-            state = ep.state()
-            task = _task_string(ep)
-            done = ep.terminated | ep.truncated
-            for k in range(ep.num_steps):
-                src = int(ep.source[k])
-                ds.add_frame({
-                    schema.OBS_STATE: state[k],
-                    schema.ACTION: np.asarray(ep.action[k], np.float32),
-                    schema.REWARD: np.array([ep.reward[k]], np.float32),
-                    schema.DONE: np.array([done[k]], bool),
-                    schema.TRUNCATED: np.array([ep.truncated[k]], bool),
-                    schema.IS_INTERVENTION: np.array([src != ActionSource.AGENT], bool),
-                    schema.ACTION_SOURCE: np.array([src], np.int64),
-                    "task": task,
-                })
-            ds.save_episode()
-            sidecar.append({
-                "episode_index": report.episodes,
-                "task": ep.meta.get("task"),
-                "success": ep.success,
-                "steps": ep.num_steps,
-                "source_counts": ep.source_counts(),
-                "final_state": state[-1].tolist(),
-                "meta": ep.meta,
-                **info,
-            })
+            sidecar.append(_add_episode(ds, ep, info, first + report.episodes))
             report.episodes += 1
             report.frames += ep.num_steps
             report.successes += int(ep.success)
         if report.episodes == 0:
             raise DatasetError(root, "no episodes to write")
         ds.finalize()
-        with open(tmp / schema.SHIELD_EPISODES_FILE, "w") as fh:
+        tmp_side = target / (schema.SHIELD_EPISODES_FILE + ".tmp")
+        with open(tmp_side, "w") as fh:
             for row in sidecar:
                 fh.write(json.dumps(row) + "\n")
-        os.replace(tmp, root)
+        tmp_side.replace(target / schema.SHIELD_EPISODES_FILE)
+        if append:
+            shutil.rmtree(root / _JOURNAL)
+        else:
+            os.replace(target, root)
     except BaseException:
         try:
             ds.finalize()
         finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            if append:
+                recover_interrupted_append(root)
+            else:
+                shutil.rmtree(target, ignore_errors=True)
         raise
     return report
 
 
 def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
-                 progress: Callable[[Iterator], Iterator] | None = None) -> ConvertReport:
+                 append: bool = False, progress: Callable[[Iterator], Iterator] | None = None) -> ConvertReport:
     """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``.
 
     Each log is checked first (``shield_data.check``); logs with errors (a physics fault, NaN, broken
-    flags) and, unless ``include_incomplete``, logs without a footer are skipped and reported."""
+    flags) and, unless ``include_incomplete``, logs without a footer are skipped and reported. With
+    ``append``, logs whose hash the dataset already holds are refused as duplicates."""
     from shield_data.check import CheckReport, check_episode
     from shield_data.logs import list_episode_logs, read_episode
     from shield_data.logs.mcap_log import IncompleteLogError
@@ -148,7 +212,12 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
         it = progress(it)
     fps: int | None = None
     action_names: list[str] | None = None
+    known = {row.get("source_sha256") for row in read_sidecar(root)} if append else set()
     for p in it:
+        digest = file_sha256(p)
+        if digest in known:
+            skipped.append((str(p), f"duplicate: the dataset already holds a log with sha256 {digest[:12]}…"))
+            continue
         try:
             ep = read_episode(p, allow_incomplete=include_incomplete)
         except IncompleteLogError as exc:
@@ -171,12 +240,12 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
         elif hz != fps or names != action_names:
             raise LogError(p, f"control rate {hz} Hz / actions {names} differ from the first log's "
                               f"{fps} Hz / {action_names}; convert them into separate datasets")
-        loaded.append((ep, {"source_log": str(p.resolve()), "source_sha256": file_sha256(p),
-                            "complete_log": ep.complete}))
+        known.add(digest)
+        loaded.append((ep, {"source_log": str(p.resolve()), "source_sha256": digest, "complete_log": ep.complete}))
     if not loaded:
         raise LogError(log_dir, f"no convertible episode logs ({len(skipped)} skipped: "
                                 f"{skipped[0][1] if skipped else 'none found'})")
     assert fps is not None and action_names is not None
-    report = write_episodes(loaded, repo_id=repo_id, root=root, fps=fps, action_names=action_names)
+    report = write_episodes(loaded, repo_id=repo_id, root=root, fps=fps, action_names=action_names, append=append)
     report.skipped, report.included_incomplete = skipped, incomplete
     return report
