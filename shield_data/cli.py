@@ -25,6 +25,12 @@ def _progress(desc: str, total: int):
     return wrap
 
 
+def _command_line() -> str:
+    import shlex
+
+    return shlex.join(["shield-data", *sys.argv[1:]])
+
+
 # ------------------------------------------------------------------------------------------------ configs
 @dataclasses.dataclass
 class CollectConfig:
@@ -131,7 +137,7 @@ def cmd_collect(cfg: CollectConfig) -> int:
     policy, pid = resolve_policy(cfg.policy, task)
     env = InsertionEnv(task, cfg.modality)
     results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
-                      progress=_progress("collect", cfg.episodes))
+                      progress=_progress("collect", cfg.episodes), command=_command_line())
     k = sum(r.success for r in results)
     print(f"collected {len(results)} episodes of {cfg.task} with {pid}: {k}/{len(results)} successful, "
           f"{sum(r.steps for r in results)} control steps")
@@ -145,7 +151,7 @@ def cmd_convert(cfg: ConvertConfig) -> int:
 
     n = len(list_episode_logs(cfg.log_dir))
     rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root, include_incomplete=cfg.include_incomplete,
-                       append=cfg.append, progress=_progress("read logs", n))
+                       append=cfg.append, progress=_progress("read logs", n), command=_command_line())
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
     for path in rep.included_incomplete:
@@ -244,6 +250,31 @@ def cmd_check(cfg: CheckConfig) -> int:
     return 1 if report.errors else 0
 
 
+@dataclasses.dataclass
+class CardConfig:
+    """``shield-data card``: fill the dataset card template from the data and write it as README.md.
+
+    Attributes:
+        dataset: the LeRobot dataset directory.
+        repo_id: the dataset's repo id (default ``local/<dir name>``).
+        stdout: print the card instead of writing it.
+    """
+
+    dataset: pathlib.Path
+    repo_id: str | None = None
+    stdout: bool = False
+
+
+def cmd_card(cfg: CardConfig) -> int:
+    from shield_data.converters.card import render_card, write_card
+
+    if cfg.stdout:
+        print(render_card(cfg.dataset, cfg.repo_id))
+    else:
+        print(f"card: {write_card(cfg.dataset, cfg.repo_id).resolve()}")
+    return 0
+
+
 def cmd_demo(cfg: DemoConfig) -> int:
     from shield_data.demo import run_demo
 
@@ -315,6 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("input", type=pathlib.Path)
     k.add_argument("--repo-id", default=None)
 
+    cd = sub.add_parser("card", help="fill the dataset card from the data and write it as README.md")
+    cd.add_argument("dataset", type=pathlib.Path)
+    cd.add_argument("--repo-id", default=None)
+    cd.add_argument("--stdout", action="store_true")
+
     d = sub.add_parser("demo", help="the whole pipeline on the embedded default preset")
     d.add_argument("--out", type=pathlib.Path, default=None)
     d.add_argument("--demos", type=int, default=25)
@@ -346,6 +382,8 @@ def _config(args: argparse.Namespace):
                           out=args.out, log_dir=args.log_dir), cmd_eval
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn), cmd_view
+    if args.verb == "card":
+        return CardConfig(dataset=args.dataset, repo_id=args.repo_id, stdout=args.stdout), cmd_card
     if args.verb == "check":
         return CheckConfig(input=args.input, repo_id=args.repo_id), cmd_check
     return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,

@@ -123,8 +123,24 @@ def recover_interrupted_append(root: pathlib.Path) -> bool:
     return True
 
 
+def _write_provenance(root: pathlib.Path, provenance: dict | None) -> None:
+    from shield_data.converters.card import PROVENANCE_FILE
+
+    if not provenance:
+        return
+    path = root / PROVENANCE_FILE
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    merged = {"collect": old.get("collect", []) + provenance.get("collect", []),
+              "convert_commands": old.get("convert_commands", []) + [provenance.get("convert_command")],
+              "convert_command": old.get("convert_command") or provenance.get("convert_command")}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(merged, indent=1))
+    tmp.replace(path)
+
+
 def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, root: pathlib.Path,
-                   fps: int, action_names: list[str], append: bool = False) -> ConvertReport:
+                   fps: int, action_names: list[str], append: bool = False,
+                   provenance: dict | None = None) -> ConvertReport:
     """Write (episode, sidecar-info) pairs as a LeRobot dataset at ``root``.
 
     A new dataset is built in a sibling temporary directory and renamed into place when finalised; it
@@ -175,6 +191,7 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
             for row in sidecar:
                 fh.write(json.dumps(row) + "\n")
         tmp_side.replace(target / schema.SHIELD_EPISODES_FILE)
+        _write_provenance(target, provenance)
         if append:
             shutil.rmtree(root / _JOURNAL)
         else:
@@ -192,7 +209,8 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
 
 
 def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
-                 append: bool = False, progress: Callable[[Iterator], Iterator] | None = None) -> ConvertReport:
+                 append: bool = False, progress: Callable[[Iterator], Iterator] | None = None,
+                 command: str | None = None) -> ConvertReport:
     """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``.
 
     Each log is checked first (``shield_data.check``); logs with errors (a physics fault, NaN, broken
@@ -246,6 +264,11 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
         raise LogError(log_dir, f"no convertible episode logs ({len(skipped)} skipped: "
                                 f"{skipped[0][1] if skipped else 'none found'})")
     assert fps is not None and action_names is not None
-    report = write_episodes(loaded, repo_id=repo_id, root=root, fps=fps, action_names=action_names, append=append)
+    collects = [json.loads(p.read_text()) for p in sorted(log_dir.glob("collect_*.json"))]
+    report = write_episodes(loaded, repo_id=repo_id, root=root, fps=fps, action_names=action_names, append=append,
+                            provenance={"collect": collects, "convert_command": command})
+    from shield_data.converters.card import write_card
+
+    write_card(root, repo_id)
     report.skipped, report.included_incomplete = skipped, incomplete
     return report

@@ -111,7 +111,7 @@ def episode_log_name(index: int) -> str:
 
 
 def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_dir: pathlib.Path,
-            policy_id: str | None = None, first_index: int = 0,
+            policy_id: str | None = None, first_index: int = 0, command: str | None = None,
             progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> list[EpisodeResult]:
     """Run ``episodes`` episodes and write ``out_dir/episode_NNNNNN.mcap`` for each; refuses to overwrite."""
     if episodes < 1:
@@ -131,6 +131,7 @@ def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_
         results.append(run_episode(env, policy, seed=episode_seed(seed, idx), index=idx,
                                    out_path=out_dir / episode_log_name(idx), policy_id=policy_id))
     summary = {"episodes": len(results), "successes": sum(r.success for r in results), "seed": seed,
-               "policy": policy_id or policy.name, "task": env.spec_task.name, "written": time.time()}
+               "policy": policy_id or policy.name, "task": env.spec_task.name, "written": time.time(), "command": command,
+               "first_index": first_index}
     (out_dir / f"collect_{first_index:06d}.json").write_text(json.dumps(summary, indent=1))
     return results

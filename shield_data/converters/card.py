@@ -1,0 +1,95 @@
+"""Dataset cards: fill ``cards/dataset_card.md`` from the dataset itself and write it as ``README.md``."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from shield_data import schema
+from shield_data.errors import DatasetError
+
+_TEMPLATE = pathlib.Path(__file__).resolve().parents[2] / "cards" / "dataset_card.md"
+PROVENANCE_FILE = "meta/shield_provenance.json"
+
+
+def _template() -> str:
+    if _TEMPLATE.is_file():
+        return _TEMPLATE.read_text()
+    from importlib import resources
+
+    return resources.files("shield_data").joinpath("cards/dataset_card.md").read_text()
+
+
+def card_fields(root: pathlib.Path, repo_id: str | None = None) -> dict:
+    """The figures a card reports, computed from the dataset's columns and sidecar."""
+    from shield_data.converters.lerobot_writer import read_sidecar
+    from shield_data.datasets.replay import _column, load_dataset
+
+    root = pathlib.Path(root)
+    ds = load_dataset(repo_id or f"local/{root.name}", root)
+    table = ds.hf_dataset.data.table if hasattr(ds.hf_dataset.data, "table") else ds.hf_dataset.data
+    side = read_sidecar(root)
+    n_ep, n_frames, fps = ds.meta.total_episodes, ds.meta.total_frames, ds.meta.fps
+    src = _column(table, schema.ACTION_SOURCE, root).reshape(-1) if schema.ACTION_SOURCE in table.column_names \
+        else np.zeros(n_frames, np.int64)
+    ep_idx = _column(table, "episode_index", root).reshape(-1)
+    counts = {s.label: int(np.sum(src == s.value)) for s in schema.ActionSource}
+    with_corr = len(np.unique(ep_idx[src == schema.ActionSource.CORRECTION]))
+    succ = [row.get("success") for row in side if row.get("success") is not None]
+    rate = f"{sum(succ)}/{len(succ)} ({100 * sum(succ) / len(succ):.1f}%)" if succ else "unknown"
+    tasks = sorted(set(ds.meta.tasks.index) if hasattr(ds.meta.tasks, "index") else [])
+    sources = sorted({row.get("source", "sim") for row in side}) or ["unknown"]
+    names = list(ds.meta.features[schema.OBS_STATE].get("names") or [])
+    mods = [m for m, parts in schema.MODALITIES.items()
+            if all(n in names for p in parts for n in schema.STATE_NAMES[schema.STATE_SLICES[p]])]
+    prov_path = root / PROVENANCE_FILE
+    prov = json.loads(prov_path.read_text()) if prov_path.is_file() else {}
+    how = []
+    for c in prov.get("collect", []):
+        if c.get("command"):
+            how.append(f"    {c['command']}")
+    if prov.get("convert_command"):
+        how.append(f"    {prov['convert_command']}")
+    how_made = ("Made with:\n\n" + "\n".join(how)) if how else "Made with `shield-data convert` (commands not recorded)."
+    rows = []
+    for key, ft in ds.meta.features.items():
+        rows.append(f"| `{key}` | {ft['dtype']} | {tuple(ft['shape'])} | {_MEANING.get(key, '')} |")
+    return {
+        "repo_id": repo_id or f"local/{root.name}", "codebase_version": ds.meta.info.get("codebase_version", "v3.0")
+        if isinstance(ds.meta.info, dict) else getattr(ds.meta.info, "codebase_version", "v3.0"),
+        "episodes": n_ep, "frames": n_frames, "fps": fps, "hours": n_frames / fps / 3600.0,
+        "success_rate": rate, "tasks": "; ".join(tasks) or "unknown", "sources": ", ".join(sources),
+        "source_tag": "simulation" if sources == ["sim"] else "real-robot" if sources == ["real"] else "mixed",
+        "modalities": ", ".join(mods) or "custom", "source_counts": ", ".join(f"{k} {v}" for k, v in counts.items()),
+        "episodes_with_corrections": with_corr, "feature_rows": "\n".join(rows), "state_names": ", ".join(names),
+        "how_made": how_made,
+    }
+
+
+_MEANING = {
+    schema.OBS_STATE: "relative TCP pose, TCP twist, wrist wrench",
+    schema.ACTION: "normalised Cartesian TCP velocity in [-1, 1]",
+    schema.REWARD: "sparse reward of the transition",
+    schema.DONE: "episode ended after this step",
+    schema.TRUNCATED: "ended by time limit or fault, not a terminal state",
+    schema.IS_INTERVENTION: "a human (or scripted stand-in) chose the action",
+    schema.ACTION_SOURCE: "0 agent, 1 demo, 2 correction",
+}
+
+
+def render_card(root: pathlib.Path, repo_id: str | None = None) -> str:
+    return _template().format(**card_fields(root, repo_id))
+
+
+def write_card(root: pathlib.Path, repo_id: str | None = None) -> pathlib.Path:
+    """Write the filled card as the dataset's ``README.md`` (the Hub's dataset card)."""
+    root = pathlib.Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise DatasetError(root, "not a LeRobot dataset (no meta/info.json)")
+    out = root / "README.md"
+    tmp = root / ".README.md.tmp"
+    tmp.write_text(render_card(root, repo_id))
+    tmp.replace(out)
+    return out
