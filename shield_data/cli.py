@@ -275,6 +275,27 @@ def cmd_card(cfg: CardConfig) -> int:
     return 0
 
 
+@dataclasses.dataclass
+class BuildConfig:
+    """``shield-data build``: rebuild a dataset exactly from a recipe file.
+
+    Attributes:
+        recipe: the recipe TOML (task, policy, episodes, seeds, condition, converter options).
+    """
+
+    recipe: pathlib.Path
+
+
+def cmd_build(cfg: BuildConfig) -> int:
+    from shield_data.converters.recipe import build, load_recipe
+
+    recipe = load_recipe(cfg.recipe)
+    rep = build(recipe, progress=lambda n: _progress("collect", n))
+    print(f"built {recipe.repo_id}: {rep.episodes} episodes, {rep.frames} frames ({rep.successes} successful)")
+    print(f"dataset: {recipe.root.resolve()}")
+    return 0
+
+
 def cmd_demo(cfg: DemoConfig) -> int:
     from shield_data.demo import run_demo
 
@@ -351,6 +372,9 @@ def build_parser() -> argparse.ArgumentParser:
     cd.add_argument("--repo-id", default=None)
     cd.add_argument("--stdout", action="store_true")
 
+    b = sub.add_parser("build", help="rebuild a dataset exactly from a recipe TOML")
+    b.add_argument("recipe", type=pathlib.Path)
+
     d = sub.add_parser("demo", help="the whole pipeline on the embedded default preset")
     d.add_argument("--out", type=pathlib.Path, default=None)
     d.add_argument("--demos", type=int, default=25)
@@ -382,6 +406,8 @@ def _config(args: argparse.Namespace):
                           out=args.out, log_dir=args.log_dir), cmd_eval
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn), cmd_view
+    if args.verb == "build":
+        return BuildConfig(recipe=args.recipe), cmd_build
     if args.verb == "card":
         return CardConfig(dataset=args.dataset, repo_id=args.repo_id, stdout=args.stdout), cmd_card
     if args.verb == "check":
