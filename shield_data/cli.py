@@ -120,7 +120,7 @@ class DemoConfig:
     demos: int = 25
     eval_episodes: int = 200
     seed: int = 0
-    online_minutes: float = 7.0
+    online_minutes: float = 9.0
     offline_steps: int = 2000
 
 
@@ -346,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--online-episodes", type=int, default=600)
     t.add_argument("--online-minutes", type=float, default=8.0)
     t.add_argument("--updates-per-step", type=float, default=1.0)
-    t.add_argument("--target-success", type=float, default=0.98)
+    t.add_argument("--target-success", type=float, default=0.99)
+    t.add_argument("--window", type=int, default=100, help="episodes in the rolling success window")
     t.add_argument("--no-log-online", action="store_true", help="do not log online episodes to MCAP")
 
     e = sub.add_parser("eval", help="evaluate a policy over N episodes")
@@ -380,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--demos", type=int, default=25)
     d.add_argument("--eval-episodes", type=int, default=200)
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--online-minutes", type=float, default=7.0)
+    d.add_argument("--online-minutes", type=float, default=9.0)
     return p
 
 
@@ -397,7 +398,7 @@ def _config(args: argparse.Namespace):
         return TrainConfig(dataset=args.dataset, out=args.out, repo_id=args.repo_id, task=args.task,
                            modality=args.modality, seed=args.seed, offline_steps=args.offline_steps,
                            online_episodes=args.online_episodes, online_minutes=args.online_minutes,
-                           updates_per_step=args.updates_per_step, target_success=args.target_success,
+                           updates_per_step=args.updates_per_step, target_success=args.target_success, window=args.window,
                            log_online=not args.no_log_online), cmd_train
     if args.verb == "eval":
         from shield_data.training.evaluate import EvalConfig

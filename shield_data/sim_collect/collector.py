@@ -13,7 +13,7 @@ import numpy as np
 
 from shield_data import schema
 from shield_data.episode import Episode
-from shield_data.errors import ConfigError, LogExistsError
+from shield_data.errors import ConfigError, LogError, LogExistsError
 from shield_data.logs import EpisodeWriter
 from shield_data.schema import ActionSource
 from shield_data.sim_collect.env import InsertionEnv
@@ -110,26 +110,58 @@ def episode_log_name(index: int) -> str:
     return f"episode_{index:06d}.mcap"
 
 
+def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str) -> EpisodeResult | None:
+    """An existing log of the same episode: keep it if complete; set an incomplete one aside (a killed run)
+    and return None so it is collected again. A log of a different episode is never overwritten."""
+    from shield_data.logs import read_episode
+
+    try:
+        ep = read_episode(path, allow_incomplete=True)
+    except LogError:
+        ep = None
+    if ep is not None:
+        m = ep.meta
+        same = m.get("seed") == seed and m.get("policy") == policy_id and m.get("task") == task
+        if not same:
+            raise LogExistsError(path)
+        if ep.complete and not m.get("aborted"):
+            return EpisodeResult(index=int(m.get("episode_index", 0)), seed=seed, success=ep.success,
+                                 steps=ep.num_steps, duration_s=float(m.get("duration_s", 0.0)),
+                                 terminated=bool(m.get("terminated")), truncated=bool(m.get("truncated")),
+                                 sim_fault=bool(m.get("sim_fault")), path=path)
+    aside = path.with_name(path.name + f".incomplete-{int(time.time())}")
+    path.rename(aside)
+    return None
+
+
 def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_dir: pathlib.Path,
             policy_id: str | None = None, first_index: int = 0, command: str | None = None,
             progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> list[EpisodeResult]:
-    """Run ``episodes`` episodes and write ``out_dir/episode_NNNNNN.mcap`` for each; refuses to overwrite."""
+    """Run ``episodes`` episodes and write ``out_dir/episode_NNNNNN.mcap`` for each.
+
+    Rerunning the same command after a crash resumes: complete logs of the same episodes are kept, an
+    incomplete one is set aside as ``*.mcap.incomplete-<time>`` and collected again (the sim is
+    deterministic, so the result equals an uninterrupted run). Logs of other episodes are never
+    overwritten (LogExistsError)."""
     if episodes < 1:
         raise ConfigError("episodes", episodes, "must be >= 1")
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    clash = [out_dir / episode_log_name(first_index + i) for i in range(episodes)
-             if (out_dir / episode_log_name(first_index + i)).exists()]
-    if clash:
-        raise LogExistsError(clash[0])
+    pid = policy_id or policy.name
     results = []
     it: Iterator[int] = iter(range(episodes))
     if progress is not None:
         it = progress(it)
     for i in it:
         idx = first_index + i
-        results.append(run_episode(env, policy, seed=episode_seed(seed, idx), index=idx,
-                                   out_path=out_dir / episode_log_name(idx), policy_id=policy_id))
+        path = out_dir / episode_log_name(idx)
+        seed_i = episode_seed(seed, idx)
+        if path.exists():
+            kept = _resume_existing(path, seed=seed_i, policy_id=pid, task=env.spec_task.name)
+            if kept is not None:
+                results.append(kept)
+                continue
+        results.append(run_episode(env, policy, seed=seed_i, index=idx, out_path=path, policy_id=pid))
     summary = {"episodes": len(results), "successes": sum(r.success for r in results), "seed": seed,
                "policy": policy_id or policy.name, "task": env.spec_task.name, "written": time.time(), "command": command,
                "first_index": first_index}

@@ -61,8 +61,8 @@ class TrainConfig:
     online_episodes: int = 600
     online_minutes: float = 8.0
     updates_per_step: float = 1.0
-    target_success: float = 0.98
-    window: int = 50
+    target_success: float = 0.99
+    window: int = 100
     log_online: bool = True
     checkpoint_every: int = 10
     torch_threads: int = 1
@@ -147,6 +147,9 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     t_online = time.perf_counter()
     episodes = successes = 0
     stop_reason = "online_episodes reached"
+    # The actor has no exploration noise, so online episodes are on-policy evaluations: keep the weights
+    # of the best full rolling window and ship those if the last window is worse (DDPG can oscillate).
+    best_rate, best_state, best_at = -1.0, None, None
     for i in range(cfg.online_episodes):
         if time.perf_counter() - t_online > cfg.online_minutes * 60:
             stop_reason = "online_minutes reached"
@@ -173,17 +176,26 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         log.flush()
         say(f"online ep {i}: {'ok ' if r.success else 'miss'} steps={r.steps:3d} recent={rate:.2f} "
             f"replay={len(replay)} q={m.get('q_mean', 0):.3f}")
+        if len(recent) == cfg.window and rate > best_rate:
+            best_rate, best_at = rate, i
+            best_state = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
         if (i + 1) % cfg.checkpoint_every == 0:
             learner.save(cfg.out, extra)
         if len(recent) == cfg.window and rate >= cfg.target_success:
             stop_reason = f"recent success {rate:.2f} >= {cfg.target_success}"
             break
     log.close()
+    final_rate = sum(recent) / len(recent) if recent else 0.0
+    selected = "last"
+    if best_state is not None and best_rate > final_rate:
+        learner.actor.load_state_dict(best_state)
+        selected = f"best window (episodes {best_at - cfg.window + 1}..{best_at}, success {best_rate:.2f})"
     summary = {"offline_steps": cfg.offline_steps, "online_episodes": episodes, "online_successes": successes,
                "learner_steps": learner.steps, "replay_size": len(replay),
                "replay_source_counts": dict(zip([s.label for s in schema.ActionSource],
                                                 replay.source_counts.tolist())),
-               "stop_reason": stop_reason, "wall_s": time.perf_counter() - t0}
+               "stop_reason": stop_reason, "final_window_success": final_rate, "selected_actor": selected,
+               "wall_s": time.perf_counter() - t0}
     extra["summary"] = summary
     learner.save(cfg.out, extra)
     return summary
