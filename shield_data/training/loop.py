@@ -12,6 +12,7 @@ import dataclasses
 import json
 import pathlib
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -25,6 +26,7 @@ from shield_data.sim_collect.collector import episode_log_name, episode_seed, ru
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.tasks import get_task
 from shield_data.training.actor_policy import ActorPolicy
+from shield_data.training.curriculum import CurriculumConfig, PerturbationCurriculum
 from shield_data.training.ddpg import DDPGConfig, DDPGLearner
 from shield_data.training.replay import UniformReplay
 
@@ -49,6 +51,9 @@ class TrainConfig:
         log_online: write every online episode to ``out/online_logs`` as MCAP.
         checkpoint_every: online episodes between checkpoints.
         torch_threads: torch intra-op threads of the learner.
+        ddpg: learner hyper-parameters.
+        curriculum: task (perturbation) and action-space curriculum of the online phase; the stopping
+            window counts only episodes at the final level.
     """
 
     dataset: pathlib.Path
@@ -67,6 +72,7 @@ class TrainConfig:
     checkpoint_every: int = 10
     torch_threads: int = 1
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    curriculum: CurriculumConfig = dataclasses.field(default_factory=CurriculumConfig)
 
     def __post_init__(self) -> None:
         self.dataset, self.out = pathlib.Path(self.dataset), pathlib.Path(self.out)
@@ -81,6 +87,7 @@ class TrainConfig:
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
+        d["ddpg"]["hidden"] = list(self.ddpg.hidden)
         d["dataset"], d["out"] = str(self.dataset), str(self.out)
         return d
 
@@ -109,6 +116,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         raise ConfigError("out", str(cfg.out), "exists already and is not empty, not overwriting")
     torch.set_num_threads(cfg.torch_threads)
     torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
+    warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
     repo_id = cfg.repo_id or f"local/{cfg.dataset.name}"
     rt = load_replay(repo_id, cfg.dataset)
     if rt.state_names and rt.state_names != schema.STATE_NAMES:
@@ -143,6 +151,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     env = InsertionEnv(task, cfg.modality)
     policy = ActorPolicy(learner.actor, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
     recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
+    curriculum = PerturbationCurriculum(task.epsilon, cfg.curriculum)
     online_dir = cfg.out / "online_logs"
     t_online = time.perf_counter()
     episodes = successes = 0
@@ -158,9 +167,10 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
         learner.actor.eval()
+        level = curriculum.level
         r = run_episode(env, policy, seed=episode_seed(cfg.seed + 1_000_003, i), index=i, out_path=path,
-                        policy_id=f"ddpgfd:{cfg.out.name}", keep=True,
-                        extra_meta={"learner_steps": learner.steps, "phase": "online"})
+                        policy_id=f"ddpgfd:{cfg.out.name}", keep=True, options=curriculum.options(),
+                        extra_meta={"learner_steps": learner.steps, "phase": "online", "curriculum_level": level})
         learner.actor.train()
         ep = r.episode
         assert ep is not None
@@ -168,14 +178,20 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         m = learner.run(replay, rng, int(round(r.steps * cfg.updates_per_step)))
         episodes += 1
         successes += int(r.success)
-        recent.append(r.success)
-        rate = sum(recent) / len(recent)
+        at_final = curriculum.final
+        promoted = curriculum.update(r.success)
+        if at_final:
+            recent.append(r.success)
+        rate = sum(recent) / len(recent) if recent else 0.0
         log.write(json.dumps({"phase": "online", "episode": i, "success": r.success, "steps": r.steps,
+                              "curriculum_level": level, "epsilon": list(curriculum.options()["epsilon"]),
                               "learner_steps": learner.steps, "recent_success": rate, "replay": len(replay),
                               **m, "wall_s": time.perf_counter() - t0}) + "\n")
         log.flush()
-        say(f"online ep {i}: {'ok ' if r.success else 'miss'} steps={r.steps:3d} recent={rate:.2f} "
+        say(f"online ep {i}: {'ok ' if r.success else 'miss'} steps={r.steps:3d} level={level} recent={rate:.2f} "
             f"replay={len(replay)} q={m.get('q_mean', 0):.3f}")
+        if promoted:
+            say(f"curriculum: level {curriculum.level} (epsilon {[round(e, 5) for e in curriculum.options()['epsilon']]})")
         if len(recent) == cfg.window and rate > best_rate:
             best_rate, best_at = rate, i
             best_state = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
