@@ -488,6 +488,8 @@ class TopicMap:
         task_description: the language task of a LeRobot dataset (default: ``task``).
         default_source: the source of steps without a correction (``demo`` for teleoperated bags,
             ``agent`` for policy rollouts).
+        assume_success: with neither ``success`` nor ``reward`` mapped, count every episode as a success
+            (teleoperated demonstrations that were only recorded when they worked).
         path: the TOML file the map was loaded from (relative ``types.definitions`` resolve against it).
     """
 
@@ -505,6 +507,7 @@ class TopicMap:
     task: str | None = None
     task_description: str | None = None
     default_source: ActionSource = ActionSource.DEMO
+    assume_success: bool = False
     path: pathlib.Path | None = None
 
     def __post_init__(self) -> None:
@@ -523,6 +526,8 @@ class TopicMap:
         if len(set(names)) != len(names):
             raise TopicMapError("images.name", names, "camera names must be unique")
         object.__setattr__(self, "images", images)
+        if not isinstance(self.assume_success, bool):
+            raise TopicMapError("assume_success", self.assume_success, "must be true or false")
         for key in ("task", "task_description"):
             value = getattr(self, key)
             if value is not None and (not isinstance(value, str) or not value.strip()):
@@ -545,7 +550,7 @@ class TopicMap:
             "correction": CorrectionSpec, "reward": RewardSpec, "success": SuccessSpec,
             "boundary": BoundarySpec, "align": AlignSpec, "types": TypesSpec,
         }
-        scalars = ("task", "task_description", "default_source")
+        scalars = ("task", "task_description", "default_source", "assume_success")
         allowed = [*scalars, *sections, "images"]
         if not isinstance(data, Mapping):
             raise TopicMapError("<top level>", type(data).__name__, "must be a TOML table")

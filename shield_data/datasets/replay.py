@@ -72,9 +72,11 @@ def load_dataset(repo_id: str, root: str | pathlib.Path | None = None):
         raise DatasetError(root or repo_id, f"cannot load with LeRobotDataset: {type(exc).__name__}: {exc}") from exc
 
 
-def load_replay(repo_id: str, root: str | pathlib.Path | None = None) -> ReplayTensors:
-    """Bulk-load transitions from a dataset written by shield-data's converters."""
-    ds = load_dataset(repo_id, root)
+def load_replay(repo_id: str, root: str | pathlib.Path | None = None, *, dataset=None) -> ReplayTensors:
+    """Bulk-load transitions from a dataset written by shield-data's converters.
+
+    Pass an already open ``LeRobotDataset`` as ``dataset`` to skip opening it again."""
+    ds = dataset if dataset is not None else load_dataset(repo_id, root)
     where = root or repo_id
     table = ds.hf_dataset.data.table if hasattr(ds.hf_dataset.data, "table") else ds.hf_dataset.data
     missing = [k for k in _REQUIRED if k not in table.column_names]
