@@ -69,6 +69,7 @@ class ConvertConfig:
         root: dataset directory to create (must not exist).
         include_incomplete: include the readable part of logs that lack a footer (crashed collection).
         append: add the logs' episodes to an existing dataset (duplicates by source hash are refused).
+        images: camera frames as ``video`` (AV1, pyav-decodable) or lossless ``image`` (PNG).
     """
 
     log_dir: pathlib.Path
@@ -76,6 +77,7 @@ class ConvertConfig:
     root: pathlib.Path
     include_incomplete: bool = False
     append: bool = False
+    images: str = "video"
 
     def __post_init__(self) -> None:
         if "/" not in self.repo_id:
@@ -151,7 +153,8 @@ def cmd_convert(cfg: ConvertConfig) -> int:
 
     n = len(list_episode_logs(cfg.log_dir))
     rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root, include_incomplete=cfg.include_incomplete,
-                       append=cfg.append, progress=_progress("read logs", n), command=_command_line())
+                       append=cfg.append, progress=_progress("read logs", n), command=_command_line(),
+                       image_mode=cfg.images)
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
     for path in rep.included_incomplete:
@@ -334,6 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--include-incomplete", action="store_true",
                    help="include the readable part of logs without a footer (default: skip them)")
     v.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
+    v.add_argument("--images", choices=("video", "image"), default="video",
+                   help="camera frames as video (default) or lossless images")
 
     t = sub.add_parser("train", help="DDPGfD: offline on a dataset, then online in sim")
     t.add_argument("--dataset", type=pathlib.Path, required=True)
@@ -391,7 +396,8 @@ def _config(args: argparse.Namespace):
                              out=args.out, epsilon=args.epsilon, modality=args.modality), cmd_collect
     if args.verb == "convert":
         return ConvertConfig(log_dir=args.log_dir, repo_id=args.repo_id, root=args.root,
-                             include_incomplete=args.include_incomplete, append=args.append), cmd_convert
+                             include_incomplete=args.include_incomplete, append=args.append,
+                             images=args.images), cmd_convert
     if args.verb == "train":
         from shield_data.training.loop import TrainConfig
 

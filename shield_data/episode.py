@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ class Episode:
         reward: float32 (T,) sparse reward labels.
         terminated: bool (T,); truncated: bool (T,).
         complete: False when the log ended without a footer (a crash) and was recovered in part.
+        images: camera name -> uint8 (T+1, H, W, 3) RGB frames aligned with the states (may be lazy).
     """
 
     meta: dict[str, Any]
@@ -44,6 +46,7 @@ class Episode:
     terminated: np.ndarray
     truncated: np.ndarray
     complete: bool = True
+    images: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
     def num_steps(self) -> int:

@@ -88,6 +88,7 @@ TRUNCATED = "next.truncated"
 IS_INTERVENTION = "complementary_info.is_intervention"
 ACTION_SOURCE = "complementary_info.action_source"
 SIM_FAULT = "complementary_info.sim_fault"
+OBS_IMAGES = "observation.images"  # + "." + camera name: video (or lossless image) feature
 
 SHIELD_EPISODES_FILE = "meta/shield_episodes.jsonl"
 """Per-episode sidecar in a dataset: source log, its hash, success, counts of steps per action source."""

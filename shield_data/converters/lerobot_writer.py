@@ -25,9 +25,18 @@ from shield_data.errors import DatasetError, LogError
 from shield_data.schema import ActionSource
 
 
-def dataset_features(action_names: list[str]) -> dict[str, dict]:
-    """LeRobot feature spec of a shield-data dataset."""
-    return {
+def image_key(camera: str) -> str:
+    return f"{schema.OBS_IMAGES}.{camera}"
+
+
+def dataset_features(action_names: list[str], cameras: dict[str, tuple[int, int, int]] | None = None,
+                     image_mode: str = "video") -> dict[str, dict]:
+    """LeRobot feature spec of a shield-data dataset; ``cameras`` maps names to (H, W, 3) shapes."""
+    if image_mode not in ("video", "image"):
+        raise DatasetError("image_mode", f"{image_mode!r}: expected 'video' or 'image' (lossless)")
+    feats = {image_key(name): {"dtype": image_mode, "shape": tuple(shape), "names": ["height", "width", "channels"]}
+             for name, shape in (cameras or {}).items()}
+    return feats | {
         schema.OBS_STATE: {"dtype": "float32", "shape": (len(schema.STATE_NAMES),), "names": schema.STATE_NAMES},
         schema.ACTION: {"dtype": "float32", "shape": (len(action_names),), "names": list(action_names)},
         schema.REWARD: {"dtype": "float32", "shape": (1,), "names": None},
@@ -63,13 +72,23 @@ def _task_string(ep: Episode) -> str:
     return str(ep.meta.get("task_description") or ep.meta.get("task") or "insertion")
 
 
-def _add_episode(ds, ep: Episode, info: dict, episode_index: int) -> dict:
+def _cameras(ep: Episode) -> dict[str, tuple[int, int, int]]:
+    return {name: tuple(int(x) for x in np.shape(frames)[1:]) for name, frames in ep.images.items()}
+
+
+def _add_episode(ds, ep: Episode, info: dict, episode_index: int,
+                 cameras: dict[str, tuple[int, int, int]]) -> dict:
     state = ep.state()
     task = _task_string(ep)
     done = ep.terminated | ep.truncated
+    if _cameras(ep) != cameras:
+        raise DatasetError(info.get("source_log", f"episode {episode_index}"),
+                           f"cameras {_cameras(ep)} differ from the dataset's {cameras}")
+    frames = {name: ep.images[name] for name in cameras}
     for k in range(ep.num_steps):
         src = int(ep.source[k])
-        ds.add_frame({
+        imgs = {image_key(name): np.asarray(f[k], np.uint8) for name, f in frames.items()}
+        ds.add_frame(imgs | {
             schema.OBS_STATE: state[k],
             schema.ACTION: np.asarray(ep.action[k], np.float32),
             schema.REWARD: np.array([ep.reward[k]], np.float32),
@@ -91,6 +110,11 @@ def _add_episode(ds, ep: Episode, info: dict, episode_index: int) -> dict:
         "meta": ep.meta,
         **info,
     }
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
 
 
 def read_sidecar(root: pathlib.Path) -> list[dict]:
@@ -140,19 +164,27 @@ def _write_provenance(root: pathlib.Path, provenance: dict | None) -> None:
 
 def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, root: pathlib.Path,
                    fps: int, action_names: list[str], append: bool = False,
-                   provenance: dict | None = None) -> ConvertReport:
+                   provenance: dict | None = None, image_mode: str = "video") -> ConvertReport:
     """Write (episode, sidecar-info) pairs as a LeRobot dataset at ``root``.
 
     A new dataset is built in a sibling temporary directory and renamed into place when finalised; it
     refuses an existing ``root``. With ``append`` the episodes are added to the existing dataset through
     ``LeRobotDataset.resume`` (old data files are not rewritten); a journal of ``meta/`` lets a killed
-    append be rolled back on the next run."""
+    append be rolled back on the next run. Camera frames (``Episode.images``) become video features
+    (AV1 through PyAV, decodable with ``video_backend="pyav"``) or, with ``image_mode="image"``,
+    lossless PNG images."""
     import datasets as hf_datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     hf_datasets.disable_progress_bars()
     root = pathlib.Path(root)
     report = ConvertReport(root=root, repo_id=repo_id)
+    it = iter(episodes)
+    first_pair = next(it, None)
+    if first_pair is None:
+        raise DatasetError(root, "no episodes to write")
+    cameras = _cameras(first_pair[0])
+    pairs = _chain(first_pair, it)
     if append:
         if not (root / "meta" / "info.json").is_file():
             raise DatasetError(root, "cannot append: not an existing LeRobot dataset")
@@ -162,7 +194,12 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
         files = [p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()]
         shutil.copytree(root / "meta", journal / "meta")
         (journal / "files.json").write_text(json.dumps(files))
-        ds = LeRobotDataset.resume(repo_id, root=root)
+        ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav")
+        have = {k[len(schema.OBS_IMAGES) + 1:]: tuple(v["shape"]) for k, v in ds.meta.features.items()
+                if k.startswith(schema.OBS_IMAGES + ".")}
+        if have != cameras:
+            recover_interrupted_append(root)
+            raise DatasetError(root, f"cannot append episodes with cameras {cameras} to a dataset with {have}")
         first = ds.meta.total_episodes
         target = root
     else:
@@ -172,14 +209,15 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
         for stale in root.parent.glob(f".{root.name}.partial-*"):
             shutil.rmtree(stale, ignore_errors=True)  # left by a killed conversion
         root.parent.mkdir(parents=True, exist_ok=True)
-        ds = LeRobotDataset.create(repo_id, fps=fps, features=dataset_features(action_names), root=target,
-                                   use_videos=False, robot_type="shield_data_sim")
+        ds = LeRobotDataset.create(repo_id, fps=fps, features=dataset_features(action_names, cameras, image_mode),
+                                   root=target, use_videos=image_mode == "video" and bool(cameras),
+                                   robot_type="shield_data", video_backend="pyav")
         sidecar, first = [], 0
     try:
         if append and ds.meta.fps != fps:
             raise DatasetError(root, f"cannot append {fps} Hz episodes to a {ds.meta.fps} Hz dataset")
-        for ep, info in episodes:
-            sidecar.append(_add_episode(ds, ep, info, first + report.episodes))
+        for ep, info in pairs:
+            sidecar.append(_add_episode(ds, ep, info, first + report.episodes, cameras))
             report.episodes += 1
             report.frames += ep.num_steps
             report.successes += int(ep.success)
@@ -210,7 +248,7 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
 
 def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
                  append: bool = False, progress: Callable[[Iterator], Iterator] | None = None,
-                 command: str | None = None) -> ConvertReport:
+                 command: str | None = None, image_mode: str = "video") -> ConvertReport:
     """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``.
 
     Each log is checked first (``shield_data.check``); logs with errors (a physics fault, NaN, broken
@@ -266,7 +304,7 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
     assert fps is not None and action_names is not None
     collects = [json.loads(p.read_text()) for p in sorted(log_dir.glob("collect_*.json"))]
     report = write_episodes(loaded, repo_id=repo_id, root=root, fps=fps, action_names=action_names, append=append,
-                            provenance={"collect": collects, "convert_command": command})
+                            provenance={"collect": collects, "convert_command": command}, image_mode=image_mode)
     from shield_data.converters.card import write_card
 
     write_card(root, repo_id)
