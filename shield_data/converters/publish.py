@@ -118,8 +118,8 @@ def publish(root: pathlib.Path, repo_id: str, *, private: bool = False, token: s
         step("read the repo")
         is_private = api.repo_info(repo_id, repo_type="dataset").private
         if private and is_private is False:
-            raise PublishError(f"{endpoint}/{where} exists and is public; publishing with private=True would make "
-                               "the data public: make the repo private on the Hub first, or publish without it")
+            raise PublishError(f"{endpoint}/{where} already exists and is public, so private=True cannot keep the "
+                               "data private: make the repo private on the Hub first, or publish without --private")
         if revision:
             step(f"create branch {revision!r}")
             api.create_branch(repo_id, branch=revision, repo_type="dataset", exist_ok=True)
@@ -218,6 +218,9 @@ def _hub_errors(endpoint: str, where: str) -> Iterator:
             raise PublishError(f"the token may not write to {where} on {endpoint} (HTTP 403{detail}) while trying "
                                f"to {doing[0]}: use a token with write access to that namespace; {_TOKEN_HINT}") \
                 from None
+        if code == 404 and doing[0] == "check the token":  # the first request: no Hub API answers there
+            raise PublishError(f"{endpoint} does not answer like a Hugging Face Hub (HTTP 404 for /api/whoami-v2"
+                               f"{detail}); check --endpoint / HF_ENDPOINT") from None
         raise PublishError(f"the Hugging Face Hub at {endpoint} failed to {doing[0]} for {where}: HTTP {code}"
                            f"{detail}") from None
     except ValueError as exc:
