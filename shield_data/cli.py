@@ -116,6 +116,7 @@ class DemoConfig:
         seed: base seed of the whole run.
         online_minutes: wall-clock budget of the online training phase.
         offline_steps: offline gradient updates on the demonstrations.
+        train_seeds: training seeds run in parallel processes; the best by on-policy success is evaluated.
     """
 
     out: pathlib.Path | None = None
@@ -124,6 +125,7 @@ class DemoConfig:
     seed: int = 0
     online_minutes: float = 9.0
     offline_steps: int = 2000
+    train_seeds: int = 2
 
 
 # -------------------------------------------------------------------------------------------------- verbs
@@ -299,6 +301,33 @@ def cmd_build(cfg: BuildConfig) -> int:
     return 0
 
 
+@dataclasses.dataclass
+class PublishConfig:
+    """``shield-data publish``: check a dataset, then push it to the Hugging Face Hub.
+
+    Attributes:
+        dataset: the LeRobot dataset directory.
+        repo_id: the Hub repo id (``user/name``).
+        private: create the repo private.
+        token: a Hugging Face token (default: HF_TOKEN or the saved login).
+        endpoint: the Hub endpoint (default: HF_ENDPOINT or huggingface.co).
+    """
+
+    dataset: pathlib.Path
+    repo_id: str
+    private: bool = False
+    token: str | None = None
+    endpoint: str | None = None
+
+
+def cmd_publish(cfg: PublishConfig) -> int:
+    from shield_data.converters.publish import publish
+
+    rep = publish(cfg.dataset, cfg.repo_id, private=cfg.private, token=cfg.token, endpoint=cfg.endpoint)
+    print(rep.summary())
+    return 0
+
+
 def cmd_demo(cfg: DemoConfig) -> int:
     from shield_data.demo import run_demo
 
@@ -378,6 +407,13 @@ def build_parser() -> argparse.ArgumentParser:
     cd.add_argument("--repo-id", default=None)
     cd.add_argument("--stdout", action="store_true")
 
+    pb = sub.add_parser("publish", help="check a dataset and push it to the Hugging Face Hub")
+    pb.add_argument("dataset", type=pathlib.Path)
+    pb.add_argument("--repo-id", required=True)
+    pb.add_argument("--private", action="store_true")
+    pb.add_argument("--token", default=None)
+    pb.add_argument("--endpoint", default=None)
+
     b = sub.add_parser("build", help="rebuild a dataset exactly from a recipe TOML")
     b.add_argument("recipe", type=pathlib.Path)
 
@@ -387,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--eval-episodes", type=int, default=200)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--online-minutes", type=float, default=9.0)
+    d.add_argument("--train-seeds", type=int, default=2, help="seeds trained in parallel; the best is kept")
     return p
 
 
@@ -413,6 +450,9 @@ def _config(args: argparse.Namespace):
                           out=args.out, log_dir=args.log_dir), cmd_eval
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn), cmd_view
+    if args.verb == "publish":
+        return PublishConfig(dataset=args.dataset, repo_id=args.repo_id, private=args.private, token=args.token,
+                             endpoint=args.endpoint), cmd_publish
     if args.verb == "build":
         return BuildConfig(recipe=args.recipe), cmd_build
     if args.verb == "card":
@@ -420,7 +460,7 @@ def _config(args: argparse.Namespace):
     if args.verb == "check":
         return CheckConfig(input=args.input, repo_id=args.repo_id), cmd_check
     return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,
-                      online_minutes=args.online_minutes), cmd_demo
+                      online_minutes=args.online_minutes, train_seeds=args.train_seeds), cmd_demo
 
 
 def main(argv: Sequence[str] | None = None) -> int:

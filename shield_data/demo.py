@@ -27,7 +27,8 @@ def run_demo(cfg) -> int:
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import resolve_policy
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
-    from shield_data.training.loop import TrainConfig, train
+    from shield_data.training.loop import TrainConfig
+    from shield_data.training.population import train_population
     from shield_data.viz import record_episode
 
     out = cfg.out or pathlib.Path("demo_out") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -55,23 +56,34 @@ def run_demo(cfg) -> int:
     rep = convert_logs(logs, repo_id=repo_id, root=ds_root)
     print(f"  {rep.episodes} episodes, {rep.frames} frames", file=sys.stderr)
 
-    _stage(f"train DDPGfD: {cfg.offline_steps} offline updates, then online for up to {cfg.online_minutes} min", t0)
-    run = out / "run"
+    seeds = [cfg.seed + i for i in range(cfg.train_seeds)]
+    _stage(f"train DDPGfD ({len(seeds)} seeds in parallel): {cfg.offline_steps} offline updates, then online "
+           f"for up to {cfg.online_minutes} min", t0)
     bar = tqdm(desc="online", unit="ep", file=sys.stderr, disable=None)
 
-    def say(msg: str) -> None:
-        if msg.startswith("online ep"):
-            bar.update(1)
-            bar.set_postfix_str(msg.split(": ", 1)[1])
-        else:
-            tqdm.write("  " + msg, file=sys.stderr)
+    def show(logs: dict) -> None:
+        eps = [d.get("episode", -1) + 1 if d and d.get("phase") == "online" else 0 for d in logs.values()]
+        bar.n = sum(eps)
+        bar.set_postfix_str(" | ".join(
+            f"seed {s}: " + (f"ep {d['episode']} lvl {d.get('curriculum_level', '-')} ok {d['recent_success']:.2f}"
+                             if d and d.get("phase") == "online" else "offline")
+            for s, d in logs.items()))
+        bar.refresh()
 
-    summary = train(TrainConfig(dataset=ds_root, repo_id=repo_id, out=run, task=task.name, modality="pose-ft",
-                                seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes),
-                    progress=say)
+    run_root = out / "run"
+    base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
+                       seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes)
+    run, summaries = train_population(base, seeds, progress=show)
     bar.close()
-    print(f"  {summary['online_episodes']} online episodes ({summary['online_successes']} successful), "
-          f"{summary['learner_steps']} updates, stopped: {summary['stop_reason']}", file=sys.stderr)
+    summary = summaries[int(run.name.split("_")[1])]
+    for s, summ in summaries.items():
+        if summ:
+            print(f"  seed {s}: {summ['online_episodes']} online episodes ({summ['online_successes']} successful), "
+                  f"{summ['learner_steps']} updates, last-window success {summ['final_window_success']:.2f}, "
+                  f"stopped: {summ['stop_reason']}", file=sys.stderr)
+        else:
+            print(f"  seed {s}: stopped early (another seed reached the target)", file=sys.stderr)
+    print(f"  selected {run}", file=sys.stderr)
 
     results = []
     eval_seed = cfg.seed + 100_000

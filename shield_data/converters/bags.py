@@ -33,13 +33,9 @@ from shield_data.converters.topic_map import (
     ActionSpec,
     AlignSpec,
     BoundarySpec,
-    ImageSpec,
-    LabelSpec,
-    PoseSpec,
     StreamSpec,
-    SuccessSpec,
     TopicMap,
-    VelocitySpec,
+    TopicMapError,
     load_topic_map,
     parse_field_path,
 )
@@ -75,13 +71,37 @@ ProgressFn = Callable[[Iterator, int], Iterator]
 """Wraps the message iterator of a bag, given the number of messages it will yield (e.g. with tqdm)."""
 
 _NS = 1_000_000_000
-_NUMERIC = frozenset({"bool", "byte", "char", "octet", "int8", "uint8", "int16", "uint16", "int32", "uint32",
-                      "int64", "uint64", "float32", "float64"})
+_NEVER = 2**63 - 1
+_NUMERIC = frozenset(
+    {
+        "bool",
+        "byte",
+        "char",
+        "octet",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "float32",
+        "float64",
+    }
+)
 _STRING = frozenset({"string", "wstring"})
 _IMAGE = "sensor_msgs/msg/Image"
 _COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
-_RAW_ENCODINGS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "bgra8": (4, True),
-                  "mono8": (1, False), "8UC1": (1, False), "8UC3": (3, True)}
+_RAW_ENCODINGS = {
+    "rgb8": (3, False),
+    "bgr8": (3, True),
+    "rgba8": (4, False),
+    "bgra8": (4, True),
+    "mono8": (1, False),
+    "8UC1": (1, False),
+    "8UC3": (3, True),
+}
 
 _POSE = "geometry_msgs/msg/Pose"
 _TWIST = "geometry_msgs/msg/Twist"
@@ -130,12 +150,22 @@ class BagReadError(BagError):
 class MissingTopicError(BagError):
     """A mapped topic is not in the bag; the message lists the bag's topics with their types."""
 
-    def __init__(self, bag: object, role: str, topic: str, available: Mapping[str, str]) -> None:
+    def __init__(
+        self,
+        bag: object,
+        role: str,
+        topic: str,
+        available: Mapping[str, str],
+        counts: Mapping[str, int] | None = None,
+    ) -> None:
         self.role, self.topic, self.available = role, topic, dict(available)
         close = difflib.get_close_matches(topic, list(available), n=3, cutoff=0.6)
         hint = f" (did you mean {', '.join(close)}?)" if close else ""
-        super().__init__(bag, f"{role} topic {topic!r} is not in the bag{hint}; the bag has "
-                              f"{len(available)} topics:{_list_topics(available)}")
+        super().__init__(
+            bag,
+            f"{role} topic {topic!r} is not in the bag{hint}; the bag has "
+            f"{len(available)} topics:{_list_topics(available, counts)}",
+        )
 
 
 class TopicTypeError(BagError):
@@ -174,8 +204,10 @@ def _list_topics(available: Mapping[str, str], counts: Mapping[str, int] | None 
     if not available:
         return " (none)"
     width = max(len(t) for t in available)
-    rows = [f"\n  {t:<{width}}  {available[t]}" + (f"  ({counts[t]} msgs)" if counts and t in counts else "")
-            for t in sorted(available)]
+    rows = [
+        f"\n  {t:<{width}}  {available[t]}" + (f"  ({counts[t]} msgs)" if counts and t in counts else "")
+        for t in sorted(available)
+    ]
     return "".join(rows)
 
 
@@ -247,21 +279,61 @@ class AlignmentReport:
 
     def table(self) -> str:
         """A plain-text table of the streams and the episodes, for the CLI."""
-        head = (f"bag {self.bag} ({self.storage}): {len(self.kept)} episodes kept, {len(self.dropped)} dropped, "
-                f"control clock {self.fps:g} Hz")
-        cols = ("stream", "topic", "type", "rate Hz", "msgs", "method", "stamp", "ticks", "max stale ms",
-                "limit ms", "stale", "clipped")
+        head = (
+            f"bag {self.bag} ({self.storage}): {len(self.kept)} episodes kept, {len(self.dropped)} dropped, "
+            f"control clock {self.fps:g} Hz"
+        )
+        cols = (
+            "stream",
+            "topic",
+            "type",
+            "rate Hz",
+            "msgs",
+            "method",
+            "stamp",
+            "ticks",
+            "max stale ms",
+            "limit ms",
+            "stale",
+            "clipped",
+        )
         rows = [cols]
         for s in self.streams.values():
-            limit = "-" if s.staleness_limit_s is None or math.isinf(s.staleness_limit_s) \
+            limit = (
+                "-"
+                if s.staleness_limit_s is None or math.isinf(s.staleness_limit_s)
                 else f"{1e3 * s.staleness_limit_s:.0f}"
-            rows.append((s.role, s.topic, s.msgtype.replace("/msg/", "/"), f"{s.rate_hz:.1f}", str(s.messages),
-                         s.method, s.stamp, str(s.ticks), f"{1e3 * s.max_staleness_s:.1f}", limit,
-                         str(s.stale_ticks), str(s.clipped)))
+            )
+            rows.append(
+                (
+                    s.role,
+                    s.topic,
+                    s.msgtype.replace("/msg/", "/"),
+                    f"{s.rate_hz:.1f}",
+                    str(s.messages),
+                    s.method,
+                    s.stamp,
+                    str(s.ticks),
+                    f"{1e3 * s.max_staleness_s:.1f}",
+                    limit,
+                    str(s.stale_ticks),
+                    str(s.clipped),
+                )
+            )
         ecols = ("episode", "start s", "duration s", "steps", "ended by", "success", "corrections", "dropped")
-        erows = [ecols] + [(str(e.index), f"{e.start_s:.2f}", f"{e.duration_s:.2f}", str(e.steps), e.ended_by,
-                            "-" if e.success is None else str(e.success).lower(), str(e.corrections),
-                            e.dropped or "") for e in self.episodes]
+        erows = [ecols] + [
+            (
+                str(e.index),
+                f"{e.start_s:.2f}",
+                f"{e.duration_s:.2f}",
+                str(e.steps),
+                e.ended_by,
+                "-" if e.success is None else str(e.success).lower(),
+                str(e.corrections),
+                e.dropped or "",
+            )
+            for e in self.episodes
+        ]
         return "\n".join([head, _format_rows(rows), _format_rows(erows)])
 
     def __str__(self) -> str:
@@ -297,11 +369,15 @@ class _LazyImages(Mapping[str, np.ndarray]):
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self._cache:
             topic, payloads, idx = self._cams[name]
-            frames = {int(i): _decode_image(self._bag, topic, int(i), payloads[int(i)]) for i in np.unique(idx)}
+            frames = {
+                int(i): _decode_image(self._bag, topic, int(i), payloads[int(i)]) for i in np.unique(idx)
+            }
             shapes = {f.shape for f in frames.values()}
             if len(shapes) > 1:
-                raise ImageDecodeError(self._bag, f"image topic {topic!r}: frame size changes within the "
-                                                  f"episode: {sorted(shapes)}")
+                raise ImageDecodeError(
+                    self._bag,
+                    f"image topic {topic!r}: frame size changes within the episode: {sorted(shapes)}",
+                )
             self._cache[name] = np.stack([frames[int(i)] for i in idx])
         return self._cache[name]
 
@@ -317,25 +393,35 @@ def _decode_image(bag: str, topic: str, index: int, payload: tuple) -> np.ndarra
     if payload[0] == "compressed":
         _, fmt, data = payload
         if "compresseddepth" in fmt.lower().replace(" ", ""):
-            raise ImageDecodeError(bag, f"image topic {topic!r}: format {fmt!r} (depth) is not supported; "
-                                        f"supported: JPEG and PNG colour or mono images")
+            raise ImageDecodeError(
+                bag,
+                f"image topic {topic!r}: format {fmt!r} (depth) is not supported; "
+                f"supported: JPEG and PNG colour or mono images",
+            )
         from PIL import Image, UnidentifiedImageError
 
         try:
             with Image.open(io.BytesIO(bytes(data))) as im:
                 return np.asarray(im.convert("RGB"), dtype=np.uint8)
         except (UnidentifiedImageError, OSError, ValueError) as exc:
-            raise ImageDecodeError(bag, f"image topic {topic!r} message {index} (format {fmt!r}) does not "
-                                        f"decode: {exc}") from None
+            raise ImageDecodeError(
+                bag, f"image topic {topic!r} message {index} (format {fmt!r}) does not decode: {exc}"
+            ) from None
     _, h, w, encoding, step, data = payload
     if encoding not in _RAW_ENCODINGS:
-        raise ImageDecodeError(bag, f"image topic {topic!r}: encoding {encoding!r} is not supported; "
-                                    f"supported: {sorted(_RAW_ENCODINGS)}")
+        raise ImageDecodeError(
+            bag,
+            f"image topic {topic!r}: encoding {encoding!r} is not supported; "
+            f"supported: {sorted(_RAW_ENCODINGS)}",
+        )
     ch, bgr = _RAW_ENCODINGS[encoding]
     buf = np.asarray(data, dtype=np.uint8).reshape(-1)
     if step < w * ch or buf.size < h * step:
-        raise ImageDecodeError(bag, f"image topic {topic!r} message {index}: {buf.size} bytes do not hold "
-                                    f"{h}x{w} {encoding} with step {step}")
+        raise ImageDecodeError(
+            bag,
+            f"image topic {topic!r} message {index}: {buf.size} bytes do not hold "
+            f"{h}x{w} {encoding} with step {step}",
+        )
     img = buf[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
     if ch == 1:
         return np.repeat(img, 3, axis=2)
@@ -420,13 +506,18 @@ class _Resolver:
 
     def msgtype(self, role: str, topic: str) -> str:
         if topic not in self.topics:
-            raise MissingTopicError(self.bag, role, topic, self.topics)
+            raise MissingTopicError(self.bag, role, topic, self.topics, self.counts)
         msgtype = self.topics[topic]
         if not msgtype:
-            raise TopicTypeError(self.bag, role, topic, "<several>", "the topic has connections of different types")
+            raise TopicTypeError(
+                self.bag, role, topic, "<several>", "the topic has connections of different types"
+            )
         if msgtype not in self.ts.fielddefs:
-            raise BagReadError(self.bag, f"{role} topic {topic!r}: the bag has no definition of {msgtype} and the "
-                                         f"type store does not know it; add it under [types.definitions]")
+            raise BagReadError(
+                self.bag,
+                f"{role} topic {topic!r}: the bag has no definition of {msgtype} and the "
+                f"type store does not know it; add it under [types.definitions]",
+            )
         return msgtype
 
     def fields_of(self, msgtype: str) -> str:
@@ -443,29 +534,55 @@ class _Resolver:
             kind, arg = node
             if isinstance(step, str):
                 if kind != 2:
-                    raise FieldPathError(self.bag, role, topic, msgtype, path,
-                                         f"{_steps_name(done)!r} is {_node_name(node)}, which has no field {step!r}"
-                                         + ("; index it first, e.g. [0]" if kind in (3, 4) else ""))
+                    raise FieldPathError(
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
+                        f"{_steps_name(done)!r} is {_node_name(node)}, which has no field {step!r}"
+                        + ("; index it first, e.g. [0]" if kind in (3, 4) else ""),
+                    )
                 fields = dict(self.ts.fielddefs[arg][1])
                 if step not in fields:
                     where = f"{_steps_name(done)!r} ({arg})" if done else arg
-                    raise FieldPathError(self.bag, role, topic, msgtype, path,
-                                         f"{where} has no field {step!r}; its fields are: {self.fields_of(arg)}")
+                    raise FieldPathError(
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
+                        f"{where} has no field {step!r}; its fields are: {self.fields_of(arg)}",
+                    )
                 node = fields[step]
             else:
                 if kind not in (3, 4):
-                    raise FieldPathError(self.bag, role, topic, msgtype, path,
-                                         f"{_steps_name(done)!r} is {_node_name(node)}, not an array; it cannot "
-                                         f"be indexed with [{step}]")
+                    raise FieldPathError(
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
+                        f"{_steps_name(done)!r} is {_node_name(node)}, not an array; it cannot "
+                        f"be indexed with [{step}]",
+                    )
                 sub, n = arg
                 if kind == 3 and step >= n:
-                    raise FieldPathError(self.bag, role, topic, msgtype, path,
-                                         f"index [{step}] is out of range: {_steps_name(done)!r} has {n} elements")
+                    raise FieldPathError(
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
+                        f"index [{step}] is out of range: {_steps_name(done)!r} has {n} elements",
+                    )
                 node = sub
             done.append(step)
         return self._expand(role, topic, msgtype, path, tuple(done), node)
 
-    def _expand(self, role: str, topic: str, msgtype: str, path: str, steps: tuple, node: tuple) -> list[_Leaf]:
+    def _expand(
+        self, role: str, topic: str, msgtype: str, path: str, steps: tuple, node: tuple
+    ) -> list[_Leaf]:
         kind, arg = node
         if kind == 1:
             return [_Leaf(steps, arg[0], False, 1)]
@@ -482,20 +599,34 @@ class _Resolver:
             for i in range(n):
                 out.extend(self._expand(role, topic, msgtype, path, (*steps, i), sub))
             return out
-        raise FieldPathError(self.bag, role, topic, msgtype, path,
-                             f"{_steps_name(steps)!r} is a sequence of {_node_name(sub)} messages of varying "
-                             f"length; pick one element, e.g. {_steps_name(steps)}[0]")
+        raise FieldPathError(
+            self.bag,
+            role,
+            topic,
+            msgtype,
+            path,
+            f"{_steps_name(steps)!r} is a sequence of {_node_name(sub)} messages of varying "
+            f"length; pick one element, e.g. {_steps_name(steps)}[0]",
+        )
 
-    def extractor(self, role: str, topic: str, msgtype: str, paths: Sequence[str], *, numeric: bool) -> _Extractor:
+    def extractor(
+        self, role: str, topic: str, msgtype: str, paths: Sequence[str], *, numeric: bool
+    ) -> _Extractor:
         leaves: list[_Leaf] = []
         for path in paths:
             got = self.leaves(role, topic, msgtype, path)
             bad = [leaf for leaf in got if leaf.base not in _NUMERIC and (numeric or leaf.vector)]
             if bad:
-                raise FieldPathError(self.bag, role, topic, msgtype, path,
-                                     f"{bad[0].name!r} is {bad[0].base}{'[]' if bad[0].vector else ''}, not a "
-                                     f"number{'' if numeric else ' or a string'}; the fields of {msgtype} are: "
-                                     f"{self.fields_of(msgtype)}")
+                raise FieldPathError(
+                    self.bag,
+                    role,
+                    topic,
+                    msgtype,
+                    path,
+                    f"{bad[0].name!r} is {bad[0].base}{'[]' if bad[0].vector else ''}, not a "
+                    f"number{'' if numeric else ' or a string'}; the fields of {msgtype} are: "
+                    f"{self.fields_of(msgtype)}",
+                )
             leaves.extend(got)
         return _Extractor(leaves)
 
@@ -564,13 +695,20 @@ class _Stream:
             if len(widths) > 1:
                 first = len(raw[0])
                 k = next(i for i, r in enumerate(raw) if len(r) != first)
-                raise FieldPathError(bag, self.role, self.topic, self.msgtype, ",".join(self.names) or "fields",
-                                     f"message {k} has {len(raw[k])} values, message 0 has {first}")
+                raise FieldPathError(
+                    bag,
+                    self.role,
+                    self.topic,
+                    self.msgtype,
+                    ",".join(self.names) or "fields",
+                    f"message {k} has {len(raw[k])} values, message 0 has {first}",
+                )
             try:
                 self.v = np.asarray(raw, dtype=np.float64).reshape(len(raw), -1)
             except (TypeError, ValueError) as exc:
-                raise FieldPathError(bag, self.role, self.topic, self.msgtype, "fields",
-                                     f"values are not numbers: {exc}") from None
+                raise FieldPathError(
+                    bag, self.role, self.topic, self.msgtype, "fields", f"values are not numbers: {exc}"
+                ) from None
             self.width = self.v.shape[1]
         elif self.kind == "numeric":
             self.v = np.empty((0, self.width or 0))
@@ -588,8 +726,10 @@ class _Stream:
     def span(self, t_ref: int) -> str:
         if not self.t.size:
             return "it has no messages"
-        return (f"it has {self.t.size} messages from {(self.t[0] - t_ref) / _NS:.3f} s to "
-                f"{(self.t[-1] - t_ref) / _NS:.3f} s")
+        return (
+            f"it has {self.t.size} messages from {(self.t[0] - t_ref) / _NS:.3f} s to "
+            f"{(self.t[-1] - t_ref) / _NS:.3f} s"
+        )
 
 
 # ------------------------------------------------------------------------------------------- alignment
@@ -611,8 +751,9 @@ def _sample_index(t: np.ndarray, ticks: np.ndarray, method: str) -> tuple[np.nda
     return ic, np.where(i >= 0, (ticks - t[ic]).astype(np.float64), np.inf)
 
 
-def _align(t: np.ndarray, v: np.ndarray, ticks: np.ndarray, method: str,
-           period_ns: float) -> tuple[np.ndarray, np.ndarray]:
+def _align(
+    t: np.ndarray, v: np.ndarray, ticks: np.ndarray, method: str, period_ns: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Values (n_ticks, d) of a stream at ticks, and the age (ns) of the newest sample each one used.
 
     ``average`` is the mean of the samples in (tick - period, tick] through a cumulative sum (offset by the
@@ -623,7 +764,7 @@ def _align(t: np.ndarray, v: np.ndarray, ticks: np.ndarray, method: str,
         return v[idx], age
     idx, age = _sample_index(t, ticks, "hold")
     hi = np.searchsorted(t, ticks, side="right")
-    lo = np.searchsorted(t, ticks - int(round(period_ns)), side="right")
+    lo = np.searchsorted(t, ticks - round(period_ns), side="right")
     cnt = hi - lo
     offset = v[0]
     cs = np.concatenate([np.zeros((1, v.shape[1])), np.cumsum(v - offset, axis=0)])
@@ -639,7 +780,7 @@ def _ticks(t0: int, t_end: int, fps: float) -> np.ndarray:
         f = int(fps)
         n = (t_end - t0) * f // _NS
         return t0 + (np.arange(n + 1, dtype=np.int64) * _NS) // f
-    n = int(math.floor((t_end - t0) * fps / _NS + 1e-9))
+    n = math.floor((t_end - t0) * fps / _NS + 1e-9)
     return t0 + np.round(np.arange(n + 1) * (_NS / fps)).astype(np.int64)
 
 
@@ -648,10 +789,15 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of (..., 4) quaternions in (w, x, y, z) order."""
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def _quat_conj(q: np.ndarray) -> np.ndarray:
@@ -661,11 +807,14 @@ def _quat_conj(q: np.ndarray) -> np.ndarray:
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation matrices of unit (..., 4) quaternions (w, x, y, z)."""
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def _quat_to_rotvec(q: np.ndarray) -> np.ndarray:
@@ -700,14 +849,20 @@ def _describe_missing(p: pathlib.Path) -> str:
     parent = p.parent if p.parent != pathlib.Path("") else pathlib.Path(".")
     if not parent.is_dir():
         return f"no such file or directory (and {parent} does not exist)"
-    bags = sorted(c.name + ("/" if c.is_dir() else "") for c in parent.iterdir()
-                  if c.suffix in (".bag", ".mcap", ".db3") or (c / "metadata.yaml").is_file())
-    return "no such file or directory; " + (f"bags in {parent}: {', '.join(bags[:20])}" if bags
-                                             else f"{parent} holds no .bag, .mcap, .db3 or bag directory")
+    bags = sorted(
+        c.name + ("/" if c.is_dir() else "")
+        for c in parent.iterdir()
+        if c.suffix in (".bag", ".mcap", ".db3") or (c / "metadata.yaml").is_file()
+    )
+    return "no such file or directory; " + (
+        f"bags in {parent}: {', '.join(bags[:20])}"
+        if bags
+        else f"{parent} holds no .bag, .mcap, .db3 or bag directory"
+    )
 
 
 def _reader_paths(paths: list[pathlib.Path]) -> list[pathlib.Path]:
-    """Check the paths look like bags; a directory without metadata.yaml but one storage file reads that file."""
+    """Check the paths look like bags (a directory without metadata.yaml but one storage file reads it)."""
     out = []
     for p in paths:
         if not p.exists():
@@ -721,12 +876,18 @@ def _reader_paths(paths: list[pathlib.Path]) -> list[pathlib.Path]:
                 out.append(storage[0])
                 continue
             listing = sorted(c.name for c in p.iterdir())
-            raise BagReadError(p, "not a ROS 2 bag directory: it has no metadata.yaml"
-                                  + (f" and {len(storage)} storage files" if storage else "")
-                                  + f"; it holds: {', '.join(listing[:20]) or 'nothing'}")
+            raise BagReadError(
+                p,
+                "not a ROS 2 bag directory: it has no metadata.yaml"
+                + (f" and {len(storage)} storage files" if storage else "")
+                + f"; it holds: {', '.join(listing[:20]) or 'nothing'}",
+            )
         elif p.suffix not in (".bag", ".mcap", ".db3"):
-            raise BagReadError(p, f"not a bag: {p.suffix or 'no'} suffix; expected a ROS 1 .bag file, a ROS 2 bag "
-                                  f"directory (metadata.yaml + .db3/.mcap), or a .mcap/.db3 file")
+            raise BagReadError(
+                p,
+                f"not a bag: {p.suffix or 'no'} suffix; expected a ROS 1 .bag file, a ROS 2 bag "
+                f"directory (metadata.yaml + .db3/.mcap), or a .mcap/.db3 file",
+            )
         else:
             out.append(p)
     return out
@@ -757,7 +918,9 @@ def _bag_digest(paths: list[pathlib.Path]) -> tuple[dict[str, str], str]:
     return digests, h.hexdigest()
 
 
-def _type_closure(name: str, sources: Mapping[str, Any], have: Mapping[str, Any], out: dict[str, Any]) -> None:
+def _type_closure(
+    name: str, sources: Mapping[str, Any], have: Mapping[str, Any], out: dict[str, Any]
+) -> None:
     if name in out or name in have or name not in sources:
         return
     out[name] = sources[name]
@@ -788,9 +951,16 @@ def _complete_types(reader: Any, topic_map: TopicMap, topics: Sequence[str]) -> 
             text = p.read_text()
             sources.update(get_types_from_idl(text) if p.suffix == ".idl" else get_types_from_msg(text, full))
         except OSError as exc:
-            raise ConfigError(f"types.definitions.{name}", str(p), f"cannot read: {exc.strerror or exc}") from None
-        except Exception as exc:  # rosbags' parser raises its own errors for a bad definition
-            raise ConfigError(f"types.definitions.{name}", str(p), f"not a valid definition: {exc}") from None
+            raise TopicMapError(
+                f"types.definitions.{name}",
+                str(p),
+                f"cannot read: {exc.strerror or exc}",
+                path=topic_map.path,
+            ) from None
+        except Exception as exc:  # noqa: BLE001 -- rosbags' parsers raise their own errors for a bad definition
+            raise TopicMapError(
+                f"types.definitions.{name}", str(p), f"not a valid definition: {exc}", path=topic_map.path
+            ) from None
     store = get_typestore(Stores(topic_map.types.store)).fielddefs
     merged = {**store, **sources}
     add: dict[str, Any] = {}
@@ -811,11 +981,23 @@ class _Options:
     on_stale: str
 
     @classmethod
-    def of(cls, align: AlignSpec, fps: float | None, method: str | None, staleness_s: float | None,
-           on_stale: str | None) -> _Options:
-        spec = AlignSpec(fps=align.fps if fps is None else fps, method=align.method if method is None else method,
-                         staleness_s=align.staleness_s if staleness_s is None else staleness_s,
-                         on_stale=align.on_stale if on_stale is None else on_stale)
+    def of(
+        cls,
+        align: AlignSpec,
+        fps: float | None,
+        method: str | None,
+        staleness_s: float | None,
+        on_stale: str | None,
+    ) -> _Options:
+        try:
+            spec = AlignSpec(
+                fps=align.fps if fps is None else fps,
+                method=align.method if method is None else method,
+                staleness_s=align.staleness_s if staleness_s is None else staleness_s,
+                on_stale=align.on_stale if on_stale is None else on_stale,
+            )
+        except TopicMapError as exc:  # the map's own [align] was checked on load: a keyword argument is bad
+            raise ConfigError(exc.field.removeprefix("align."), exc.value, exc.why) from None
         return cls(spec.fps, spec.method, spec.staleness_s, spec.on_stale)
 
 
@@ -826,8 +1008,14 @@ class _Drop(Exception):
 class _BagEpisodes:
     """Reads one bag with one topic map; :meth:`run` returns the episodes and the report."""
 
-    def __init__(self, path: PathLike | Sequence[PathLike], topic_map: TopicMap, opts: _Options,
-                 task: str | None, progress: ProgressFn | None) -> None:
+    def __init__(
+        self,
+        path: PathLike | Sequence[PathLike],
+        topic_map: TopicMap,
+        opts: _Options,
+        task: str | None,
+        progress: ProgressFn | None,
+    ) -> None:
         self.paths = _bag_paths(path)
         self.bag = str(self.paths[0]) if len(self.paths) == 1 else ",".join(str(p) for p in self.paths)
         abs_paths = [str(p.resolve()) for p in self.paths]
@@ -847,7 +1035,7 @@ class _BagEpisodes:
         try:
             reader = AnyReader(paths, default_typestore=default)
             reader.open()
-        except Exception as exc:  # rosbags raises reader, typesys, sqlite, yaml and struct errors here
+        except Exception as exc:  # noqa: BLE001 -- rosbags raises reader, typesys, sqlite, yaml, struct errors
             raise BagReadError(self.bag, f"cannot read the bag: {type(exc).__name__}: {exc}") from None
         return reader
 
@@ -863,47 +1051,87 @@ class _BagEpisodes:
             paths = spec.fields or _DEFAULT_FIELDS[role].get(msgtype)
             if paths is None:
                 known = ", ".join(sorted(_DEFAULT_FIELDS[role]))
-                raise TopicTypeError(self.bag, role, spec.topic, msgtype,
-                                     f"{role} reads {known} without configuration; for another type give "
-                                     f"{role}.fields, e.g. fields = [\"...\"] from its fields: {res.fields_of(msgtype)}")
+                raise TopicTypeError(
+                    self.bag,
+                    role,
+                    spec.topic,
+                    msgtype,
+                    f"{role} reads {known} without configuration; for another type give "
+                    f'{role}.fields, e.g. fields = ["..."] from its fields: {res.fields_of(msgtype)}',
+                )
             ex = res.extractor(role, spec.topic, msgtype, paths, numeric=True)
             want = _WIDTH.get(role)
             if want is not None and ex.width is not None and ex.width != want:
-                raise FieldPathError(self.bag, role, spec.topic, msgtype, ", ".join(paths),
-                                     f"these fields hold {ex.width} values ({', '.join(ex.names(ex.width))}); "
-                                     f"{role} needs {want}" + (" (position x,y,z then quaternion)" if role == "pose"
-                                                               else " (linear/force x,y,z then angular/torque x,y,z)"))
+                raise FieldPathError(
+                    self.bag,
+                    role,
+                    spec.topic,
+                    msgtype,
+                    ", ".join(paths),
+                    f"these fields hold {ex.width} values ({', '.join(ex.names(ex.width))}); "
+                    f"{role} needs {want}"
+                    + (
+                        " (position x,y,z then quaternion)"
+                        if role == "pose"
+                        else " (linear/force x,y,z then angular/torque x,y,z)"
+                    ),
+                )
             self._add_stream(role, spec, msgtype, ex)
         for role, spec in self._label_specs():
             msgtype = res.msgtype(role, spec.topic)
             field = spec.field or "data"
             if spec.field is None and "data" not in dict(res.ts.fielddefs[msgtype][1]):
-                raise TopicTypeError(self.bag, role, spec.topic, msgtype,
-                                     f"{role} reads std_msgs types (field 'data') without configuration; give "
-                                     f"{role}.field, one of: {res.fields_of(msgtype)}")
+                raise TopicTypeError(
+                    self.bag,
+                    role,
+                    spec.topic,
+                    msgtype,
+                    f"{role} reads std_msgs types (field 'data') without configuration; give "
+                    f"{role}.field, one of: {res.fields_of(msgtype)}",
+                )
             ex = res.extractor(role, spec.topic, msgtype, [field], numeric=role != "boundary")
             if ex.width != 1:
-                raise FieldPathError(self.bag, role, spec.topic, msgtype, field,
-                                     f"must name one value, it holds {ex.width or 'a sequence of'} values")
+                raise FieldPathError(
+                    self.bag,
+                    role,
+                    spec.topic,
+                    msgtype,
+                    field,
+                    f"must name one value, it holds {ex.width or 'a sequence of'} values",
+                )
             self._add_stream(role, spec, msgtype, ex)
         for im in self.map.images:
             role = f"image:{im.name}"
             msgtype = res.msgtype(role, im.topic)
             if msgtype not in (_IMAGE, _COMPRESSED_IMAGE):
-                raise TopicTypeError(self.bag, role, im.topic, msgtype,
-                                     f"images read {_IMAGE} or {_COMPRESSED_IMAGE}")
+                raise TopicTypeError(
+                    self.bag, role, im.topic, msgtype, f"images read {_IMAGE} or {_COMPRESSED_IMAGE}"
+                )
             self._add_stream(role, im, msgtype, None)
 
     def _add_stream(self, role: str, spec: Any, msgtype: str, ex: _Extractor | None) -> None:
         header = self.resolver.has_header(msgtype)
         stamp = getattr(spec, "stamp", "auto")
         if stamp == "header" and not header:
-            raise FieldPathError(self.bag, role, spec.topic, msgtype, "header.stamp",
-                                 f"stamp = 'header' but {msgtype} has no header; its fields are: "
-                                 f"{self.resolver.fields_of(msgtype)}")
-        st = _Stream(role, spec.topic, msgtype, stamp, header and stamp != "log",
-                     extract=ex.values if ex else None, width=ex.width if ex else None,
-                     kind="image" if ex is None else ("string" if ex.kind == "string" else "numeric"))
+            raise FieldPathError(
+                self.bag,
+                role,
+                spec.topic,
+                msgtype,
+                "header.stamp",
+                f"stamp = 'header' but {msgtype} has no header; its fields are: "
+                f"{self.resolver.fields_of(msgtype)}",
+            )
+        st = _Stream(
+            role,
+            spec.topic,
+            msgtype,
+            stamp,
+            header and stamp != "log",
+            extract=ex.values if ex else None,
+            width=ex.width if ex else None,
+            kind="image" if ex is None else ("string" if ex.kind == "string" else "numeric"),
+        )
         if ex is not None:
             st.names = [leaf.name for leaf in ex.leaves]
             self.extractors[role] = ex
@@ -911,18 +1139,33 @@ class _BagEpisodes:
 
     def _numeric_specs(self) -> list[tuple[str, StreamSpec]]:
         m = self.map
-        return [(r, s) for r, s in (("pose", m.pose), ("velocity", m.velocity), ("wrench", m.wrench),
-                                    ("action", m.action)) if s is not None]
+        return [
+            (r, s)
+            for r, s in (
+                ("pose", m.pose),
+                ("velocity", m.velocity),
+                ("wrench", m.wrench),
+                ("action", m.action),
+            )
+            if s is not None
+        ]
 
     def _label_specs(self) -> list[tuple[str, Any]]:
         m = self.map
         b = m.boundary
         marker = [("boundary", _BoundaryStream(b.topic, b.field))] if b.mode == "topic" else []
-        return [(r, s) for r, s in (("correction", m.correction), ("reward", m.reward),
-                                    ("success", m.success)) if s is not None] + marker  # type: ignore[list-item]
+        return [
+            (r, s)
+            for r, s in (("correction", m.correction), ("reward", m.reward), ("success", m.success))
+            if s is not None
+        ] + marker  # type: ignore[list-item]
 
     def _specs(self) -> list[Any]:
-        return [s for _, s in self._numeric_specs()] + [s for _, s in self._label_specs()] + list(self.map.images)
+        return (
+            [s for _, s in self._numeric_specs()]
+            + [s for _, s in self._label_specs()]
+            + list(self.map.images)
+        )
 
     def _read(self, reader: Any) -> None:
         by_topic: dict[str, list[_Stream]] = {}
@@ -942,15 +1185,23 @@ class _BagEpisodes:
                     current.add(t_log, msg)
         except (IndexError, AttributeError) as exc:  # a [i] past the end of a sequence in this message
             if current is None:
-                raise BagReadError(self.bag, f"cannot read messages (after log time {t_log} ns): "
-                                             f"{type(exc).__name__}: {exc}") from None
-            raise FieldPathError(self.bag, current.role, current.topic, current.msgtype, ", ".join(current.names),
-                                 f"message at log time {t_log} ns: {type(exc).__name__}: {exc}") from None
+                raise BagReadError(
+                    self.bag, f"cannot read messages (after log time {t_log} ns): {type(exc).__name__}: {exc}"
+                ) from None
+            raise FieldPathError(
+                self.bag,
+                current.role,
+                current.topic,
+                current.msgtype,
+                ", ".join(current.names),
+                f"message at log time {t_log} ns: {type(exc).__name__}: {exc}",
+            ) from None
         except ShieldDataError:
             raise
-        except Exception as exc:  # corrupt chunks fail as reader, serde, struct or codec errors
-            raise BagReadError(self.bag, f"cannot read messages (after log time {t_log} ns): "
-                                         f"{type(exc).__name__}: {exc}") from None
+        except Exception as exc:  # noqa: BLE001 -- corrupt chunks fail as reader, serde, struct or codec errors
+            raise BagReadError(
+                self.bag, f"cannot read messages (after log time {t_log} ns): {type(exc).__name__}: {exc}"
+            ) from None
         for st in self.streams.values():
             st.finish(self.bag)
 
@@ -970,17 +1221,28 @@ class _BagEpisodes:
         report = AlignmentReport(bag=self.bag, storage=_storage(self.paths), fps=self.opts.fps)
         for role, st in self.streams.items():
             method, limit = self._method(role), self._limit(role)
-            report.streams[role] = StreamReport(role, st.topic, st.msgtype, method, st.stamp, int(st.t.size),
-                                                st.rate_hz, staleness_limit_s=limit)
+            report.streams[role] = StreamReport(
+                role,
+                st.topic,
+                st.msgtype,
+                method,
+                st.stamp,
+                int(st.t.size),
+                st.rate_hz,
+                staleness_limit_s=limit,
+            )
         self.digests, self.digest = _bag_digest(self.paths)
         episodes: list[BagEpisode] = []
-        for i, (a, b, ended_by) in enumerate(self._segments(pose)):
-            summary = EpisodeSummary(index=i, start_s=(a - self.t_bag) / _NS, duration_s=(b - a) / _NS, steps=0,
-                                     ended_by=ended_by)
+        segments = self._segments(pose)
+        for i, (a, b, ended_by) in enumerate(segments):
+            summary = EpisodeSummary(
+                index=i, start_s=(a - self.t_bag) / _NS, duration_s=(b - a) / _NS, steps=0, ended_by=ended_by
+            )
             report.episodes.append(summary)
             stats: dict[str, dict[str, float]] = {}
             try:
-                ep = self._episode(i, a, b, ended_by, stats, summary)
+                following = segments[i + 1][0] if i + 1 < len(segments) else None
+                ep = self._episode(i, a, b, ended_by, stats, summary, following)
             except _Drop as drop:
                 summary.dropped = str(drop)
                 continue
@@ -1027,9 +1289,15 @@ class _BagEpisodes:
         norm = np.linalg.norm(q, axis=1)
         bad = np.flatnonzero(~np.isfinite(norm) | (norm < 1e-6))
         if bad.size:
-            raise FieldPathError(self.bag, "pose", pose.topic, pose.msgtype, ", ".join(pose.names),
-                                 f"message {bad[0]} has orientation {pose.v[bad[0], 3:7].tolist()}, not a "
-                                 f"quaternion (order {self.map.pose.quaternion_order})")
+            raise FieldPathError(
+                self.bag,
+                "pose",
+                pose.topic,
+                pose.msgtype,
+                ", ".join(pose.names),
+                f"message {bad[0]} has orientation {pose.v[bad[0], 3:7].tolist()}, not a "
+                f"quaternion (order {self.map.pose.quaternion_order})",
+            )
         pose.v = np.concatenate([pose.v[:, :3], _continuous(q / norm[:, None])], axis=1)
 
     def _segments(self, pose: _Stream) -> list[tuple[int, int, str]]:
@@ -1041,8 +1309,10 @@ class _BagEpisodes:
             cuts = np.flatnonzero(np.diff(t) > b.gap_s * _NS)
             starts = np.concatenate([[0], cuts + 1])
             ends = np.concatenate([cuts, [t.size - 1]])
-            return [(int(t[s]), int(t[e]), "gap" if k < len(starts) - 1 else "bag_end")
-                    for k, (s, e) in enumerate(zip(starts, ends))]
+            return [
+                (int(t[s]), int(t[e]), "gap" if k < len(starts) - 1 else "bag_end")
+                for k, (s, e) in enumerate(zip(starts, ends))
+            ]
         st = self.streams["boundary"]
         leaf = self.extractors["boundary"].leaves[0]
         if leaf.base in _STRING:
@@ -1075,18 +1345,32 @@ class _BagEpisodes:
             segments.append((open_at, max(int(t[-1]), open_at), "bag_end"))
         if not segments:
             values = ", ".join(f"{k!r} x{n}" for k, n in list(seen.items())[:10]) or "no messages"
-            raise BoundaryError(self.bag, f"boundary topic {st.topic!r} ({st.msgtype}) starts no episode: "
-                                          f"start values {list(start)}, stop values {list(stop)}; the topic has "
-                                          f"{values}")
+            raise BoundaryError(
+                self.bag,
+                f"boundary topic {st.topic!r} ({st.msgtype}) starts no episode: "
+                f"start values {list(start)}, stop values {list(stop)}; the topic has "
+                f"{values}",
+            )
         return segments
 
-    def _stream_at(self, role: str, ticks: np.ndarray, i: int, a: int, b: int,
-                   stats: dict[str, dict[str, float]], *, required: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def _stream_at(
+        self,
+        role: str,
+        ticks: np.ndarray,
+        i: int,
+        a: int,
+        b: int,
+        stats: dict[str, dict[str, float]],
+        *,
+        required: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
         st = self.streams[role]
         on_stale = self._on_stale(role) if role not in ("correction", "reward") else "hold"
         if required and st.count_in(a, b) == 0:
-            msg = (f"{role} topic {st.topic!r} has no messages in episode {i} "
-                   f"({(a - self.t_bag) / _NS:.3f} s to {(b - self.t_bag) / _NS:.3f} s); {st.span(self.t_bag)}")
+            msg = (
+                f"{role} topic {st.topic!r} has no messages in episode {i} "
+                f"({(a - self.t_bag) / _NS:.3f} s to {(b - self.t_bag) / _NS:.3f} s); {st.span(self.t_bag)}"
+            )
             if on_stale == "drop_episode":
                 raise _Drop(msg)
             raise NoMessagesError(self.bag, msg)
@@ -1100,28 +1384,58 @@ class _BagEpisodes:
         stale = age > limit * _NS if limit is not None else np.zeros(age.shape, bool)
         if stale.any() and on_stale != "hold":
             k = int(np.flatnonzero(stale)[0])
-            old = "no sample at or before it" if math.isinf(age[k]) else f"the chosen sample is {age[k] / 1e6:.1f} ms old"
-            msg = (f"{role} topic {st.topic!r} is stale at tick {k} of episode {i} "
-                   f"({(ticks[k] - self.t_bag) / _NS:.3f} s): {old}, staleness_s is {limit:g} s "
-                   f"({int(stale.sum())} of {ticks.size} ticks stale; the topic runs at {st.rate_hz:.1f} Hz, "
-                   f"method {method}); raise {role}.staleness_s or set on_stale")
+            old = (
+                "no sample at or before it"
+                if math.isinf(age[k])
+                else f"the chosen sample is {age[k] / 1e6:.1f} ms old"
+            )
+            msg = (
+                f"{role} topic {st.topic!r} is stale at tick {k} of episode {i} "
+                f"({(ticks[k] - self.t_bag) / _NS:.3f} s): {old}, staleness_s is {limit:g} s "
+                f"({int(stale.sum())} of {ticks.size} ticks stale; the topic runs at {st.rate_hz:.1f} Hz, "
+                f"method {method}); raise {role}.staleness_s or set on_stale"
+            )
             if on_stale == "drop_episode":
                 raise _Drop(msg)
             raise StaleStreamError(self.bag, msg)
         finite = age[np.isfinite(age)]
-        stats[role] = {"ticks": ticks.size, "max_age": float(finite.max()) / _NS if finite.size else math.inf,
-                       "stale": int(stale.sum())}
+        stats[role] = {
+            "ticks": ticks.size,
+            "max_age": float(finite.max()) / _NS if finite.size else math.inf,
+            "stale": int(stale.sum()),
+        }
         return values, age
 
-    def _episode(self, i: int, a: int, b: int, ended_by: str, stats: dict[str, dict[str, float]],
-                 summary: EpisodeSummary) -> BagEpisode:
+    def _episode(
+        self,
+        i: int,
+        a: int,
+        b: int,
+        ended_by: str,
+        stats: dict[str, dict[str, float]],
+        summary: EpisodeSummary,
+        following: int | None,
+    ) -> BagEpisode:
         m, opts = self.map, self.opts
         pose = self.streams["pose"]
+        if m.boundary.mode != "topic":
+            # Without markers an episode starts once every state, action and camera stream has published
+            # (recorders start topics at slightly different times); with markers the user said when.
+            firsts = [
+                int(st.t[0])
+                for role, st in self.streams.items()
+                if st.t.size
+                and (role in ("pose", "velocity", "wrench", "action") or role.startswith("image:"))
+                and st.t[0] <= b
+            ]
+            a = max([a, *firsts])
         lo, hi = np.searchsorted(pose.t, a, side="left"), np.searchsorted(pose.t, b, side="right")
         if hi <= lo:
-            msg = (f"pose topic {pose.topic!r} has no messages in episode {i} ({(a - self.t_bag) / _NS:.3f} s to "
-                   f"{(b - self.t_bag) / _NS:.3f} s); {pose.span(self.t_bag)}")
-            if opts.on_stale == "drop_episode":
+            msg = (
+                f"pose topic {pose.topic!r} has no messages in episode {i} "
+                f"({(a - self.t_bag) / _NS:.3f} s to {(b - self.t_bag) / _NS:.3f} s); {pose.span(self.t_bag)}"
+            )
+            if self._on_stale("pose") == "drop_episode":
                 raise _Drop(msg)
             raise NoMessagesError(self.bag, msg)
         t0, t_end = int(pose.t[lo]), int(pose.t[hi - 1])
@@ -1129,9 +1443,14 @@ class _BagEpisodes:
         T = ticks.size - 1
         summary.start_s, summary.duration_s, summary.steps = (t0 - self.t_bag) / _NS, (t_end - t0) / _NS, T
         if T < 1 or (t_end - t0) / _NS < m.boundary.min_duration_s:
-            raise _Drop(f"{(t_end - t0) / _NS:.3f} s of pose is shorter than "
-                        + (f"min_duration_s = {m.boundary.min_duration_s:g} s" if T >= 1
-                           else f"one control period ({1 / opts.fps:.3f} s)"))
+            raise _Drop(
+                f"{(t_end - t0) / _NS:.3f} s of pose is shorter than "
+                + (
+                    f"min_duration_s = {m.boundary.min_duration_s:g} s"
+                    if T >= 1
+                    else f"one control period ({1 / opts.fps:.3f} s)"
+                )
+            )
 
         P, _ = self._stream_at("pose", ticks, i, a, b, stats)
         pos, quat = P[:, :3], P[:, 3:7] / np.linalg.norm(P[:, 3:7], axis=1, keepdims=True)
@@ -1180,8 +1499,16 @@ class _BagEpisodes:
         success_source = "none"
         if m.success is not None:
             st = self.streams["success"]
-            grace = int(round(m.success.grace_s * _NS))
-            j0, j1 = np.searchsorted(st.t, a, side="left"), np.searchsorted(st.t, ticks[-1] + grace, side="right")
+            grace = round(m.success.grace_s * _NS)
+            j0, j1 = (
+                np.searchsorted(st.t, a, side="left"),
+                # up to grace_s after the last tick, but never into the next episode
+                np.searchsorted(
+                    st.t,
+                    min(int(ticks[-1]) + grace, _NEVER if following is None else following - 1),
+                    side="right",
+                ),
+            )
             success = bool(st.v[j1 - 1, 0] != 0) if j1 > j0 else False
             success_source = "topic"
         if m.reward is not None:
@@ -1198,10 +1525,22 @@ class _BagEpisodes:
         truncated = np.zeros(T, bool)
         terminated[-1], truncated[-1] = success, not success
 
-        meta = self._meta(i, a, b, ended_by, ticks, pose_abs, names, scale, success, success_source, meta_sources)
-        episode = Episode(meta=meta, t_ns=ticks.astype(np.int64), pose_rel=pose_rel, pose_abs=pose_abs,
-                          velocity=velocity, wrench=wrench, action=action, source=source, reward=reward,
-                          terminated=terminated, truncated=truncated)
+        meta = self._meta(
+            i, a, b, ended_by, ticks, pose_abs, names, scale, success, success_source, meta_sources
+        )
+        episode = Episode(
+            meta=meta,
+            t_ns=ticks.astype(np.int64),
+            pose_rel=pose_rel,
+            pose_abs=pose_abs,
+            velocity=velocity,
+            wrench=wrench,
+            action=action,
+            source=source,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+        )
         episode.validate()
         summary.success = success
         summary.corrections = int(np.sum(source == ActionSource.CORRECTION))
@@ -1212,24 +1551,38 @@ class _BagEpisodes:
             idx, _ = self._stream_at(role, ticks, i, a, b, stats)
             st = self.streams[role]
             cams[im.name] = (st.topic, st.v, idx)
-            first = _decode_image(self.bag, st.topic, int(idx[0]), st.v[int(idx[0])])  # fail early, not on use
+            # decode one frame now: a bad encoding fails here, not when the frames are first used
+            first = _decode_image(self.bag, st.topic, int(idx[0]), st.v[int(idx[0])])
             meta.setdefault("images", {})[im.name] = {"topic": st.topic, "shape": list(first.shape)}
         return BagEpisode(episode=episode, images=_LazyImages(self.bag, cams))
 
-    def _normalise_action(self, raw: np.ndarray, stats: dict[str, dict[str, float]]
-                          ) -> tuple[np.ndarray, list[str], list[float]]:
+    def _normalise_action(
+        self, raw: np.ndarray, stats: dict[str, dict[str, float]]
+    ) -> tuple[np.ndarray, list[str], list[float]]:
         spec: ActionSpec = self.map.action
         st = self.streams["action"]
         width = raw.shape[1]
         ex = self.extractors["action"]
         names = list(spec.names) if spec.names is not None else ex.names(width)
         if len(names) != width:
-            raise FieldPathError(self.bag, "action", st.topic, st.msgtype, ", ".join(st.names),
-                                 f"these fields hold {width} values but action.names has {len(names)}: {names}")
+            raise FieldPathError(
+                self.bag,
+                "action",
+                st.topic,
+                st.msgtype,
+                ", ".join(st.names),
+                f"these fields hold {width} values but action.names has {len(names)}: {names}",
+            )
         scale = list(spec.scale) if isinstance(spec.scale, tuple) else [float(spec.scale)] * width
         if len(scale) != width:
-            raise FieldPathError(self.bag, "action", st.topic, st.msgtype, ", ".join(st.names),
-                                 f"these fields hold {width} values but action.scale has {len(scale)}: {scale}")
+            raise FieldPathError(
+                self.bag,
+                "action",
+                st.topic,
+                st.msgtype,
+                ", ".join(st.names),
+                f"these fields hold {width} values but action.scale has {len(scale)}: {scale}",
+            )
         a = raw / np.asarray(scale)
         if spec.clip:
             over = np.abs(a) > 1.0
@@ -1237,9 +1590,20 @@ class _BagEpisodes:
             a = np.clip(a, -1.0, 1.0)
         return a.astype(np.float32), names, scale
 
-    def _meta(self, i: int, a: int, b: int, ended_by: str, ticks: np.ndarray, pose_abs: np.ndarray,
-              names: list[str], scale: list[float], success: bool, success_source: str,
-              sources: dict[str, str]) -> dict[str, Any]:
+    def _meta(
+        self,
+        i: int,
+        a: int,
+        b: int,
+        ended_by: str,
+        ticks: np.ndarray,
+        pose_abs: np.ndarray,
+        names: list[str],
+        scale: list[float],
+        success: bool,
+        success_source: str,
+        sources: dict[str, str],
+    ) -> dict[str, Any]:
         m, opts = self.map, self.opts
         T = ticks.size - 1
         task = self.task or m.task or "real"
@@ -1255,7 +1619,9 @@ class _BagEpisodes:
             "fps": opts.fps,
             "control_hz": opts.fps,
             "alignment_method": opts.method,
-            "stream_methods": {role: self._method(role) for role in self.streams if role not in ("success", "boundary")},
+            "stream_methods": {
+                role: self._method(role) for role in self.streams if role not in ("success", "boundary")
+            },
             "staleness_s": opts.staleness_s,
             "on_stale": opts.on_stale,
             "action_names": names,
@@ -1264,7 +1630,12 @@ class _BagEpisodes:
             "default_source": m.default_source.label,
             "topics": {role: st.topic for role, st in self.streams.items()},
             "stamps": {role: st.stamp for role, st in self.streams.items()},
-            "boundary": {"mode": m.boundary.mode, "start_ns": int(a), "stop_ns": int(b), "ended_by": ended_by},
+            "boundary": {
+                "mode": m.boundary.mode,
+                "start_ns": int(a),
+                "stop_ns": int(b),
+                "ended_by": ended_by,
+            },
             "t_start_ns": int(ticks[0]),
             "steps": T,
             "duration_s": (int(ticks[-1]) - int(ticks[0])) / _NS,
@@ -1295,10 +1666,17 @@ def _as_map(topic_map: TopicMap | PathLike) -> TopicMap:
     return topic_map if isinstance(topic_map, TopicMap) else load_topic_map(topic_map)
 
 
-def read_bag_episodes(path: PathLike | Sequence[PathLike], topic_map: TopicMap | PathLike, *,
-                      fps: float | None = None, method: str | None = None, staleness_s: float | None = None,
-                      on_stale: str | None = None, task: str | None = None,
-                      progress: ProgressFn | None = None) -> tuple[list[BagEpisode], AlignmentReport]:
+def read_bag_episodes(
+    path: PathLike | Sequence[PathLike],
+    topic_map: TopicMap | PathLike,
+    *,
+    fps: float | None = None,
+    method: str | None = None,
+    staleness_s: float | None = None,
+    on_stale: str | None = None,
+    task: str | None = None,
+    progress: ProgressFn | None = None,
+) -> tuple[list[BagEpisode], AlignmentReport]:
     """Read a bag as episodes aligned onto a control clock.
 
     Args:
@@ -1343,7 +1721,9 @@ def write_bag_logs(episodes: Sequence[BagEpisode], out_dir: PathLike, *, stem: s
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    targets = [out / f"{stem}_ep{be.episode.meta.get('episode_index', k):03d}.mcap" for k, be in enumerate(episodes)]
+    targets = [
+        out / f"{stem}_ep{be.episode.meta.get('episode_index', k):03d}.mcap" for k, be in enumerate(episodes)
+    ]
     for p in targets:
         if p.exists():
             raise LogExistsError(p)
@@ -1356,16 +1736,23 @@ def write_bag_logs(episodes: Sequence[BagEpisode], out_dir: PathLike, *, stem: s
             for k in range(ep.num_steps):
                 # the commanded twist in SI is not known from a bag's normalised action: zeros
                 log.write_step(int(ep.t_ns[k]), ep.action[k], names, zeros, ActionSource(int(ep.source[k])))
-                log.write_label(int(ep.t_ns[k + 1]), float(ep.reward[k]), bool(ep.terminated[k]),
-                                bool(ep.truncated[k]))
+                log.write_label(
+                    int(ep.t_ns[k + 1]), float(ep.reward[k]), bool(ep.terminated[k]), bool(ep.truncated[k])
+                )
                 j = k + 1
                 log.write_state(int(ep.t_ns[j]), ep.pose_rel[j], ep.pose_abs[j], ep.velocity[j], ep.wrench[j])
             log.finish({"success": ep.success, "steps": ep.num_steps})
     return targets
 
 
-def bag_to_logs(path: PathLike | Sequence[PathLike], topic_map: TopicMap | PathLike, out_dir: PathLike, *,
-                on_report: Callable[[AlignmentReport], None] | None = None, **kw: Any) -> list[pathlib.Path]:
+def bag_to_logs(
+    path: PathLike | Sequence[PathLike],
+    topic_map: TopicMap | PathLike,
+    out_dir: PathLike,
+    *,
+    on_report: Callable[[AlignmentReport], None] | None = None,
+    **kw: Any,
+) -> list[pathlib.Path]:
     """Read a bag (see :func:`read_bag_episodes`, whose keyword arguments ``kw`` are) and write one MCAP
     episode log per episode into ``out_dir`` through :class:`~shield_data.logs.EpisodeWriter`, so bags and
     sim logs share one path afterwards (``shield-data convert``, ``view``, ``check``).
@@ -1385,12 +1772,22 @@ def bag_to_logs(path: PathLike | Sequence[PathLike], topic_map: TopicMap | PathL
     return write_bag_logs(episodes, out_dir, stem=_log_stem(path))
 
 
-def convert_bag(path: PathLike | Sequence[PathLike], topic_map: TopicMap | PathLike, *, repo_id: str,
-                root: PathLike, fps: float | None = None, method: str | None = None,
-                staleness_s: float | None = None, on_stale: str | None = None, task: str | None = None,
-                append: bool = False, progress: ProgressFn | None = None,
-                on_report: Callable[[AlignmentReport], None] | None = None,
-                command: str | None = None) -> ConvertReport:
+def convert_bag(
+    path: PathLike | Sequence[PathLike],
+    topic_map: TopicMap | PathLike,
+    *,
+    repo_id: str,
+    root: PathLike,
+    fps: float | None = None,
+    method: str | None = None,
+    staleness_s: float | None = None,
+    on_stale: str | None = None,
+    task: str | None = None,
+    append: bool = False,
+    progress: ProgressFn | None = None,
+    on_report: Callable[[AlignmentReport], None] | None = None,
+    command: str | None = None,
+) -> ConvertReport:
     """Read a bag and write its episodes as a LeRobot v3 dataset at ``root`` (through ``write_episodes``).
 
     Camera streams are read but not written: the dataset writer has no image features yet (each camera
@@ -1421,23 +1818,39 @@ def convert_bag(path: PathLike | Sequence[PathLike], topic_map: TopicMap | PathL
     if append:
         from shield_data.converters.lerobot_writer import read_sidecar
 
-        known = {(row.get("source_sha256"), row.get("source_episode")) for row in read_sidecar(pathlib.Path(root))}
+        known = {
+            (row.get("source_sha256"), row.get("source_episode")) for row in read_sidecar(pathlib.Path(root))
+        }
     pairs = []
     for be in episodes:
         ep = be.episode
         key = (ep.meta["bag_sha256"], ep.meta["episode_index"])
         if key in known:
-            skipped.append((f"{report.bag}#episode{key[1]}", f"duplicate: the dataset already holds episode {key[1]} "
-                                                             f"of the bag with sha256 {key[0][:12]}…"))
+            why = (
+                f"duplicate: the dataset already holds episode {key[1]} of the bag with sha256 {key[0][:12]}…"
+            )
+            skipped.append((f"{report.bag}#episode{key[1]}", why))
             continue
         pairs.append((ep, {"source_bag": ep.meta["bag"], "source_sha256": key[0], "source_episode": key[1]}))
     if tm.images:
-        skipped.append((f"{report.bag} images", "the LeRobot writer does not store images yet; cameras not "
-                                                f"written: {', '.join(im.name for im in tm.images)}"))
+        cams = ", ".join(im.name for im in tm.images)
+        skipped.append(
+            (
+                f"{report.bag} images",
+                f"the LeRobot writer does not store images yet; cameras not written: {cams}",
+            )
+        )
     if not pairs:
         raise BagError(report.bag, "no episodes to write: " + "; ".join(f"{p}: {w}" for p, w in skipped))
     names = list(pairs[0][0].meta["action_names"])
-    out = write_episodes(pairs, repo_id=repo_id, root=pathlib.Path(root), fps=int(opts.fps), action_names=names,
-                         append=append, provenance={"collect": [], "convert_command": command})
+    out = write_episodes(
+        pairs,
+        repo_id=repo_id,
+        root=pathlib.Path(root),
+        fps=int(opts.fps),
+        action_names=names,
+        append=append,
+        provenance={"collect": [], "convert_command": command},
+    )
     out.skipped = skipped + list(out.skipped)
     return out

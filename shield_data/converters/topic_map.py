@@ -101,11 +101,15 @@ def _choice(section: str, key: str, value: object, choices: tuple[str, ...], *, 
         raise _fail(section, key, value, f"expected one of {list(choices)}")
 
 
-def _positive(section: str, key: str, value: object, *, optional: bool = True, allow_inf: bool = True) -> None:
+def _positive(
+    section: str, key: str, value: object, *, optional: bool = True, allow_inf: bool = True
+) -> None:
     if value is None and optional:
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or math.isnan(value):
-        raise _fail(section, key, value, "must be a positive number" + (" (inf for no limit)" if allow_inf else ""))
+        raise _fail(
+            section, key, value, "must be a positive number" + (" (inf for no limit)" if allow_inf else "")
+        )
     if not allow_inf and math.isinf(value):
         raise _fail(section, key, value, "must be finite")
 
@@ -121,7 +125,9 @@ def _paths(section: str, key: str, value: object) -> tuple[str, ...] | None:
         return None
     items = value.split(",") if isinstance(value, str) else value
     if not isinstance(items, (list, tuple)) or not items:
-        raise _fail(section, key, value, "must be a non-empty list of field paths (or one comma-separated string)")
+        raise _fail(
+            section, key, value, "must be a non-empty list of field paths (or one comma-separated string)"
+        )
     out = []
     for item in items:
         try:
@@ -238,7 +244,11 @@ class ActionSpec(StreamSpec):
         s = self.section
         if self.names is not None:
             names = self.names
-            if not isinstance(names, (list, tuple)) or not names or not all(isinstance(n, str) and n for n in names):
+            if (
+                not isinstance(names, (list, tuple))
+                or not names
+                or not all(isinstance(n, str) and n for n in names)
+            ):
                 raise _fail(s, "names", names, "must be a non-empty list of non-empty strings")
             if any("," in n for n in names) or len(set(names)) != len(names):
                 raise _fail(s, "names", names, "names must be unique and must not contain ','")
@@ -321,7 +331,11 @@ class SuccessSpec:
         s = self.section
         _topic(s, self.topic)
         object.__setattr__(self, "field", _path(s, "field", self.field))
-        if isinstance(self.grace_s, bool) or not isinstance(self.grace_s, (int, float)) or not self.grace_s >= 0:
+        if (
+            isinstance(self.grace_s, bool)
+            or not isinstance(self.grace_s, (int, float))
+            or not self.grace_s >= 0
+        ):
             raise _fail(s, "grace_s", self.grace_s, "must be a number >= 0")
         _choice(s, "stamp", self.stamp, STAMP_SOURCES, optional=False)
 
@@ -403,8 +417,11 @@ class BoundarySpec:
         if self.start is not None and self.stop is not None and set(self.start) & set(self.stop):
             raise _fail(s, "stop", self.stop, f"shares values with start={list(self.start)}")
         _positive(s, "gap_s", self.gap_s, optional=False, allow_inf=False)
-        if isinstance(self.min_duration_s, bool) or not isinstance(self.min_duration_s, (int, float)) \
-                or not self.min_duration_s >= 0:
+        if (
+            isinstance(self.min_duration_s, bool)
+            or not isinstance(self.min_duration_s, (int, float))
+            or not self.min_duration_s >= 0
+        ):
             raise _fail(s, "min_duration_s", self.min_duration_s, "must be a number >= 0")
 
 
@@ -443,7 +460,7 @@ class TypesSpec:
     """Message types for bags that do not embed their definitions (ROS 2 sqlite3 bags before Iron).
 
     Attributes:
-        store: the rosbags type store of standard types (``ros2_humble``, ``ros2_jazzy``, ``ros1_noetic``, ...).
+        store: the rosbags type store of the standard types (``ros2_humble``, ``ros2_jazzy``, ...).
         definitions: custom type name (``pkg/msg/Name``) -> ``.msg`` or ``.idl`` file, relative to the map.
     """
 
@@ -464,7 +481,9 @@ class TypesSpec:
             if not re.fullmatch(r"[A-Za-z0-9_]+/(msg/)?[A-Za-z0-9_]+", name):
                 raise _fail(self.section, f"definitions.{name}", file, "type names look like 'pkg/msg/Name'")
             if not isinstance(file, str) or not file.endswith((".msg", ".idl")):
-                raise _fail(self.section, f"definitions.{name}", file, "must be a path to a .msg or .idl file")
+                raise _fail(
+                    self.section, f"definitions.{name}", file, "must be a path to a .msg or .idl file"
+                )
         object.__setattr__(self, "definitions", dict(self.definitions))
 
 
@@ -519,8 +538,11 @@ class TopicMap:
         except ValueError as exc:
             raise TopicMapError("default_source", self.default_source, str(exc)) from None
         if self.default_source == ActionSource.CORRECTION:
-            raise TopicMapError("default_source", "correction", "use 'demo' or 'agent'; corrections come from "
-                                "the [correction] flag")
+            raise TopicMapError(
+                "default_source",
+                "correction",
+                "use 'demo' or 'agent'; corrections come from the [correction] flag",
+            )
         images = tuple(self.images)
         names = [im.name for im in images]
         if len(set(names)) != len(names):
@@ -546,9 +568,16 @@ class TopicMap:
     @classmethod
     def _from_dict(cls, data: Mapping[str, Any], *, path: pathlib.Path | None) -> TopicMap:
         sections: dict[str, type] = {
-            "pose": PoseSpec, "action": ActionSpec, "velocity": VelocitySpec, "wrench": WrenchSpec,
-            "correction": CorrectionSpec, "reward": RewardSpec, "success": SuccessSpec,
-            "boundary": BoundarySpec, "align": AlignSpec, "types": TypesSpec,
+            "pose": PoseSpec,
+            "action": ActionSpec,
+            "velocity": VelocitySpec,
+            "wrench": WrenchSpec,
+            "correction": CorrectionSpec,
+            "reward": RewardSpec,
+            "success": SuccessSpec,
+            "boundary": BoundarySpec,
+            "align": AlignSpec,
+            "types": TypesSpec,
         }
         scalars = ("task", "task_description", "default_source", "assume_success")
         allowed = [*scalars, *sections, "images"]
@@ -564,7 +593,9 @@ class TopicMap:
         if "images" in data:
             images = data["images"]
             if not isinstance(images, list):
-                raise TopicMapError("images", images, "must be an array of tables: [[images]] name = ... topic = ...")
+                raise TopicMapError(
+                    "images", images, "must be an array of tables: [[images]] name = ... topic = ..."
+                )
             kwargs["images"] = tuple(_section(ImageSpec, f"images[{i}]", im) for i, im in enumerate(images))
         for key in ("pose", "action"):
             if key not in kwargs:
@@ -585,15 +616,23 @@ def _section(cls: type, name: str, table: object) -> Any:
     names = [f.name for f in dataclasses.fields(cls)]
     for key in table:
         if key not in names:
-            raise TopicMapError(f"{name}.{key}", table[key], f"unknown key; [{name.split('[')[0]}] has {names}")
+            raise TopicMapError(
+                f"{name}.{key}", table[key], f"unknown key; [{name.split('[')[0]}] has {names}"
+            )
     kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()}
     try:
         return cls(**kwargs)
     except TypeError as exc:  # a required key is missing
-        missing = [f.name for f in dataclasses.fields(cls)
-                   if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-                   and f.name not in table]
-        raise TopicMapError(f"{name}.{missing[0] if missing else '?'}", None, f"is required ({exc})") from None
+        missing = [
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.default is dataclasses.MISSING
+            and f.default_factory is dataclasses.MISSING
+            and f.name not in table
+        ]
+        raise TopicMapError(
+            f"{name}.{missing[0] if missing else '?'}", None, f"is required ({exc})"
+        ) from None
     except TopicMapError as exc:
         if name.startswith("images["):  # name the array element, not just the section
             raise TopicMapError(exc.field.replace("images.", f"{name}.", 1), exc.value, exc.why) from None

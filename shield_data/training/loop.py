@@ -174,7 +174,8 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         learner.actor.train()
         ep = r.episode
         assert ep is not None
-        replay.add_episode(ep.state(), ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
+        if not r.sim_fault:  # a faulted episode is never used as data (it stays in its log, flagged)
+            replay.add_episode(ep.state(), ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
         m = learner.run(replay, rng, int(round(r.steps * cfg.updates_per_step)))
         episodes += 1
         successes += int(r.success)
@@ -202,8 +203,9 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
             break
     log.close()
     final_rate = sum(recent) / len(recent) if recent else 0.0
-    selected = "last"
+    selected, selected_success = "last", final_rate
     if best_state is not None and best_rate > final_rate:
+        selected_success = best_rate
         learner.actor.load_state_dict(best_state)
         selected = f"best window (episodes {best_at - cfg.window + 1}..{best_at}, success {best_rate:.2f})"
     summary = {"offline_steps": cfg.offline_steps, "online_episodes": episodes, "online_successes": successes,
@@ -211,6 +213,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
                "replay_source_counts": dict(zip([s.label for s in schema.ActionSource],
                                                 replay.source_counts.tolist())),
                "stop_reason": stop_reason, "final_window_success": final_rate, "selected_actor": selected,
+               "selected_success": selected_success,
                "wall_s": time.perf_counter() - t0}
     extra["summary"] = summary
     learner.save(cfg.out, extra)

@@ -1,0 +1,138 @@
+"""The shipped policies on real MuJoCo: success rates, action sources, and what information they use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shield_data.schema import ActionSource
+from shield_data.sim_collect.collector import episode_seed, run_episode
+from shield_data.sim_collect.policies import (
+    DemonstratorConfig,
+    ScriptedDemonstrator,
+    SpiralConfig,
+    SpiralSearch,
+    make_scripted_policy,
+)
+
+EPISODES = 20
+SEED = 11  # a run seed none of the other tests collect with
+
+
+def success_count(env, policy, episodes: int = EPISODES, seed: int = SEED) -> int:
+    return sum(run_episode(env, policy, seed=episode_seed(seed, i), index=i).success for i in range(episodes))
+
+
+def run_actions(env, policy, seed: int, *, hide: tuple[str, ...] = ()) -> tuple[np.ndarray, bool]:
+    """Run one episode by hand, deleting the ``hide`` keys from every info the policy sees."""
+    obs, info = env.reset(seed=seed)
+    for key in hide:
+        del info[key]
+    policy.reset(np.random.default_rng([seed, 1]), info)
+    actions = []
+    while True:
+        a, _ = policy.act(obs, info)
+        actions.append(a)
+        obs, _, term, trunc, info = env.step(a)
+        for key in hide:
+            del info[key]
+        if term or trunc:
+            return np.array(actions), bool(info["success"])
+
+
+def test_make_scripted_policy(task) -> None:
+    demo, spiral = make_scripted_policy("scripted", task), make_scripted_policy("spiral", task)
+    assert isinstance(demo, ScriptedDemonstrator) and demo.name == "scripted"
+    assert demo.cfg.max_lin_speed == task.max_lin_speed
+    assert isinstance(spiral, SpiralSearch) and spiral.name == "spiral"
+    assert spiral.cfg.control_hz == task.control_hz
+    with pytest.raises(KeyError):
+        make_scripted_policy("teleop", task)
+
+
+def test_scripted_demonstrator_success_rate(make_env) -> None:
+    assert success_count(make_env(), make_scripted_policy("scripted", make_env().spec_task)) >= 18
+
+
+def test_spiral_baseline_success_rate(make_env) -> None:
+    assert success_count(make_env(), make_scripted_policy("spiral", make_env().spec_task)) >= 16
+
+
+def test_spiral_uses_no_privileged_info(make_env, task) -> None:
+    """Without ``hole_rel`` the spiral search acts exactly as with it, and still inserts."""
+    env = make_env()
+    ok = 0
+    for i in range(5):
+        seed = episode_seed(SEED, i)
+        hidden, success = run_actions(env, SpiralSearch(SpiralConfig()), seed, hide=("hole_rel",))
+        full, _ = run_actions(env, SpiralSearch(SpiralConfig()), seed)
+        np.testing.assert_array_equal(hidden, full)
+        ok += success
+    assert ok >= 4
+
+
+def test_demonstrator_is_the_one_that_reads_the_hole(make_env) -> None:
+    env = make_env()
+    _, info = env.reset(seed=0)
+    del info["hole_rel"]
+    with pytest.raises(KeyError, match="hole_rel"):
+        ScriptedDemonstrator(DemonstratorConfig()).reset(np.random.default_rng(0), info)
+
+
+@pytest.mark.parametrize("name, source", [("scripted", ActionSource.DEMO), ("spiral", ActionSource.AGENT)])
+def test_actions_are_normalised_and_labelled(make_env, task, name, source) -> None:
+    env, policy = make_env(), make_scripted_policy(name, task)
+    obs, info = env.reset(seed=3)
+    policy.reset(np.random.default_rng(3), info)
+    for _ in range(30):
+        a, src = policy.act(obs, info)
+        assert a.dtype == np.float32 and a.shape == (4,) and np.all(np.abs(a) <= 1.0)
+        assert src is source
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+
+
+def test_demonstrator_noise_comes_from_the_episode_generator(make_env, task) -> None:
+    env = make_env()
+    a1, _ = run_actions(env, make_scripted_policy("scripted", task), seed=7)
+    a2, _ = run_actions(env, make_scripted_policy("scripted", task), seed=7)
+    a3, _ = run_actions(env, make_scripted_policy("scripted", task), seed=8)
+    np.testing.assert_array_equal(a1, a2)
+    assert a1.shape != a3.shape or not np.array_equal(a1, a3)
+
+
+def test_spiral_starts_searching_at_contact(make_env, task) -> None:
+    """Approach until the tared normal force passes ``contact_force``, then spiral around the contact point."""
+    env = make_env()
+    env.task.nominal = np.array([0.0015, 0.0, 0.0, 0.0, 0.0, 0.0])  # off the hole: contact on the panel
+    obs, info = env.reset(seed=0, options={"epsilon": (0.0, 0.0, 0.0, 0.0)})
+    policy = SpiralSearch(SpiralConfig(max_lin_speed=task.max_lin_speed))
+    policy.reset(np.random.default_rng(0), info)
+    phases = []
+    for _ in range(60):
+        a, _ = policy.act(obs, info)
+        phases.append(policy.phase)
+        obs, *_, info = env.step(a)
+    first = phases.index("spiral")
+    assert phases[:first] == ["approach"] * first and first > 5
+    assert np.abs(policy.center).max() < 1e-4  # it touched down straight below the reset pose
+
+
+def test_spiral_regulates_the_tared_normal_force(make_env) -> None:
+    """On the panel, far from the hole, the spiral holds the true press force (F/T minus the rest reading)."""
+    env = make_env()
+    env.task.nominal = np.array([0.008, 0.0, 0.0, 0.0, 0.0, 0.0])  # beyond the spiral's reach of the hole
+    obs, info = env.reset(seed=0, options={"epsilon": (0.0, 0.0, 0.0, 0.0)})
+    rest = info["state"][14]
+    cfg = SpiralConfig()
+    policy = SpiralSearch(cfg)
+    policy.reset(np.random.default_rng(0), info)
+    pressed = []
+    for _ in range(120):
+        a, _ = policy.act(obs, info)
+        obs, _, term, trunc, info = env.step(a)
+        assert not (term or trunc)
+        pressed.append(rest - info["state"][14])
+    assert policy.phase == "spiral"
+    assert abs(np.mean(pressed[40:]) - cfg.target_force) < 0.1

@@ -1,0 +1,287 @@
+"""Smoke tests of every ``shield-data`` verb on tiny budgets, in-process, and its one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+from rerun.chunk import RrdReader
+
+from shield_data.cli import main
+from shield_data.logs import list_episode_logs, read_episode
+
+RESULTS_KEYS = {"task", "policy", "episodes", "successes", "success_rate", "wilson95", "insertion_time_s"}
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def ok(capsys, *argv: str) -> str:
+    rc, out, err = run(capsys, *argv)
+    assert rc == 0, err
+    return out
+
+
+def check_results(path: pathlib.Path, policy: str, episodes: int) -> dict:
+    res = json.loads(path.read_text())
+    assert RESULTS_KEYS <= set(res)
+    assert res["task"] == "nist-usb" and res["policy"] == policy and res["episodes"] == episodes
+    assert 0 <= res["successes"] <= episodes and res["success_rate"] == res["successes"] / episodes
+    lo, hi = res["wilson95"]
+    assert 0.0 <= lo <= res["success_rate"] <= hi <= 1.0
+    assert set(res["insertion_time_s"]) == {"mean", "median"}
+    return res
+
+
+def rrd_entities(path: pathlib.Path) -> set[str]:
+    assert path.is_file() and path.stat().st_size > 0
+    return {c.entity_path for c in RrdReader(path).stream()}
+
+
+# ------------------------------------------------------------------------------------------ pipeline
+def test_collect_convert_train_eval(tmp_path, capsys) -> None:
+    logs, spiral = tmp_path / "logs", tmp_path / "spiral_logs"
+    out = ok(
+        capsys,
+        "collect",
+        "--task",
+        "nist-usb",
+        "--policy",
+        "scripted",
+        "--episodes",
+        2,
+        "--seed",
+        1,
+        "--out",
+        logs,
+    )
+    assert "collected 2 episodes of nist-usb with scripted" in out and str(logs.resolve()) in out
+    out = ok(
+        capsys,
+        "collect",
+        "--task",
+        "nist-usb",
+        "--policy",
+        "spiral",
+        "--episodes",
+        1,
+        "--out",
+        spiral,
+        "--epsilon",
+        "0.001,0.001,0.0005,0",
+    )
+    assert "collected 1 episodes of nist-usb with spiral" in out
+    ep = read_episode(list_episode_logs(spiral)[0])
+    assert ep.meta["policy"] == "spiral" and ep.meta["epsilon"] == [0.001, 0.001, 0.0005, 0.0]
+    assert [p.name for p in list_episode_logs(logs)] == ["episode_000000.mcap", "episode_000001.mcap"]
+    frames = sum(read_episode(p).num_steps for p in list_episode_logs(logs))
+
+    ds = tmp_path / "ds"
+    out = ok(capsys, "convert", logs, "--repo-id", "local/ds", "--root", ds)
+    assert f"wrote 2 episodes, {frames} frames" in out and (ds / "meta" / "info.json").is_file()
+
+    run_dir = tmp_path / "run"
+    out = ok(
+        capsys,
+        "train",
+        "--dataset",
+        ds,
+        "--repo-id",
+        "local/ds",
+        "--out",
+        run_dir,
+        "--offline-steps",
+        20,
+        "--online-episodes",
+        2,
+        "--online-minutes",
+        1,
+        "--updates-per-step",
+        0.25,
+    )
+    summary = json.loads(out[: out.rindex("}") + 1])
+    assert summary["online_episodes"] == 2 and summary["replay_size"] > frames
+    assert (run_dir / "actor.safetensors").is_file() and len(list_episode_logs(run_dir / "online_logs")) == 2
+
+    results = tmp_path / "RESULTS_run.json"
+    out = ok(capsys, "eval", "--policy", run_dir, "--episodes", 3, "--out", results)
+    check_results(results, f"ddpgfd:{run_dir.resolve()}", 3)
+    assert "wilson95" in out.splitlines()[0] and str(results.resolve()) in out
+
+    out = ok(capsys, "check", logs)
+    assert "0 errors" in out
+
+
+@pytest.mark.parametrize("policy", ["scripted", "spiral"])
+def test_eval_baselines(policy, tmp_path, capsys) -> None:
+    out = tmp_path / "RESULTS.json"
+    ok(
+        capsys,
+        "eval",
+        "--policy",
+        policy,
+        "--episodes",
+        3,
+        "--seed",
+        2,
+        "--out",
+        out,
+        "--log-dir",
+        tmp_path / "logs",
+    )
+    res = check_results(out, policy, 3)
+    assert res["successes"] >= 2
+    assert len(list_episode_logs(tmp_path / "logs")) == 3
+
+
+def test_view_log_and_dataset(scripted_logs, dataset, tmp_path, capsys) -> None:
+    out = ok(capsys, "view", scripted_logs.paths[0], "--save", tmp_path / "log.rrd")
+    assert "recording:" in out and f"({scripted_logs.results[0].steps} steps)" in out
+    from_log = rrd_entities(tmp_path / "log.rrd")
+    out = ok(capsys, "view", dataset.root, "--episode", 1, "--save", tmp_path / "ds.rrd")
+    assert f"({scripted_logs.results[1].steps} steps)" in out
+    from_ds = rrd_entities(tmp_path / "ds.rrd")
+    assert len(from_log) > 5 and len(from_ds) > 5
+
+
+# ------------------------------------------------------------------------------------------ errors
+def error_cases(tmp: pathlib.Path, dataset) -> dict[str, tuple[list, str]]:
+    fake = tmp / "fake" / "x.mcap"
+    fake.parent.mkdir()
+    fake.write_text("this is not an MCAP file")
+    taken = tmp / "taken.json"
+    taken.write_text("{}")
+    return {
+        "unknown task": (
+            ["collect", "--task", "nist-usb-c", "--policy", "scripted", "--episodes", 1, "--out", tmp / "l"],
+            "nist-usb-c",
+        ),
+        "missing log dir": (
+            ["convert", tmp / "no-logs", "--repo-id", "local/x", "--root", tmp / "d"],
+            str(tmp / "no-logs"),
+        ),
+        "non-MCAP file for convert": (
+            ["convert", fake.parent, "--repo-id", "local/x", "--root", tmp / "d"],
+            str(fake),
+        ),
+        "non-MCAP file for view": (["view", fake, "--save", tmp / "v.rrd"], str(fake)),
+        "missing log for view": (
+            ["view", tmp / "gone.mcap", "--save", tmp / "v.rrd"],
+            str(tmp / "gone.mcap"),
+        ),
+        "existing dataset root": (
+            ["convert", dataset.logs.dir, "--repo-id", "local/x", "--root", dataset.root],
+            str(dataset.root),
+        ),
+        "missing dataset dir for train": (
+            ["train", "--dataset", tmp / "no-ds", "--out", tmp / "run"],
+            str(tmp / "no-ds"),
+        ),
+        "nonexistent policy path": (
+            ["eval", "--policy", tmp / "no-run", "--episodes", 1],
+            str(tmp / "no-run"),
+        ),
+        "existing --out for eval": (
+            ["eval", "--policy", "scripted", "--episodes", 1, "--out", taken],
+            str(taken),
+        ),
+        "bad --epsilon": (
+            [
+                "collect",
+                "--task",
+                "nist-usb",
+                "--policy",
+                "scripted",
+                "--episodes",
+                1,
+                "--out",
+                tmp / "l",
+                "--epsilon",
+                "0.001,0.001,0.001,-0.1",
+            ],
+            "epsilon",
+        ),
+        "bad --repo-id": (
+            ["convert", dataset.logs.dir, "--repo-id", "nodash", "--root", tmp / "d"],
+            "--repo-id",
+        ),
+        "bad --episodes": (
+            ["collect", "--task", "nist-usb", "--policy", "scripted", "--episodes", 0, "--out", tmp / "l"],
+            "--episodes",
+        ),
+    }
+
+
+CASES = [
+    "unknown task",
+    "missing log dir",
+    "non-MCAP file for convert",
+    "non-MCAP file for view",
+    "missing log for view",
+    "existing dataset root",
+    "missing dataset dir for train",
+    "nonexistent policy path",
+    "existing --out for eval",
+    "bad --epsilon",
+    "bad --repo-id",
+    "bad --episodes",
+]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bad_input_exits_2_with_one_line(case, tmp_path, dataset, capsys) -> None:
+    argv, needle = error_cases(tmp_path, dataset)[case]
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    rc, _, err = run(capsys, *argv)
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"shield-data {argv[0]}: error: ") and needle in lines[0]
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_malformed_epsilon_is_an_argparse_error(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(
+            [
+                "collect",
+                "--task",
+                "nist-usb",
+                "--policy",
+                "scripted",
+                "--episodes",
+                "1",
+                "--out",
+                str(tmp_path / "l"),
+                "--epsilon",
+                "0.001,0.001",
+            ]
+        )
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--epsilon '0.001,0.001': expected 4 numbers" in err.strip().splitlines()[-1]
+    assert not (tmp_path / "l").exists()
+
+
+def test_installed_console_script_help() -> None:
+    exe = pathlib.Path(sys.executable).parent / "shield-data"
+    assert exe.is_file(), exe
+    proc = subprocess.run(
+        [str(exe), "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("usage: shield-data")
+    for verb in ("collect", "convert", "train", "eval", "view", "demo"):
+        assert verb in proc.stdout
