@@ -106,7 +106,7 @@ class TaskSpec:
     nominal_height: float = 0.005
     epsilon: tuple[float, float, float, float] = (0.002, 0.002, 0.001, 0.0)
     max_lin_speed: float = 0.02
-    max_rot_speed: float = 0.2
+    max_rot_speed: float = 0.05  # rad/s: 1-2 deg of yaw already jams a 0.1 mm-per-side plug
     episode_s: float = 10.0
     control_hz: float = 20.0
     timestep: float = 0.001
