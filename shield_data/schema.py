@@ -49,7 +49,7 @@ STATE_SLICES = {
 }
 
 # Fixed scales that bring each state component to O(1) for networks (SI value / scale).
-STATE_SCALE = [0.003] * 3 + [0.05] * 3 + [0.02] * 3 + [0.5] * 3 + [10.0] * 3 + [0.5] * 3
+STATE_SCALE = [0.01] * 3 + [0.1] * 3 + [0.02] * 3 + [0.5] * 3 + [10.0] * 3 + [0.5] * 3
 
 ACTION_NAMES_XYZRZ = ["vx", "vy", "vz", "wz"]
 """Normalised action: Cartesian TCP velocity in the reset frame, in [-1, 1] of the maximum speed."""

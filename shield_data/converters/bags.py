@@ -1528,6 +1528,16 @@ class _BagEpisodes:
         meta = self._meta(
             i, a, b, ended_by, ticks, pose_abs, names, scale, success, success_source, meta_sources
         )
+        cams: dict[str, tuple[str, list[Any], np.ndarray]] = {}
+        for im in m.images:
+            role = f"image:{im.name}"
+            idx, _ = self._stream_at(role, ticks, i, a, b, stats)
+            st = self.streams[role]
+            cams[im.name] = (st.topic, st.v, idx)
+            # decode one frame now: a bad encoding fails here, not when the frames are first used
+            first = _decode_image(self.bag, st.topic, int(idx[0]), st.v[int(idx[0])])
+            meta.setdefault("images", {})[im.name] = {"topic": st.topic, "shape": list(first.shape)}
+        images = _LazyImages(self.bag, cams)
         episode = Episode(
             meta=meta,
             t_ns=ticks.astype(np.int64),
@@ -1540,21 +1550,12 @@ class _BagEpisodes:
             reward=reward,
             terminated=terminated,
             truncated=truncated,
+            images=images,
         )
         episode.validate()
         summary.success = success
         summary.corrections = int(np.sum(source == ActionSource.CORRECTION))
-
-        cams: dict[str, tuple[str, list[Any], np.ndarray]] = {}
-        for im in m.images:
-            role = f"image:{im.name}"
-            idx, _ = self._stream_at(role, ticks, i, a, b, stats)
-            st = self.streams[role]
-            cams[im.name] = (st.topic, st.v, idx)
-            # decode one frame now: a bad encoding fails here, not when the frames are first used
-            first = _decode_image(self.bag, st.topic, int(idx[0]), st.v[int(idx[0])])
-            meta.setdefault("images", {})[im.name] = {"topic": st.topic, "shape": list(first.shape)}
-        return BagEpisode(episode=episode, images=_LazyImages(self.bag, cams))
+        return BagEpisode(episode=episode, images=images)
 
     def _normalise_action(
         self, raw: np.ndarray, stats: dict[str, dict[str, float]]
@@ -1755,7 +1756,8 @@ def bag_to_logs(
 ) -> list[pathlib.Path]:
     """Read a bag (see :func:`read_bag_episodes`, whose keyword arguments ``kw`` are) and write one MCAP
     episode log per episode into ``out_dir`` through :class:`~shield_data.logs.EpisodeWriter`, so bags and
-    sim logs share one path afterwards (``shield-data convert``, ``view``, ``check``).
+    sim logs share one path afterwards (``shield-data convert``, ``view``, ``check``). Episode logs have
+    no camera topics: the map's cameras are not written (use :func:`convert_bag` to keep them).
 
     Args:
         on_report: called with the alignment report before the logs are written (the CLI prints it).
@@ -1787,18 +1789,20 @@ def convert_bag(
     progress: ProgressFn | None = None,
     on_report: Callable[[AlignmentReport], None] | None = None,
     command: str | None = None,
+    image_mode: str = "video",
 ) -> ConvertReport:
     """Read a bag and write its episodes as a LeRobot v3 dataset at ``root`` (through ``write_episodes``).
 
-    Camera streams are read but not written: the dataset writer has no image features yet (each camera
-    is listed in ``report.skipped``). Episodes the alignment dropped are listed there too, and so are
-    episodes an ``append`` finds already in the dataset (same bag sha256 and episode index).
+    The map's cameras become ``observation.images.<name>`` features. Episodes the alignment dropped are
+    listed in ``report.skipped``, and so are episodes an ``append`` finds already in the dataset (same bag
+    sha256 and episode index).
 
     Args:
         repo_id, root: the dataset (``root`` must not exist unless ``append``).
         append: add the episodes to the existing dataset at ``root``.
         on_report: called with the alignment report before the dataset is written.
         command: the command line, recorded in the dataset's provenance.
+        image_mode: camera frames as ``video`` (AV1) or lossless ``image`` (PNG) features.
         Other arguments: as for :func:`read_bag_episodes`.
 
     Returns:
@@ -1832,14 +1836,6 @@ def convert_bag(
             skipped.append((f"{report.bag}#episode{key[1]}", why))
             continue
         pairs.append((ep, {"source_bag": ep.meta["bag"], "source_sha256": key[0], "source_episode": key[1]}))
-    if tm.images:
-        cams = ", ".join(im.name for im in tm.images)
-        skipped.append(
-            (
-                f"{report.bag} images",
-                f"the LeRobot writer does not store images yet; cameras not written: {cams}",
-            )
-        )
     if not pairs:
         raise BagError(report.bag, "no episodes to write: " + "; ".join(f"{p}: {w}" for p, w in skipped))
     names = list(pairs[0][0].meta["action_names"])
@@ -1851,6 +1847,7 @@ def convert_bag(
         action_names=names,
         append=append,
         provenance={"collect": [], "convert_command": command},
+        image_mode=image_mode,
     )
     out.skipped = skipped + list(out.skipped)
     return out

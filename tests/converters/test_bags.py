@@ -607,16 +607,25 @@ def test_convert_bag_writes_a_lerobot_dataset(bags, example, tmp_path):
 
     from shield_data.converters.lerobot_writer import read_sidecar
 
+    truth = bags["ros1"]
     root = tmp_path / "real"
-    rep = convert_bag(bags["ros1"].path, example, repo_id="local/real", root=root)
-    assert rep.episodes == 2 and rep.frames == 118 and rep.successes == 1
-    assert any("images" in what and "wrist" in why for what, why in rep.skipped)
+    reports = []
+    rep = convert_bag(
+        truth.path, example, repo_id="local/real", root=root, image_mode="image", on_report=reports.append
+    )
+    assert rep.episodes == 2 and rep.frames == 118 and rep.successes == 1 and not rep.skipped
+    assert len(reports) == 1 and reports[0].kept
     ds = LeRobotDataset("local/real", root=root)
     assert ds.meta.total_frames == len(ds) == 118 and ds.meta.total_episodes == 2 and ds.meta.fps == FPS
     frame = ds[20]
     assert int(frame[schema.ACTION_SOURCE]) == ActionSource.CORRECTION and bool(frame[schema.IS_INTERVENTION])
+    ep0 = read_bag_episodes(truth.path, example)[0][0].episode
+    np.testing.assert_allclose(frame[schema.OBS_STATE].numpy(), ep0.state()[20], rtol=1e-6)
+    img = frame[f"{schema.OBS_IMAGES}.wrist"].numpy()  # (3, H, W) float in [0, 1]
+    want = bf.wrist_frame(truth.held("/wrist_camera/image_raw/compressed", int(ep0.t_ns[20])))
+    np.testing.assert_array_equal(np.round(img.transpose(1, 2, 0) * 255).astype(np.uint8), want)
     side = read_sidecar(root)
     assert [row["source_episode"] for row in side] == [0, 1]
-    assert side[0]["source_sha256"] == hashlib.sha256(bags["ros1"].path.read_bytes()).hexdigest()
+    assert side[0]["source_sha256"] == hashlib.sha256(truth.path.read_bytes()).hexdigest()
     with pytest.raises(ShieldDataError, match="no episodes to write: .*duplicate"):
-        convert_bag(bags["ros1"].path, example, repo_id="local/real", root=root, append=True)
+        convert_bag(truth.path, example, repo_id="local/real", root=root, append=True, image_mode="image")
