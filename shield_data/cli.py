@@ -70,6 +70,11 @@ class ConvertConfig:
         include_incomplete: include the readable part of logs that lack a footer (crashed collection).
         append: add the logs' episodes to an existing dataset (duplicates by source hash are refused).
         images: camera frames as ``video`` (AV1, pyav-decodable) or lossless ``image`` (PNG).
+        topic_map: with a ROS 1 ``.bag`` or ROS 2 bag directory as input, the TOML topic map.
+        fps: control clock the bag's streams are aligned onto (default: the map's, else 20).
+        align: alignment method: ``hold`` | ``nearest`` | ``average`` (default: the map's, else hold).
+        staleness_s: oldest sample a control tick may use (default: the map's, else 0.1 s).
+        task: task string of bag episodes (default: the map's).
     """
 
     log_dir: pathlib.Path
@@ -78,6 +83,11 @@ class ConvertConfig:
     include_incomplete: bool = False
     append: bool = False
     images: str = "video"
+    topic_map: pathlib.Path | None = None
+    fps: float | None = None
+    align: str | None = None
+    staleness_s: float | None = None
+    task: str | None = None
 
     def __post_init__(self) -> None:
         if "/" not in self.repo_id:
@@ -93,12 +103,14 @@ class ViewConfig:
         episode: dataset episode index (datasets only).
         save: ``.rrd`` path to write (must not exist).
         spawn: open the rerun viewer instead of (or as well as) saving.
+        topic_map: with a bag as input, the TOML topic map that reads it.
     """
 
     input: pathlib.Path
     episode: int = 0
     save: pathlib.Path | None = None
     spawn: bool = False
+    topic_map: pathlib.Path | None = None
 
     def __post_init__(self) -> None:
         if self.save is None and not self.spawn:
@@ -149,9 +161,25 @@ def cmd_collect(cfg: CollectConfig) -> int:
     return 0
 
 
+def _print_alignment(report) -> None:
+    print(report, file=sys.stderr)
+
+
 def cmd_convert(cfg: ConvertConfig) -> int:
     from shield_data.converters import convert_logs
     from shield_data.logs import list_episode_logs
+
+    if cfg.topic_map is not None:
+        from shield_data.converters.bags import convert_bag
+
+        rep = convert_bag(cfg.log_dir, cfg.topic_map, repo_id=cfg.repo_id, root=cfg.root, fps=cfg.fps,
+                          method=cfg.align, staleness_s=cfg.staleness_s, task=cfg.task, append=cfg.append,
+                          image_mode=cfg.images, on_report=_print_alignment, command=_command_line())
+        for path, why in rep.skipped:
+            print(f"skipped {path}: {why}", file=sys.stderr)
+        print(f"wrote {rep.episodes} episodes, {rep.frames} frames ({rep.successes} successful) as {cfg.repo_id}")
+        print(f"dataset: {pathlib.Path(cfg.root).resolve()}")
+        return 0
 
     n = len(list_episode_logs(cfg.log_dir))
     rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root, include_incomplete=cfg.include_incomplete,
@@ -210,6 +238,13 @@ def _episode_for_view(cfg: ViewConfig):
     from shield_data.errors import LogError
 
     p = cfg.input
+    if cfg.topic_map is not None:
+        return _bag_episode(p, cfg.topic_map, cfg.episode)
+    if p.is_dir() and not (p / "meta" / "info.json").is_file() and (
+            (p / "metadata.yaml").is_file() or list(p.glob("*.db3"))):
+        raise ConfigError("--topic-map", None, f"{p} is a ROS 2 bag: give --topic-map MAP.toml to read it")
+    if p.suffix == ".bag":
+        raise ConfigError("--topic-map", None, f"{p} is a ROS 1 bag: give --topic-map MAP.toml to read it")
     if p.is_dir():
         from shield_data.converters.lerobot_reader import dataset_episode
 
@@ -222,6 +257,16 @@ def _episode_for_view(cfg: ViewConfig):
     if not ep.complete:
         print(f"{p}: incomplete log (no footer); showing its {ep.num_steps} readable steps", file=sys.stderr)
     return ep
+
+
+def _bag_episode(path: pathlib.Path, topic_map: pathlib.Path, index: int):
+    from shield_data.converters.bags import read_bag_episodes
+
+    episodes, report = read_bag_episodes(path, topic_map)
+    print(report, file=sys.stderr)
+    if not 0 <= index < len(episodes):
+        raise ConfigError("--episode", index, f"the bag has episodes 0..{len(episodes) - 1}")
+    return episodes[index].episode
 
 
 def cmd_view(cfg: ViewConfig) -> int:
@@ -245,12 +290,25 @@ class CheckConfig:
 
     input: pathlib.Path
     repo_id: str | None = None
+    topic_map: pathlib.Path | None = None
 
 
 def cmd_check(cfg: CheckConfig) -> int:
     from shield_data.check import check_path
 
-    report = check_path(cfg.input, repo_id=cfg.repo_id)
+    if cfg.topic_map is not None:
+        from shield_data.check import CheckReport, check_episode
+        from shield_data.converters.bags import read_bag_episodes
+
+        episodes, align = read_bag_episodes(cfg.input, cfg.topic_map)
+        print(align, file=sys.stderr)
+        report = CheckReport(target=str(cfg.input))
+        for be in episodes:
+            check_episode(be.episode, f"{cfg.input}#episode{be.episode.meta.get('episode_index')}", report)
+        for e in align.dropped:
+            report.add("warning", f"{cfg.input}#episode{e.index}", "alignment", str(e.dropped))
+    else:
+        report = check_path(cfg.input, repo_id=cfg.repo_id)
     print(report.table())
     return 1 if report.errors else 0
 
@@ -328,6 +386,35 @@ def cmd_publish(cfg: PublishConfig) -> int:
     return 0
 
 
+@dataclasses.dataclass
+class ImportBagConfig:
+    """``shield-data import-bag``: a ROS 1/2 bag -> our MCAP episode logs (then ``convert`` as for sim logs).
+
+    Attributes:
+        bag: a ROS 1 ``.bag`` or a ROS 2 bag directory (sqlite3 or MCAP storage).
+        topic_map: the TOML topic map.
+        out: log directory to write ``<bag>_epNNN.mcap`` into (existing logs are never overwritten).
+        fps: control clock; align: hold | nearest | average; staleness_s: tolerance; task: task string.
+    """
+
+    bag: pathlib.Path
+    topic_map: pathlib.Path
+    out: pathlib.Path
+    fps: float | None = None
+    align: str | None = None
+    staleness_s: float | None = None
+    task: str | None = None
+
+
+def cmd_import_bag(cfg: ImportBagConfig) -> int:
+    from shield_data.converters.bags import bag_to_logs
+
+    paths = bag_to_logs(cfg.bag, cfg.topic_map, cfg.out, fps=cfg.fps, method=cfg.align,
+                        staleness_s=cfg.staleness_s, task=cfg.task, on_report=_print_alignment)
+    print(f"wrote {len(paths)} episode logs to {pathlib.Path(cfg.out).resolve()}")
+    return 0
+
+
 def cmd_demo(cfg: DemoConfig) -> int:
     from shield_data.demo import run_demo
 
@@ -368,6 +455,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
     v.add_argument("--images", choices=("video", "image"), default="video",
                    help="camera frames as video (default) or lossless images")
+    v.add_argument("--topic-map", type=pathlib.Path, default=None,
+                   help="TOML topic map: the input is then a ROS 1 .bag or a ROS 2 bag directory")
+    v.add_argument("--fps", type=float, default=None, help="bags: control clock to align onto")
+    v.add_argument("--align", choices=("hold", "nearest", "average"), default=None, help="bags: alignment")
+    v.add_argument("--staleness-s", type=float, default=None, help="bags: staleness tolerance")
+    v.add_argument("--task", default=None, help="bags: task string")
 
     t = sub.add_parser("train", help="DDPGfD: offline on a dataset, then online in sim")
     t.add_argument("--dataset", type=pathlib.Path, required=True)
@@ -397,10 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--episode", type=int, default=0)
     w.add_argument("--save", type=pathlib.Path, default=None)
     w.add_argument("--spawn", action="store_true")
+    w.add_argument("--topic-map", type=pathlib.Path, default=None, help="read a ROS bag through this topic map")
 
     k = sub.add_parser("check", help="check a log, a log directory or a dataset; non-zero exit on errors")
     k.add_argument("input", type=pathlib.Path)
     k.add_argument("--repo-id", default=None)
+    k.add_argument("--topic-map", type=pathlib.Path, default=None, help="check a ROS bag through this topic map")
 
     cd = sub.add_parser("card", help="fill the dataset card from the data and write it as README.md")
     cd.add_argument("dataset", type=pathlib.Path)
@@ -413,6 +508,15 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--private", action="store_true")
     pb.add_argument("--token", default=None)
     pb.add_argument("--endpoint", default=None)
+
+    ib = sub.add_parser("import-bag", help="a ROS 1/2 bag -> MCAP episode logs through a topic map")
+    ib.add_argument("bag", type=pathlib.Path)
+    ib.add_argument("--topic-map", type=pathlib.Path, required=True)
+    ib.add_argument("--out", type=pathlib.Path, required=True)
+    ib.add_argument("--fps", type=float, default=None)
+    ib.add_argument("--align", choices=("hold", "nearest", "average"), default=None)
+    ib.add_argument("--staleness-s", type=float, default=None)
+    ib.add_argument("--task", default=None)
 
     b = sub.add_parser("build", help="rebuild a dataset exactly from a recipe TOML")
     b.add_argument("recipe", type=pathlib.Path)
@@ -434,7 +538,8 @@ def _config(args: argparse.Namespace):
     if args.verb == "convert":
         return ConvertConfig(log_dir=args.log_dir, repo_id=args.repo_id, root=args.root,
                              include_incomplete=args.include_incomplete, append=args.append,
-                             images=args.images), cmd_convert
+                             images=args.images, topic_map=args.topic_map, fps=args.fps, align=args.align,
+                             staleness_s=args.staleness_s, task=args.task), cmd_convert
     if args.verb == "train":
         from shield_data.training.loop import TrainConfig
 
@@ -449,7 +554,11 @@ def _config(args: argparse.Namespace):
         return EvalConfig(policy=args.policy, task=args.task, episodes=args.episodes, seed=args.seed,
                           out=args.out, log_dir=args.log_dir), cmd_eval
     if args.verb == "view":
-        return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn), cmd_view
+        return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn,
+                          topic_map=args.topic_map), cmd_view
+    if args.verb == "import-bag":
+        return ImportBagConfig(bag=args.bag, topic_map=args.topic_map, out=args.out, fps=args.fps, align=args.align,
+                               staleness_s=args.staleness_s, task=args.task), cmd_import_bag
     if args.verb == "publish":
         return PublishConfig(dataset=args.dataset, repo_id=args.repo_id, private=args.private, token=args.token,
                              endpoint=args.endpoint), cmd_publish
@@ -458,7 +567,7 @@ def _config(args: argparse.Namespace):
     if args.verb == "card":
         return CardConfig(dataset=args.dataset, repo_id=args.repo_id, stdout=args.stdout), cmd_card
     if args.verb == "check":
-        return CheckConfig(input=args.input, repo_id=args.repo_id), cmd_check
+        return CheckConfig(input=args.input, repo_id=args.repo_id, topic_map=args.topic_map), cmd_check
     return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,
                       online_minutes=args.online_minutes, train_seeds=args.train_seeds), cmd_demo
 

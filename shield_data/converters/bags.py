@@ -1825,10 +1825,18 @@ def convert_bag(
         known = {
             (row.get("source_sha256"), row.get("source_episode")) for row in read_sidecar(pathlib.Path(root))
         }
+    from shield_data.check import CheckReport, check_episode
+
     pairs = []
     for be in episodes:
         ep = be.episode
         key = (ep.meta["bag_sha256"], ep.meta["episode_index"])
+        verdict = CheckReport(target=str(report.bag))
+        check_episode(ep, f"{report.bag}#episode{key[1]}", verdict)
+        if verdict.errors:
+            skipped.append((f"{report.bag}#episode{key[1]}",
+                            "; ".join(f"{f.check}: {f.message}" for f in verdict.errors)))
+            continue
         if key in known:
             why = (
                 f"duplicate: the dataset already holds episode {key[1]} of the bag with sha256 {key[0][:12]}…"
@@ -1850,4 +1858,7 @@ def convert_bag(
         image_mode=image_mode,
     )
     out.skipped = skipped + list(out.skipped)
+    from shield_data.converters.card import write_card
+
+    write_card(pathlib.Path(root), repo_id)
     return out

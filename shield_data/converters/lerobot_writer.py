@@ -184,6 +184,10 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
     if first_pair is None:
         raise DatasetError(root, "no episodes to write")
     cameras = _cameras(first_pair[0])
+    small = {n: c for n, c in cameras.items() if min(c[:2]) < 32}
+    if image_mode == "video" and small:
+        raise DatasetError(root, f"cameras {small} are smaller than 32 px, which the AV1 video encoder cannot "
+                                 f"encode; convert them as lossless images (--images image)")
     pairs = _chain(first_pair, it)
     if append:
         if not (root / "meta" / "info.json").is_file():
@@ -211,7 +215,8 @@ def write_episodes(episodes: Iterable[tuple[Episode, dict]], *, repo_id: str, ro
         root.parent.mkdir(parents=True, exist_ok=True)
         ds = LeRobotDataset.create(repo_id, fps=fps, features=dataset_features(action_names, cameras, image_mode),
                                    root=target, use_videos=image_mode == "video" and bool(cameras),
-                                   robot_type="shield_data", video_backend="pyav")
+                                   robot_type=str(first_pair[0].meta.get("robot_type") or f"shield_data_{first_pair[0].meta.get('source', 'sim')}"),
+                                   video_backend="pyav")
         sidecar, first = [], 0
     try:
         if append and ds.meta.fps != fps:

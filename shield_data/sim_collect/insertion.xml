@@ -1,18 +1,21 @@
-<!-- Insertion scene shared by every task: a grasped plug on a 6-DoF Cartesian impedance wrist above a socket.
-     Template placeholders are filled from the task's data by shield_data.sim_collect.tasks (string.Template). Units: SI. -->
+<!-- Insertion scene shared by every task: a grasped plug on a 6-DoF Cartesian impedance wrist above a board
+     carrying sockets. Template placeholders are filled from the task's data by shield_data.sim_collect.tasks
+     (string.Template). The board is static unless the task drives it (slide joints + intvelocity actuators).
+     Body order matters: the board (with the target socket first) precedes the wrist. Units: SI. -->
 <mujoco model="$model_name">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="$timestep" integrator="implicitfast" cone="elliptic" impratio="1" iterations="50"
-          ls_iterations="20" tolerance="1e-10">
-    <flag warmstart="enable"/>
+  <option timestep="$timestep" integrator="implicitfast" cone="elliptic" impratio="1" iterations="$iterations"
+          ls_iterations="$ls_iterations" tolerance="1e-10">
+    <flag warmstart="enable"$flags/>
   </option>
-  <size memory="2M"/>
+  <size memory="$memory"/>
   <visual>
     <quality shadowsize="0" offsamples="0"/>
-    <global offwidth="256" offheight="256"/>
+    <global offwidth="$offwidth" offheight="$offheight"/>
   </visual>
+$assets
   <default>
-    <geom solref="0.005 1" solimp="0.95 0.99 0.0005" condim="4" friction="$friction 0.005 0.0001" margin="0"/>
+    <geom solref="$solref" solimp="$solimp" condim="4" friction="$friction 0.005 0.0001" margin="0"/>
     <default class="socket">
       <geom type="box" contype="0" conaffinity="1" rgba="0.25 0.25 0.28 1" group="1"/>
     </default>
@@ -28,12 +31,17 @@
     <light pos="0 0 0.5" dir="0 0 -1" castshadow="false"/>
     <geom name="floor" type="plane" size="0.3 0.3 0.01" pos="0 0 $floor_z" contype="0" conaffinity="0"
           rgba="0.8 0.8 0.8 1"/>
-    <body name="socket" pos="$socket_pos" quat="$socket_quat">
-      <site name="socket_top" pos="0 0 0" size="0.001" rgba="0 1 0 1"/>
+    <body name="board" pos="0 0 0">
+$board_joints
+      <body name="socket" pos="$socket_pos" quat="$socket_quat">
+        <site name="socket_top" pos="0 0 0" size="0.001" rgba="0 1 0 1"/>
 $socket_geoms
+      </body>
+$fixtures
     </body>
-    <!-- The wrist frame is the nominal TCP pose: joint displacements are offsets from it. -->
-    <body name="wrist" pos="$wrist_pos" quat="$wrist_quat">
+    <!-- The wrist frame is the nominal TCP position, axes along the base frame: joint displacements are
+         offsets from it, and the rz joint carries the nominal yaw. -->
+    <body name="wrist" pos="$wrist_pos" quat="1 0 0 0">
       <body name="plug" gravcomp="1">
         <joint name="x" class="slide" axis="1 0 0"/>
         <joint name="y" class="slide" axis="0 1 0"/>
@@ -45,7 +53,7 @@ $socket_geoms
 $plug_geoms
         <site name="tcp" pos="0 0 0" size="0.0005" rgba="1 0 0 1"/>
         <site name="ft" pos="0 0 $ft_z" size="0.001" rgba="0 0 1 1"/>
-        <camera name="wrist_cam" pos="0 -0.03 $cam_z" xyaxes="1 0 0 0 0.5 0.866" fovy="60"/>
+        <camera name="wrist_cam" pos="$cam_pos" xyaxes="$cam_xyaxes" fovy="$cam_fovy"/>
       </body>
     </body>
   </worldbody>
@@ -54,9 +62,10 @@ $plug_geoms
     <intvelocity name="ax" joint="x" kp="$kp_lin" kv="$kv_lin" actrange="-$act_lin $act_lin" forcerange="-$f_lin $f_lin"/>
     <intvelocity name="ay" joint="y" kp="$kp_lin" kv="$kv_lin" actrange="-$act_lin $act_lin" forcerange="-$f_lin $f_lin"/>
     <intvelocity name="az" joint="z" kp="$kp_lin" kv="$kv_lin" actrange="-$act_lin $act_lin" forcerange="-$f_lin $f_lin"/>
-    <intvelocity name="arz" joint="rz" kp="$kp_rot" kv="$kv_rot" actrange="-$act_rot $act_rot" forcerange="-$f_rot $f_rot"/>
+    <intvelocity name="arz" joint="rz" kp="$kp_rot" kv="$kv_rot" actrange="$act_rz_lo $act_rz_hi" forcerange="-$f_rot $f_rot"/>
     <intvelocity name="ary" joint="ry" kp="$kp_rot" kv="$kv_rot" actrange="-$act_rot $act_rot" forcerange="-$f_rot $f_rot"/>
     <intvelocity name="arx" joint="rx" kp="$kp_rot" kv="$kv_rot" actrange="-$act_rot $act_rot" forcerange="-$f_rot $f_rot"/>
+$board_actuators
   </actuator>
 
   <sensor>

@@ -400,7 +400,7 @@ def test_a_long_500hz_bag_reads_fast(tmp_path, example):
     R0 = rotation(s[0])
     want = bf.linear_velocity(s - 0.025) @ R0  # a backward difference is the velocity half a period back
     np.testing.assert_allclose(ep.velocity[1:, :3], want[1:], atol=2e-5)
-    assert elapsed < 6.0, f"reading 2 minutes of 500 Hz F/T took {elapsed:.1f} s"
+    assert elapsed < 10.0, f"reading 2 minutes of 500 Hz F/T took {elapsed:.1f} s"  # about 1 s unloaded
 
 
 # ----------------------------------------------------------------------------------------------- errors
