@@ -141,7 +141,7 @@ def record_episode(
     rec = rr.RecordingStream(recording_name, make_default=False, make_thread_default=False)
     if not rec.is_enabled():
         raise ViewError(f"{where}: rerun logging is disabled (RERUN=off in the environment?)")
-    blueprint = episode_blueprint()
+    blueprint = episode_blueprint(list(episode.images))
 
     tmp: pathlib.Path | None = None
     sinks: list[Any] = []
@@ -176,13 +176,18 @@ def record_episode(
     return out
 
 
-def episode_blueprint() -> rrb.Blueprint:
+CAMERAS = "cameras"
+
+
+def episode_blueprint(cameras: Sequence[str] = ()) -> rrb.Blueprint:
     """The default layout: 3-D world and metadata on the left, time series on the right."""
     wrench = [f"{PLOTS_WRENCH}/{n}" for n in WRENCH_NAMES]
     vel = [f"{PLOTS_VELOCITY}/{n}" for n in VEL_NAMES]
     pose = [f"{PLOTS_POSE}/{n}" for n in POSE_NAMES]
+    cams = [rrb.Spatial2DView(origin=f"{CAMERAS}/{c}", name=f"camera {c}") for c in cameras]
     left = rrb.Vertical(
-        rrb.Spatial3DView(origin=WORLD, name="world (base frame, m)"),
+        *([rrb.Horizontal(rrb.Spatial3DView(origin=WORLD, name="world (base frame, m)"), *cams)]
+          if cams else [rrb.Spatial3DView(origin=WORLD, name="world (base frame, m)")]),
         rrb.Tabs(
             rrb.TextDocumentView(origin=EPISODE_METADATA, name="metadata"),
             rrb.TextLogView(origin=EPISODE_EVENTS, name="events"),
@@ -264,6 +269,16 @@ def _log_episode(
         rr.TimeColumn(TIMELINE_TIME, duration=elapsed[:t]),
     ]
     source = np.asarray(ep.source, dtype=np.int64)
+
+    # Camera frames, T+1 each, one entity per camera.
+    for name, frames in ep.images.items():
+        arr = np.asarray(frames, dtype=np.uint8)
+        if arr.ndim != 4 or arr.shape[0] != t + 1 or arr.shape[-1] != 3:
+            raise ViewError(f"camera {name!r}: frames have shape {arr.shape}, expected ({t + 1}, H, W, 3)")
+        fmt = rr.components.ImageFormat(width=arr.shape[2], height=arr.shape[1], color_model="RGB",
+                                        channel_datatype="U8")
+        rec.send_columns(f"{CAMERAS}/{name}", indexes=state_idx,
+                         columns=rr.Image.columns(buffer=arr.reshape(t + 1, -1), format=[fmt] * (t + 1)))
 
     # State series, T+1 points each.
     for base, names, units, data in (

@@ -278,3 +278,23 @@ def test_disabled_rerun_is_a_view_error(tmp_path: pathlib.Path, monkeypatch: pyt
     with pytest.raises(ViewError, match="disabled"):
         record_episode(make_episode(), tmp_path / "off.rrd")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_camera_frames_are_recorded_per_state(tmp_path):
+    import rerun.chunk as rc
+
+    from shield_data.logs import list_episode_logs, read_episode
+    from shield_data.sim_collect.collector import collect
+    from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.policies import make_scripted_policy
+    from shield_data.viz import record_episode
+
+    env = InsertionEnv("nist-usb")
+    collect(env, make_scripted_policy("spiral", env.spec_task), episodes=1, seed=2, out_dir=tmp_path / "logs")
+    ep = read_episode(list_episode_logs(tmp_path / "logs")[0])
+    rng = np.random.default_rng(0)
+    ep.images = {"wrist": rng.integers(0, 255, (ep.num_steps + 1, 32, 40, 3), dtype=np.uint8)}
+    out = record_episode(ep, tmp_path / "cam.rrd")
+    rows = sum(ch.to_record_batch().num_rows for ch in rc.RrdReader(str(out)).stream()
+               if str(ch.entity_path) == "/cameras/wrist")
+    assert rows == ep.num_steps + 1
