@@ -112,6 +112,8 @@ def main() -> None:
 
 
 def _bag_import(tmp: pathlib.Path) -> float:
+    """Frames/s of importing a 2-minute ROS 2 MCAP bag (100 Hz pose, 500 Hz F/T, 20 Hz commands)."""
+    import dataclasses
     import sys
 
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests" / "converters"))
@@ -119,10 +121,12 @@ def _bag_import(tmp: pathlib.Path) -> float:
 
     from shield_data.converters.bags import load_topic_map, read_bag_episodes
 
-    bag, topic_map = bag_factory.benchmark_bag(tmp / "bench_bag")
-    tm = load_topic_map(topic_map)
+    truth = bag_factory.write_bag("mcap", tmp / "bench_bag", duration_s=120.0, light=True,
+                                  episodes_s=((1.0, 119.0),))
+    example = pathlib.Path(__file__).resolve().parents[1] / "examples" / "topic_map_ur5e.toml"
+    tm = dataclasses.replace(load_topic_map(example), velocity=None, correction=None, success=None, images=())
     t0 = time.perf_counter()
-    episodes, _ = read_bag_episodes(bag, tm)
+    episodes, _ = read_bag_episodes(truth.path, tm)
     dt = time.perf_counter() - t0
     return sum(e.episode.num_steps for e in episodes) / dt
 
