@@ -415,6 +415,54 @@ def cmd_import_bag(cfg: ImportBagConfig) -> int:
     return 0
 
 
+@dataclasses.dataclass
+class PretrainVAEConfig:
+    """``shield-data pretrain-vae``: beta-VAE on a dataset camera; its frozen latent is the vision feature.
+
+    Attributes:
+        dataset: LeRobot dataset with a camera feature.
+        camera: camera name (feature ``observation.images.<camera>``).
+        out: output directory (vae.safetensors + vae.json); must not exist.
+        latent: latent size; beta: KL weight; steps: gradient steps; seed: seed.
+        max_frames: subsample the dataset to at most this many frames (evenly spaced).
+    """
+
+    dataset: pathlib.Path
+    camera: str
+    out: pathlib.Path
+    latent: int = 32
+    beta: float = 4.0
+    steps: int = 2000
+    seed: int = 0
+    max_frames: int | None = 20000
+
+
+def cmd_pretrain_vae(cfg: PretrainVAEConfig) -> int:
+    from tqdm import tqdm
+
+    from shield_data.training.vae import VAEConfig, dataset_frames, save_vae, train_vae
+
+    if cfg.out.exists():
+        raise ConfigError("--out", str(cfg.out), "exists already, not overwriting")
+    frames = dataset_frames(cfg.dataset, cfg.camera, max_frames=cfg.max_frames)
+    vcfg = VAEConfig(latent=cfg.latent, beta=cfg.beta, steps=cfg.steps, seed=cfg.seed)
+    bar = tqdm(total=cfg.steps, desc="beta-VAE", unit="step", file=sys.stderr, disable=None)
+
+    def show(m: dict) -> None:
+        bar.n = m["step"] + 1
+        bar.set_postfix_str(f"recon {m['recon']:.1f} kl {m['kl']:.2f}")
+        bar.refresh()
+
+    model, hist = train_vae(frames, vcfg, progress=show)
+    bar.close()
+    save_vae(model, cfg.out, vcfg, {"dataset": str(cfg.dataset), "camera": cfg.camera, "frames": len(frames),
+                                   "history": hist})
+    print(f"beta-VAE on {len(frames)} frames of {cfg.camera}: final recon {hist[-1]['recon']:.1f}, "
+          f"KL {hist[-1]['kl']:.2f}")
+    print(f"vae: {cfg.out.resolve()}")
+    return 0
+
+
 def cmd_demo(cfg: DemoConfig) -> int:
     from shield_data.demo import run_demo
 
@@ -518,6 +566,16 @@ def build_parser() -> argparse.ArgumentParser:
     ib.add_argument("--staleness-s", type=float, default=None)
     ib.add_argument("--task", default=None)
 
+    pv = sub.add_parser("pretrain-vae", help="beta-VAE pretraining on a dataset camera (frozen vision features)")
+    pv.add_argument("--dataset", type=pathlib.Path, required=True)
+    pv.add_argument("--camera", required=True)
+    pv.add_argument("--out", type=pathlib.Path, required=True)
+    pv.add_argument("--latent", type=int, default=32)
+    pv.add_argument("--beta", type=float, default=4.0)
+    pv.add_argument("--steps", type=int, default=2000)
+    pv.add_argument("--seed", type=int, default=0)
+    pv.add_argument("--max-frames", type=int, default=20000)
+
     b = sub.add_parser("build", help="rebuild a dataset exactly from a recipe TOML")
     b.add_argument("recipe", type=pathlib.Path)
 
@@ -556,6 +614,10 @@ def _config(args: argparse.Namespace):
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn,
                           topic_map=args.topic_map), cmd_view
+    if args.verb == "pretrain-vae":
+        return PretrainVAEConfig(dataset=args.dataset, camera=args.camera, out=args.out, latent=args.latent,
+                                 beta=args.beta, steps=args.steps, seed=args.seed,
+                                 max_frames=args.max_frames), cmd_pretrain_vae
     if args.verb == "import-bag":
         return ImportBagConfig(bag=args.bag, topic_map=args.topic_map, out=args.out, fps=args.fps, align=args.align,
                                staleness_s=args.staleness_s, task=args.task), cmd_import_bag

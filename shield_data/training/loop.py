@@ -41,6 +41,7 @@ class TrainConfig:
         repo_id: the dataset's repo id (default ``local/<dataset dir name>``).
         task: sim task for the online phase.
         modality: observation spec the networks see (``pose`` | ``pose-ft``).
+        epsilon: reset perturbation bound (x, y, z m; rz rad) of the online phase; None keeps the task's.
         seed: seeds networks, minibatch sampling and online episodes.
         offline_steps: gradient updates on the dataset before acting.
         online_episodes: maximum online episodes.
@@ -61,6 +62,7 @@ class TrainConfig:
     repo_id: str | None = None
     task: str = "nist-usb"
     modality: str = "pose-ft"
+    epsilon: tuple[float, float, float, float] | None = None
     seed: int = 0
     offline_steps: int = 2000
     online_episodes: int = 600
@@ -122,6 +124,8 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     if rt.state_names and rt.state_names != schema.STATE_NAMES:
         raise DatasetError(cfg.dataset, f"observation.state names {rt.state_names} differ from {schema.STATE_NAMES}")
     task = get_task(cfg.task)
+    if cfg.epsilon is not None:
+        task = task.replace(epsilon=tuple(float(e) for e in cfg.epsilon))
     indices = schema.state_indices(cfg.modality)
     scale = [schema.STATE_SCALE[i] for i in indices]
     action_dim = rt.action.shape[1]
