@@ -129,6 +129,7 @@ class DemoConfig:
         online_minutes: wall-clock budget of the online training phase.
         offline_steps: offline gradient updates on the demonstrations.
         train_seeds: training seeds run in parallel processes; the best by on-policy success is evaluated.
+        epsilon: the preset's reset perturbation bound (x, y, z m; rz rad) for demos, training and evaluation.
     """
 
     out: pathlib.Path | None = None
@@ -138,6 +139,7 @@ class DemoConfig:
     online_minutes: float = 9.0
     offline_steps: int = 2000
     train_seeds: int = 2
+    epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
 
 
 # -------------------------------------------------------------------------------------------------- verbs
@@ -224,6 +226,8 @@ def cmd_eval(cfg) -> int:
     if cfg.out is not None and pathlib.Path(cfg.out).exists():
         raise ConfigError("--out", str(cfg.out), "exists already, not overwriting")
     task = get_task(cfg.task)
+    if cfg.epsilon is not None:
+        task = task.replace(epsilon=tuple(cfg.epsilon))
     policy, pid = resolve_policy(cfg.policy, task)
     res = evaluate_policy(InsertionEnv(task), policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
                           log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
@@ -524,6 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--target-success", type=float, default=0.99)
     t.add_argument("--window", type=int, default=100, help="episodes in the rolling success window")
     t.add_argument("--no-log-online", action="store_true", help="do not log online episodes to MCAP")
+    t.add_argument("--epsilon", type=_floats4, default=None, help="online reset perturbation bound 'x,y,z,rz'")
 
     e = sub.add_parser("eval", help="evaluate a policy over N episodes")
     e.add_argument("--policy", required=True, help="scripted | spiral | RUN_DIR")
@@ -532,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", type=pathlib.Path, default=None, help="RESULTS.json")
     e.add_argument("--log-dir", type=pathlib.Path, default=None, help="also log evaluation episodes to MCAP")
+    e.add_argument("--epsilon", type=_floats4, default=None, help="reset perturbation bound 'x,y,z,rz'")
 
     w = sub.add_parser("view", help="write a rerun recording of a log or a dataset episode")
     w.add_argument("input", type=pathlib.Path, help="LOG.mcap or DATASET_DIR")
@@ -586,6 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--online-minutes", type=float, default=9.0)
     d.add_argument("--train-seeds", type=int, default=2, help="seeds trained in parallel; the best is kept")
+    d.add_argument("--epsilon", type=_floats4, default=(0.0015, 0.0015, 0.001, 0.0),
+                   help="reset perturbation bound 'x,y,z,rz' (m, rad) of the preset")
     return p
 
 
@@ -605,12 +613,12 @@ def _config(args: argparse.Namespace):
                            modality=args.modality, seed=args.seed, offline_steps=args.offline_steps,
                            online_episodes=args.online_episodes, online_minutes=args.online_minutes,
                            updates_per_step=args.updates_per_step, target_success=args.target_success, window=args.window,
-                           log_online=not args.no_log_online), cmd_train
+                           log_online=not args.no_log_online, epsilon=args.epsilon), cmd_train
     if args.verb == "eval":
         from shield_data.training.evaluate import EvalConfig
 
         return EvalConfig(policy=args.policy, task=args.task, episodes=args.episodes, seed=args.seed,
-                          out=args.out, log_dir=args.log_dir), cmd_eval
+                          out=args.out, log_dir=args.log_dir, epsilon=args.epsilon), cmd_eval
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn,
                           topic_map=args.topic_map), cmd_view
@@ -631,7 +639,8 @@ def _config(args: argparse.Namespace):
     if args.verb == "check":
         return CheckConfig(input=args.input, repo_id=args.repo_id, topic_map=args.topic_map), cmd_check
     return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,
-                      online_minutes=args.online_minutes, train_seeds=args.train_seeds), cmd_demo
+                      online_minutes=args.online_minutes, train_seeds=args.train_seeds,
+                      epsilon=args.epsilon), cmd_demo
 
 
 def main(argv: Sequence[str] | None = None) -> int:

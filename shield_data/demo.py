@@ -37,7 +37,7 @@ def run_demo(cfg) -> int:
         raise ConfigError("--out", str(out), "exists already and is not empty, not overwriting")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    task = get_task("nist-usb")
+    task = get_task("nist-usb").replace(epsilon=tuple(cfg.epsilon))
     env = InsertionEnv(task, "pose-ft")
     print(f"shield-data demo: task {task.name}, modality pose-ft, reset perturbation epsilon="
           f"{list(task.epsilon)} (x, y, z m; rz rad), {cfg.demos} scripted demos, {cfg.eval_episodes} "
@@ -72,7 +72,8 @@ def run_demo(cfg) -> int:
 
     run_root = out / "run"
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
-                       seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes)
+                       seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes,
+                       epsilon=tuple(cfg.epsilon))
     run, summaries = train_population(base, seeds, progress=show)
     bar.close()
     summary = summaries[int(run.name.split("_")[1])]

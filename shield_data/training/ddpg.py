@@ -75,9 +75,12 @@ class DDPGLearner:
         self.critic = Critic(ObsEncoder(indices, scale), action_dim, config.hidden)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, weight_decay=config.weight_decay)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
+                                          weight_decay=config.weight_decay, foreach=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr,
-                                           weight_decay=config.weight_decay)
+                                           weight_decay=config.weight_decay, foreach=True)
+        self._online = [p for net in (self.actor, self.critic) for p in net.parameters()]
+        self._target = [p for net in (self.actor_t, self.critic_t) for p in net.parameters()]
         self.steps = 0
         self.last_metrics: dict[str, float] = {}
 
@@ -103,9 +106,7 @@ class DDPGLearner:
         self.critic.requires_grad_(True)
 
         with torch.no_grad():
-            for net, tgt in ((self.actor, self.actor_t), (self.critic, self.critic_t)):
-                for p, pt in zip(net.parameters(), tgt.parameters()):
-                    pt.lerp_(p, cfg.tau)
+            torch._foreach_lerp_(self._target, self._online, cfg.tau)
         self.steps += 1
         self.last_metrics = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
                              "q_mean": float(q.detach().mean())}

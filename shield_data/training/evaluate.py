@@ -39,6 +39,7 @@ class EvalConfig:
         seed: base seed; episode i uses a seed derived from (seed, i).
         out: where RESULTS.json goes (refuses to overwrite); None writes nothing.
         log_dir: if set, every evaluation episode is also logged to MCAP there.
+        epsilon: reset perturbation bound (x, y, z m; rz rad) overriding the task's.
     """
 
     policy: str
@@ -47,6 +48,7 @@ class EvalConfig:
     seed: int = 0
     out: pathlib.Path | None = None
     log_dir: pathlib.Path | None = None
+    epsilon: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
