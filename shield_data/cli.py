@@ -138,7 +138,7 @@ class DemoConfig:
     seed: int = 0
     online_minutes: float = 11.0
     offline_steps: int = 2000
-    train_seeds: int = 1
+    train_seeds: int = 2
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
 
 
@@ -591,7 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--eval-episodes", type=int, default=200)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--online-minutes", type=float, default=11.0)
-    d.add_argument("--train-seeds", type=int, default=1,
+    d.add_argument("--train-seeds", type=int, default=2,
                    help="seeds trained in parallel processes; the best is kept (worth it with >= 2 free cores)")
     d.add_argument("--epsilon", type=_floats4, default=(0.0015, 0.0015, 0.001, 0.0),
                    help="reset perturbation bound 'x,y,z,rz' (m, rad) of the preset")
