@@ -1,14 +1,29 @@
-"""Env steps/s of the full InsertionEnv against a bare ``mj_step(m, d, nstep)`` loop on the same model.
+"""Sim speed per task: the env's overhead over bare MuJoCo, with and without the wrist camera, and its
+scaling to two processes.
 
-Both run in this process on the same physics: the env is driven by the scripted demonstrator's recorded
-actions (recorded first, so policy time is not counted), and the bare loop replays the exact controls the
-env applied, with the same resets. Prints ``name: value`` lines and ends with ``ratio: R``
-(target >= 0.9).
+For every task (scripted-demonstrator actions recorded first, so policy time is not counted):
+
+* ``<task>.physics_ratio``: env steps/s of the full InsertionEnv ÷ a bare ``mj_step(m, d, nstep)`` loop on
+  the same model replaying the exact controls the env applied, with the same resets (target >= 0.9);
+* ``<task>.camera_ratio``: env steps/s with the 64x64 wrist camera on ÷ 1 / (bare physics + bare rendering)
+  time per step, the bare rendering being ``mj_kinematics + mj_camlight + update_scene + render`` of the
+  same states on a bare ``mujoco.Renderer`` (target >= 0.8);
+* ``<task>.two_process_ratio``: env steps/s of two processes run at once ÷ one process alone
+  (target >= 1.8; needs two idle cores).
+
+Timings go episode by episode (env, bare physics, camera env, bare rendering in turn) and keep each
+episode's best of ``--repeats``, against a busy neighbour process. Prints ``name: value`` lines and
+ends with ``ratio: R``, the smallest physics ratio over the tasks.
 """
 
 from __future__ import annotations
 
+import argparse
+import multiprocessing as mp
+import os
 import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco
 import numpy as np
@@ -16,9 +31,12 @@ import numpy as np
 from shield_data.sim_collect.collector import episode_seed
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import make_scripted_policy
+from shield_data.sim_collect.tasks import TASKS
+
+Plan = list[tuple[int, np.ndarray]]
 
 
-def record_actions(env: InsertionEnv, episodes: int) -> list[tuple[int, np.ndarray]]:
+def record_actions(env: InsertionEnv, episodes: int) -> Plan:
     pol = make_scripted_policy("scripted", env.spec_task)
     out = []
     for i in range(episodes):
@@ -29,36 +47,45 @@ def record_actions(env: InsertionEnv, episodes: int) -> list[tuple[int, np.ndarr
         while True:
             a, _ = pol.act(obs, info)
             acts.append(a)
-            obs, r, te, tr, info = env.step(a)
+            obs, _, te, tr, info = env.step(a)
             if te or tr:
                 break
         out.append((seed, np.array(acts)))
     return out
 
 
-def time_env(env: InsertionEnv, plan: list[tuple[int, np.ndarray]]):
-    steps, total, ctrls = 0, 0.0, []
+def time_env(env: InsertionEnv, plan: Plan, record: bool = False):
+    """Steps the env through the plan; returns (steps, seconds, per-episode (initial state, ctrls, states))."""
+    steps, total, trace = 0, 0.0, []
+    m, d = env.physics.model, env.physics.data
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     for seed, acts in plan:
         env.reset(seed=seed)
-        qpos0 = env.physics.data.qpos.copy()
-        ep_ctrl = []
+        s0 = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, s0, spec)
+        ep_ctrl, ep_state = [], []
         t0 = time.perf_counter()
         for a in acts:
             env.step(a)
-            ep_ctrl.append(env.physics.data.ctrl.copy())
+            if record:
+                ep_ctrl.append(d.ctrl.copy())
+                st = np.empty_like(s0)
+                mujoco.mj_getState(m, d, st, spec)
+                ep_state.append(st)
         total += time.perf_counter() - t0
         steps += len(acts)
-        ctrls.append((qpos0, np.array(ep_ctrl)))
-    return steps, total, ctrls
+        if record:
+            trace.append((s0, np.array(ep_ctrl), np.array(ep_state)))
+    return steps, total, trace
 
 
-def time_bare(model: mujoco.MjModel, nstep: int, ctrls) -> tuple[int, float]:
+def time_bare(model: mujoco.MjModel, nstep: int, trace) -> tuple[int, float]:
     d = mujoco.MjData(model)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     steps, total = 0, 0.0
-    for qpos0, ep_ctrl in ctrls:
+    for s0, ep_ctrl, _ in trace:
         mujoco.mj_resetData(model, d)
-        d.qpos[:] = qpos0
-        d.act[:] = qpos0
+        mujoco.mj_setState(model, d, s0, spec)
         mujoco.mj_forward(model, d)
         t0 = time.perf_counter()
         for c in ep_ctrl:
@@ -69,21 +96,107 @@ def time_bare(model: mujoco.MjModel, nstep: int, ctrls) -> tuple[int, float]:
     return steps, total
 
 
+def time_bare_render(model: mujoco.MjModel, trace, size: tuple[int, int]) -> tuple[int, float]:
+    d = mujoco.MjData(model)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    renderer = mujoco.Renderer(model, *size)
+    cam = model.camera("wrist_cam").id
+    frames, total = 0, 0.0
+    for _, _, states in trace:
+        for st in states:
+            mujoco.mj_setState(model, d, st, spec)
+            t0 = time.perf_counter()
+            mujoco.mj_kinematics(model, d)
+            mujoco.mj_camlight(model, d)
+            renderer.update_scene(d, camera=cam)
+            renderer.render()
+            total += time.perf_counter() - t0
+            frames += 1
+    renderer.close()
+    return frames, total
+
+
+def _worker(task: str, episodes: int, repeats: int, barrier, queue) -> None:
+    env = InsertionEnv(task, "pose-ft")
+    plan = record_actions(env, episodes)
+    time_env(env, plan[:2])  # warm up
+    barrier.wait()
+    t0 = time.perf_counter()
+    steps = 0
+    for _ in range(repeats):
+        n, _, _ = time_env(env, plan)
+        steps += n
+    queue.put((steps, time.perf_counter() - t0))
+
+
+def two_process_ratio(task: str, episodes: int, repeats: int) -> float:
+    ctx = mp.get_context("spawn")
+    rates = {}
+    for nproc in (1, 2):
+        barrier, queue = ctx.Barrier(nproc), ctx.Queue()
+        procs = [ctx.Process(target=_worker, args=(task, episodes, repeats, barrier, queue)) for _ in range(nproc)]
+        for p in procs:
+            p.start()
+        res = [queue.get() for _ in procs]
+        for p in procs:
+            p.join()
+        rates[nproc] = sum(n for n, _ in res) / max(t for _, t in res)
+    return rates[2] / rates[1]
+
+
+def _episode_times(env: InsertionEnv, cam_env: InsertionEnv, plan: Plan, trace, size, repeats: int):
+    """Best-of-``repeats`` seconds per episode for env, bare physics, camera env and bare rendering, timed
+    episode by episode in turn so that a busy neighbour process slows all four alike."""
+    best = np.full((4, len(plan)), np.inf)
+    for _ in range(repeats):
+        for k, item in enumerate(plan):
+            best[0, k] = min(best[0, k], time_env(env, [item])[1])
+            best[1, k] = min(best[1, k], time_bare(env.physics.model, env.nstep, [trace[k]])[1])
+            best[2, k] = min(best[2, k], time_env(cam_env, [item])[1])
+            best[3, k] = min(best[3, k], time_bare_render(cam_env.physics.model, [trace[k]], size)[1])
+    return best.sum(axis=1)
+
+
+def bench_task(task: str, episodes: int, repeats: int, size: tuple[int, int]) -> dict[str, float]:
+    env = InsertionEnv(task, "pose-ft")
+    plan = record_actions(env, episodes)
+    cam_env = InsertionEnv(task, "pose-ft", camera=True, image_size=size)
+    _, _, trace = time_env(env, plan, record=True)
+    n = sum(len(a) for _, a in plan)
+    t_env, t_bare, t_cam, t_render = _episode_times(env, cam_env, plan, trace, size, repeats)
+    cam_env.close()
+    bare_cam = n / (t_bare + t_render)
+    return {"control_steps": n, "physics_steps_per_control_step": env.nstep,
+            "env_steps_per_s": n / t_env, "bare_mj_step_nstep_per_s": n / t_bare,
+            "physics_ratio": t_bare / t_env, "env_camera_steps_per_s": n / t_cam,
+            "bare_render_per_s": n / t_render, "bare_physics_plus_render_per_s": bare_cam,
+            "camera_ratio": (n / t_cam) / bare_cam}
+
+
 def main() -> None:
-    env = InsertionEnv("nist-usb", "pose-ft")
-    plan = record_actions(env, 40)
-    best_env, best_bare = 0.0, 0.0
-    for _ in range(3):  # interleave and keep the best of each, against machine noise
-        n, t, ctrls = time_env(env, plan)
-        best_env = max(best_env, n / t)
-        nb, tb = time_bare(env.physics.model, env.nstep, ctrls)
-        best_bare = max(best_bare, nb / tb)
-    print("task: nist-usb")
-    print(f"control_steps: {n}")
-    print(f"physics_steps_per_control_step: {env.nstep}")
-    print(f"env_steps_per_s: {best_env:.1f}")
-    print(f"bare_mj_step_nstep_per_s: {best_bare:.1f}")
-    print(f"ratio: {best_env / best_bare:.3f}")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="*", default=list(TASKS))
+    ap.add_argument("--episodes", type=int, default=12, help="recorded demonstrator episodes per task")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-two-process", action="store_true", help="skip the two-process measurement")
+    args = ap.parse_args()
+    size = (64, 64)
+    physics, camera, scaling = [], [], []
+    for task in args.tasks:
+        r = bench_task(task, args.episodes, args.repeats, size)
+        for k, v in r.items():
+            print(f"{task}.{k}: {v:.3f}" if isinstance(v, float) else f"{task}.{k}: {v}", flush=True)
+        physics.append(r["physics_ratio"])
+        camera.append(r["camera_ratio"])
+        if not args.no_two_process:
+            s = two_process_ratio(task, max(4, args.episodes // 2), args.repeats)
+            print(f"{task}.two_process_ratio: {s:.3f}", flush=True)
+            scaling.append(s)
+    print(f"cpu_count: {os.cpu_count()}")
+    print(f"camera_ratio_min: {min(camera):.3f}")
+    if scaling:
+        print(f"two_process_ratio_min: {min(scaling):.3f}")
+    print(f"ratio: {min(physics):.3f}")
 
 
 if __name__ == "__main__":

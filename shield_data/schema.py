@@ -66,6 +66,7 @@ TOPIC_REWARD = "/reward"  # std_msgs/msg/Float32
 TOPIC_TERMINATED = "/terminated"  # std_msgs/msg/Bool
 TOPIC_TRUNCATED = "/truncated"  # std_msgs/msg/Bool
 TOPIC_EPISODE = "/episode"  # std_msgs/msg/String, JSON metadata (start and end)
+TOPIC_WRIST_IMAGE = "/wrist_camera/image/compressed"  # sensor_msgs/msg/CompressedImage (PNG), one per state
 
 STATE_TOPICS = (TOPIC_POSE_REL, TOPIC_POSE, TOPIC_TWIST, TOPIC_WRENCH)
 STEP_TOPICS = (TOPIC_ACTION, TOPIC_CMD_TWIST, TOPIC_SOURCE)

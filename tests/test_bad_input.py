@@ -98,8 +98,9 @@ def test_convert_dir_of_bad_logs(corpus, tmp_path, capsys):
     for name in LOGS:
         (logs / name).write_bytes(corpus[name].read_bytes())
     rc, msg = _cli(["convert", str(logs), "--repo-id", "local/x", "--root", str(tmp_path / "ds")], capsys)
-    assert rc == 2 and "no convertible episode logs" in msg
-    assert not (tmp_path / "ds").exists()
+    # an unreadable log fails the conversion, naming the file, and nothing is written
+    assert rc == 2 and msg.count("\n") == 0 and "empty.mcap" in msg
+    assert not (tmp_path / "ds").exists() and not list(tmp_path.glob(".ds.partial-*"))
 
 
 @pytest.mark.parametrize("name", ["empty_dir", "bad_dataset"])

@@ -281,7 +281,7 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
             continue
         try:
             ep = read_episode(p, allow_incomplete=include_incomplete)
-        except IncompleteLogError as exc:
+        except IncompleteLogError as exc:  # a crash's footer-less log: skipped unless included
             skipped.append((str(p), str(exc)))
             continue
         if ep.num_steps == 0:

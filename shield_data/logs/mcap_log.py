@@ -37,9 +37,11 @@ from shield_data.schema import ActionSource
 
 __all__ = [
     "TOPIC_SCHEMAS",
+    "TOPIC_WRIST_IMAGE",
     "EpisodeReader",
     "EpisodeWriter",
     "IncompleteLogError",
+    "camera_topic",
     "list_episode_logs",
     "quat_to_rotvec",
     "read_episode",
@@ -85,6 +87,7 @@ _WRENCH = "MSG: geometry_msgs/Wrench\ngeometry_msgs/Vector3 force\ngeometry_msgs
 _LAYOUT = "MSG: std_msgs/MultiArrayLayout\nstd_msgs/MultiArrayDimension[] dim\nuint32 data_offset"
 _DIMENSION = "MSG: std_msgs/MultiArrayDimension\nstring label\nuint32 size\nuint32 stride"
 
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
@@ -107,6 +110,7 @@ MSGDEFS: dict[str, str] = {
     STRING: _msgdef("string data"),
     FLOAT32: _msgdef("float32 data"),
     BOOL: _msgdef("bool data"),
+    COMPRESSED_IMAGE: _msgdef("std_msgs/Header header\nstring format\nuint8[] data", _HEADER, _TIME),
 }
 """Complete ``ros2msg`` definitions (ROS 2 field layout, comments dropped) keyed by schema name."""
 
@@ -124,6 +128,67 @@ TOPIC_SCHEMAS: dict[str, str] = {
     S.TOPIC_TRUNCATED: BOOL,
 }
 """The schema name of every topic an episode log has."""
+
+TOPIC_WRIST_IMAGE = getattr(S, "TOPIC_WRIST_IMAGE", "/wrist_camera/image/compressed")
+"""sensor_msgs/msg/CompressedImage (PNG), frame ``wrist_camera``, one frame per state (T+1). Optional."""
+
+_CAMERA_TOPIC_PREFIX, _CAMERA_TOPIC_SUFFIX = "/", "_camera/image/compressed"
+
+
+def camera_topic(camera: str) -> str:
+    """The image topic of a camera name (``wrist`` -> ``/wrist_camera/image/compressed``)."""
+    if not camera or "/" in camera:
+        raise ValueError(f"camera name {camera!r} must be a non-empty name without '/'")
+    return f"{_CAMERA_TOPIC_PREFIX}{camera}{_CAMERA_TOPIC_SUFFIX}"
+
+
+def _topic_camera(topic: str) -> str | None:
+    if topic.startswith(_CAMERA_TOPIC_PREFIX) and topic.endswith(_CAMERA_TOPIC_SUFFIX):
+        name = topic[len(_CAMERA_TOPIC_PREFIX):-len(_CAMERA_TOPIC_SUFFIX)]
+        return name if name and "/" not in name else None
+    return None
+
+
+assert camera_topic("wrist") == TOPIC_WRIST_IMAGE
+
+
+# ------------------------------------------------------------------------------------- image codecs
+def _encode_png(rgb: np.ndarray) -> bytes:
+    """Lossless PNG of an RGB uint8 (H, W, 3) frame: OpenCV if installed (fast), else Pillow."""
+    try:
+        import cv2
+    except ImportError:
+        cv2 = None
+    if cv2 is not None:
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:
+            raise ValueError(f"cannot PNG-encode a frame of shape {rgb.shape}")
+        return buf.tobytes()
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(rgb).save(out, format="PNG", compress_level=1)
+    return out.getvalue()
+
+
+def _decode_image(data: bytes) -> np.ndarray:
+    """RGB uint8 (H, W, 3) of a PNG or JPEG frame."""
+    try:
+        import cv2
+    except ImportError:
+        cv2 = None
+    if cv2 is not None:
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError("not a decodable PNG/JPEG image")
+        return np.ascontiguousarray(bgr[..., ::-1])
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
 
 
 # ------------------------------------------------------------------------------------- CDR encoding
@@ -345,6 +410,9 @@ class EpisodeWriter:
         self._twist_reset = _stamped_struct(S.FRAME_RESET, 6)
         self._wrench_ft = _stamped_struct(S.FRAME_FT, 6)
         self._action_structs: dict[tuple[int, int], struct.Struct] = {}
+        self._schema_ids = schema_ids
+        self._image_structs: dict[str, struct.Struct] = {}
+        self._image_shape: dict[str, tuple[int, ...]] = {}
         self._writer.add_metadata(S.METADATA_START, encoded)
         self._add(S.TOPIC_EPISODE, t0, _encode_string(start_json))
 
@@ -440,6 +508,40 @@ class EpisodeWriter:
         self._add(S.TOPIC_ACTION, t, _CDR_LE + st.pack(1, len(label) + 1, label, n, n, 0, n, *act.tolist()))
         self._stamped(S.TOPIC_CMD_TWIST, self._twist_reset, t, cmd)
         self._add(S.TOPIC_SOURCE, t, _encode_string(src.label))
+
+    def write_image(self, t_ns: int, rgb: Any, camera: str = "wrist") -> None:
+        """Write one camera frame, stamped like the state it belongs to, as a lossless PNG
+        ``sensor_msgs/msg/CompressedImage`` on :func:`camera_topic` (``/wrist_camera/image/compressed``).
+
+        Args:
+            t_ns: integer nanoseconds (the stamp of the state the frame was taken at).
+            rgb: uint8 (H, W, 3) RGB frame; every frame of a camera must have the same shape.
+            camera: camera name; the frame id is ``<camera>_camera``.
+        """
+        self._check_open()
+        t = _check_time(t_ns)
+        img = np.asarray(rgb)
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"camera {camera!r}: frame must be uint8 (H, W, 3), got {img.dtype} {img.shape}")
+        topic = camera_topic(camera)
+        if topic not in self._ch:
+            if COMPRESSED_IMAGE not in self._schema_ids:
+                self._schema_ids[COMPRESSED_IMAGE] = self._writer.register_schema(
+                    COMPRESSED_IMAGE, SchemaEncoding.ROS2, MSGDEFS[COMPRESSED_IMAGE].encode())
+            self._ch[topic] = self._writer.register_channel(
+                topic, MessageEncoding.CDR, self._schema_ids[COMPRESSED_IMAGE])
+            self._image_shape[topic] = img.shape
+            frame = f"{camera}_camera".encode()
+            # header{stamp{sec, nanosec}, frame_id}, format, data[] length; the PNG bytes follow
+            self._image_structs[topic] = _cdr_struct("i", "I", len(frame), len(b"png"), "I")
+        elif img.shape != self._image_shape[topic]:
+            raise ValueError(f"camera {camera!r}: frame shape {img.shape} differs from the first "
+                             f"frame's {self._image_shape[topic]}")
+        png = _encode_png(img)
+        sec, nsec = divmod(t, 1_000_000_000)
+        frame = f"{camera}_camera".encode()
+        head = self._image_structs[topic].pack(sec, nsec, len(frame) + 1, frame, 4, b"png", len(png))
+        self._add(topic, t, _CDR_LE + head + png)
 
     def write_label(self, t_ns: int, reward: float, terminated: bool, truncated: bool) -> None:
         """Write the labels of the transition that ends at ``t_ns`` (the next state's stamp)."""
@@ -545,11 +647,12 @@ class EpisodeReader:
         for schema, channel, message in records:
             topic = channel.topic
             schemas.setdefault(topic, schema.name if schema else "")
-            if topic not in _READ_TOPICS:
+            is_image = _topic_camera(topic) is not None
+            if topic not in _READ_TOPICS and not is_image:
                 continue
             decoder = decoders.get(channel.id)
             if decoder is None:
-                expected = TOPIC_SCHEMAS[topic]
+                expected = COMPRESSED_IMAGE if is_image else TOPIC_SCHEMAS[topic]
                 if schema is None or schema.name != expected:
                     raise LogError(
                         self.path,
@@ -677,7 +780,8 @@ class EpisodeReader:
         ref = [t for t, _ in raw.messages.get(S.TOPIC_POSE_REL, [])]
         if strict and not ref:
             raise LogError(self.path, f"topic {S.TOPIC_POSE_REL} has no messages")
-        groups = [(S.STATE_TOPICS, ref), (S.STEP_TOPICS, ref[:-1]), (S.LABEL_TOPICS, ref[1:])]
+        cameras = tuple(sorted(t for t in raw.messages if _topic_camera(t) is not None))
+        groups = [(S.STATE_TOPICS + cameras, ref), (S.STEP_TOPICS, ref[:-1]), (S.LABEL_TOPICS, ref[1:])]
         limit = {}
         for topics, expected in groups:
             n = len(expected)
@@ -704,7 +808,7 @@ class EpisodeReader:
                     )
                 n = min(n, k)
             limit[topics] = n
-        return min(limit[S.STATE_TOPICS] - 1, limit[S.STEP_TOPICS], limit[S.LABEL_TOPICS])
+        return min(limit[S.STATE_TOPICS + cameras] - 1, limit[S.STEP_TOPICS], limit[S.LABEL_TOPICS])
 
     def _episode(self, raw: _RawLog, meta: dict[str, Any], T: int) -> Episode:
         m = raw.messages
@@ -765,6 +869,21 @@ class EpisodeReader:
         terminated = np.array([b.data for b in msgs(S.TOPIC_TERMINATED, T)], dtype=bool)
         truncated = np.array([b.data for b in msgs(S.TOPIC_TRUNCATED, T)], dtype=bool)
         t_ns = np.array([t for t, _ in m[S.TOPIC_POSE_REL][: T + 1]], dtype=np.int64)
+        images: dict[str, np.ndarray] = {}
+        for topic in sorted(m):
+            camera = _topic_camera(topic)
+            if camera is None:
+                continue
+            frames = []
+            for k, msg in enumerate(msgs(topic, T + 1)):
+                try:
+                    frames.append(_decode_image(bytes(msg.data)))
+                except ValueError as exc:
+                    raise LogError(self.path, f"topic {topic} message {k} ({msg.format!r}): {exc}") from None
+                if frames[-1].shape != frames[0].shape:
+                    raise LogError(self.path, f"topic {topic} message {k} has shape {frames[-1].shape}, "
+                                              f"message 0 has {frames[0].shape}")
+            images[camera] = np.stack(frames) if frames else np.zeros((0, 0, 0, 3), np.uint8)
 
         episode = Episode(
             meta=meta,
@@ -779,6 +898,7 @@ class EpisodeReader:
             terminated=terminated,
             truncated=truncated,
             complete=raw.complete,
+            images=images,
         )
         episode.validate()
         return episode

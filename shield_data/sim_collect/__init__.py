@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from shield_data.sim_collect.rendering import set_default_gl_backend
+
+set_default_gl_backend()  # before mujoco is imported: MUJOCO_GL=egl (osmesa fallback) unless the user chose
+
 import gymnasium as gym
 
-from shield_data.sim_collect.tasks import TASKS, TaskSpec, get_task
+from shield_data.sim_collect.observation import MODALITIES, ObservationSpec
+from shield_data.sim_collect.tasks import CONDITIONS, TASKS, TaskSpec, apply_condition, get_task
 
 for _spec in TASKS.values():
     if _spec.gym_id not in gym.registry:
         gym.register(id=_spec.gym_id, entry_point="shield_data.sim_collect.env:InsertionEnv",
-                     kwargs={"task": _spec.name}, disable_env_checker=False)
+                     kwargs={"task": _spec.name, "modality": _spec.modality}, disable_env_checker=False)
 
-__all__ = ["TASKS", "TaskSpec", "get_task"]
+__all__ = ["CONDITIONS", "MODALITIES", "TASKS", "ObservationSpec", "TaskSpec", "apply_condition", "get_task"]

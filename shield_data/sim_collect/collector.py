@@ -15,10 +15,9 @@ from shield_data import schema
 from shield_data.episode import Episode
 from shield_data.errors import ConfigError, LogError, LogExistsError
 from shield_data.logs import EpisodeWriter
-from shield_data.schema import ActionSource
 from shield_data.sim_collect.env import InsertionEnv
+from shield_data.sim_collect.observation import CAMERA_NAME
 from shield_data.sim_collect.policies import Policy
-
 
 LOG_CHUNK_BYTES = 32 * 1024
 """MCAP chunk size of collected logs: about 30 control steps, the most a kill -9 can lose."""
@@ -43,13 +42,17 @@ class EpisodeResult:
     sim_fault: bool
     path: pathlib.Path | None
     episode: Episode | None = None
+    insertion_time_s: float | None = None
 
 
 def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
                 out_path: pathlib.Path | None = None, policy_id: str | None = None,
                 options: dict[str, Any] | None = None, keep: bool = False,
                 extra_meta: dict[str, Any] | None = None) -> EpisodeResult:
-    """Run one episode; log it to ``out_path`` (MCAP) if given; return its result (and arrays if ``keep``)."""
+    """Run one episode; log it to ``out_path`` (MCAP) if given; return its result (and arrays if ``keep``).
+
+    When the env renders its camera (``info["image"]``), every state's frame is logged on
+    ``/wrist_camera/image/compressed`` and kept as ``episode.images["wrist"]``."""
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(np.random.default_rng([seed, 1]), info)
     meta = env.episode_meta()
@@ -57,21 +60,26 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
                 action_names=schema.ACTION_NAMES_XYZRZ, state_names=schema.STATE_NAMES,
                 log_format=schema.LOG_FORMAT_VERSION, **(extra_meta or {}))
     rows: dict[str, list] = {k: [] for k in ("t", "pose_rel", "pose_abs", "vel", "wrench", "action",
-                                             "source", "reward", "term", "trunc")}
+                                             "source", "reward", "term", "trunc", "image")}
     writer = (EpisodeWriter(out_path, meta_start=meta, chunk_size=LOG_CHUNK_BYTES, start_time_ns=env.t_ns)
               if out_path is not None else None)
 
-    def record_state(t_ns: int, state: np.ndarray) -> None:
+    def record_state(t_ns: int, info: dict[str, Any]) -> None:
+        state, image = info["state"], info.get("image")
         pose_abs = env.tcp_pose_abs()
         if writer is not None:
             writer.write_state(t_ns, state[0:6], pose_abs, state[6:12], state[12:18])
+            if image is not None:
+                writer.write_image(t_ns, image, camera=CAMERA_NAME)
         if keep:
             rows["t"].append(t_ns); rows["pose_rel"].append(state[0:6].copy()); rows["pose_abs"].append(pose_abs)
             rows["vel"].append(state[6:12].copy()); rows["wrench"].append(state[12:18].copy())
+            if image is not None:
+                rows["image"].append(image)
 
     term = trunc = False
     try:
-        record_state(env.t_ns, info["state"])
+        record_state(env.t_ns, info)
         while True:
             action, source = policy.act(obs, info)
             t_ns = env.t_ns
@@ -82,7 +90,7 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
             if keep:
                 rows["action"].append(np.asarray(action, np.float32)); rows["source"].append(int(source))
                 rows["reward"].append(reward); rows["term"].append(term); rows["trunc"].append(trunc)
-            record_state(env.t_ns, info["state"])
+            record_state(env.t_ns, info)
             if term or trunc:
                 break
     except BaseException as exc:
@@ -91,7 +99,10 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
         raise
     end = {"success": bool(info["success"]), "steps": info["step"], "terminated": term, "truncated": trunc,
            "sim_fault": bool(info["sim_fault"]), "workspace_exit": bool(info.get("workspace_exit")),
-           "force_limit": bool(info.get("force_limit")), "duration_s": info["step"] / env.spec_task.control_hz}
+           "force_limit": bool(info.get("force_limit")), "duration_s": info["step"] / env.spec_task.control_hz,
+           "insertion_time_s": info.get("insertion_time_s")}
+    if info.get("sim_fault_reason"):
+        end["sim_fault_reason"] = info["sim_fault_reason"]
     if writer is not None:
         writer.finish(end)
     ep = None
@@ -100,17 +111,20 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
                      pose_abs=np.array(rows["pose_abs"]), velocity=np.array(rows["vel"]),
                      wrench=np.array(rows["wrench"]), action=np.array(rows["action"], np.float32).reshape(-1, 4),
                      source=np.array(rows["source"], np.int8), reward=np.array(rows["reward"], np.float32),
-                     terminated=np.array(rows["term"], bool), truncated=np.array(rows["trunc"], bool))
+                     terminated=np.array(rows["term"], bool), truncated=np.array(rows["trunc"], bool),
+                     images={CAMERA_NAME: np.stack(rows["image"])} if rows["image"] else {})
     return EpisodeResult(index=index, seed=seed, success=end["success"], steps=end["steps"],
                          duration_s=end["duration_s"], terminated=term, truncated=trunc,
-                         sim_fault=end["sim_fault"], path=out_path, episode=ep)
+                         sim_fault=end["sim_fault"], path=out_path, episode=ep,
+                         insertion_time_s=end["insertion_time_s"])
 
 
 def episode_log_name(index: int) -> str:
     return f"episode_{index:06d}.mcap"
 
 
-def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str) -> EpisodeResult | None:
+def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str,
+                     condition: str = "perturbation") -> EpisodeResult | None:
     """An existing log of the same episode: keep it if complete; set an incomplete one aside (a killed run)
     and return None so it is collected again. A log of a different episode is never overwritten."""
     from shield_data.logs import read_episode
@@ -121,7 +135,8 @@ def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str
         ep = None
     if ep is not None:
         m = ep.meta
-        same = m.get("seed") == seed and m.get("policy") == policy_id and m.get("task") == task
+        same = (m.get("seed") == seed and m.get("policy") == policy_id and m.get("task") == task
+                and m.get("condition", "perturbation") == condition)
         if not same:
             raise LogExistsError(path)
         if ep.complete and not m.get("aborted"):
@@ -157,13 +172,15 @@ def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_
         path = out_dir / episode_log_name(idx)
         seed_i = episode_seed(seed, idx)
         if path.exists():
-            kept = _resume_existing(path, seed=seed_i, policy_id=pid, task=env.spec_task.name)
+            kept = _resume_existing(path, seed=seed_i, policy_id=pid, task=env.spec_task.name,
+                                    condition=getattr(env, "condition", "perturbation"))
             if kept is not None:
                 results.append(kept)
                 continue
         results.append(run_episode(env, policy, seed=seed_i, index=idx, out_path=path, policy_id=pid))
     summary = {"episodes": len(results), "successes": sum(r.success for r in results), "seed": seed,
-               "policy": policy_id or policy.name, "task": env.spec_task.name, "written": time.time(), "command": command,
+               "policy": policy_id or policy.name, "task": env.spec_task.name,
+               "condition": getattr(env, "condition", "perturbation"), "written": time.time(), "command": command,
                "first_index": first_index}
     (out_dir / f"collect_{first_index:06d}.json").write_text(json.dumps(summary, indent=1))
     return results

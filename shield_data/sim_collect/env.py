@@ -1,9 +1,10 @@
 """InsertionEnv: a gymnasium env for a grasped plug driven by a Cartesian-velocity impedance controller.
 
 dm_control shape: ``InsertionPhysics`` has named accessors over MjModel/MjData, ``InsertionTask`` owns the
-reset distribution, observation, reward and termination, and ``InsertionEnv`` speaks gymnasium.
-One control period (1/20 s) is one ``mj_step(m, d, nstep)`` call; the wrench is averaged over the period
-from the per-physics-step sensor record of ``mujoco.rollout``.
+reset distribution, socket motion, observation, reward and termination, and ``InsertionEnv`` speaks
+gymnasium. One control period (1/20 s) is one ``mj_step(m, d, nstep)`` call; the wrench is averaged over
+the period from the F/T sensors' history buffers (``nsample = nstep``), so no Python runs per physics step.
+Every task and condition is data (``tasks.TaskSpec``) on this one env.
 """
 
 from __future__ import annotations
@@ -14,66 +15,105 @@ from typing import Any
 
 import gymnasium as gym
 import mujoco
-from mujoco import _rollout
 import numpy as np
 
 from shield_data import schema
-from shield_data.errors import ConfigError, PhysicsError
-from shield_data.sim_collect.tasks import TaskSpec, get_task
+from shield_data.errors import ConfigError
+from shield_data.sim_collect.observation import CAMERA_NAME, IMAGE_KEY, STATE_KEY, get_modality
+from shield_data.sim_collect.tasks import CircleMotion, TaskSpec, WanderMotion, apply_condition, get_task
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-_CTRL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL)
+_FAULT_WARNINGS = {
+    int(mujoco.mjtWarning.mjWARN_BADQACC): "bad_qacc",
+    int(mujoco.mjtWarning.mjWARN_BADQVEL): "bad_qvel",
+    int(mujoco.mjtWarning.mjWARN_BADQPOS): "bad_qpos",
+    int(mujoco.mjtWarning.mjWARN_BADCTRL): "bad_ctrl",
+}
+"""MuJoCo warnings that mean the integration failed (MuJoCo then resets the data, which hides the NaN)."""
+_FAULT_WARNING_IDS = np.array(list(_FAULT_WARNINGS))
 
 
 class InsertionPhysics:
-    """MjModel + MjData with the accessors the task needs. Joint order: x, y, z, rz, ry, rx."""
+    """MjModel + MjData with the accessors the task needs.
 
-    def __init__(self, model: mujoco.MjModel) -> None:
+    Plug joint order: x, y, z, rz, ry, rx (``qpos``/``qvel`` views); a moving board adds board_x, board_y
+    (``board_qpos``). Actuators 0-5 drive the plug, 6-7 the board."""
+
+    def __init__(self, model: mujoco.MjModel, penetration_limit: float = 5e-4, max_speed: float = 2.0) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.nstate = mujoco.mj_stateSize(model, _STATE_SPEC)
-        self._state = np.zeros((1, self.nstate))
-        self._warm = np.zeros((1, model.nv))
-        self._ctrl = np.zeros((1, 0, model.nu))
-        self._rollout = _rollout.Rollout(nthread=0)
+        # F/T history: per sensor [user, cursor, nsample times, nsample x 3 values] in d.history.
+        ids = [model.sensor("ft_force").id, model.sensor("ft_torque").id]
+        self._hist_n = int(model.sensor_history[ids[0], 0])
+        self._hist_adr = [int(model.sensor_historyadr[i]) for i in ids]
+        self._hist = np.empty((self._hist_n, 6))
         self._tcp_site = model.site("tcp").id
         self._socket_site = model.site("socket_top").id
-        self.penetration_limit = 5e-4
+        self.penetration_limit = penetration_limit
+        self.max_speed = max_speed
+        qa, da = int(model.jnt_qposadr[model.joint("x").id]), int(model.jnt_dofadr[model.joint("x").id])
+        # Views into MjData (its arrays never move): the plug's joints, and the moving board's.
+        self._qpos_all, self._qvel_all = self.data.qpos, self.data.qvel
+        self._qpos = self.data.qpos[qa:qa + 6]
+        self._qvel = self.data.qvel[da:da + 6]
+        self._act = self.data.act[:6]
+        self.moving = model.njnt > 6
+        if self.moving:
+            ba = int(model.jnt_qposadr[model.joint("board_x").id])
+            self._bq = slice(ba, ba + 2)
+        self._warn_seen = np.zeros(len(_FAULT_WARNINGS), dtype=np.int64)
+        self._warn_total = 0
 
-    def reset(self, qpos: np.ndarray) -> None:
+    def reset(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> None:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        d.qpos[:] = qpos
-        d.act[:] = qpos  # the impedance targets start at the current pose
+        self._qpos[:] = qpos
+        self._act[:] = qpos  # the impedance targets start at the current pose
+        if board_q is not None:
+            d.qpos[self._bq] = board_q
+            d.act[6:8] = board_q
         mujoco.mj_forward(m, d)
+        self._warn_seen[:] = self._warnings()
+        self._warn_total = int(self._warn_seen.sum())
 
     def step(self, ctrl: np.ndarray, nstep: int) -> np.ndarray:
         """Advance one control period; returns the wrench averaged over its ``nstep`` physics steps.
 
-        ``mujoco.rollout`` runs the ``nstep`` physics steps in C on this MjData (bit-identical to
-        ``mj_step(m, d, nstep)``) and records the F/T sensor at every step, so the average costs no
-        Python per physics step."""
+        One ``mj_step(m, d, nstep)`` call; the F/T sensors record every physics step in their history
+        buffers (``nsample = nstep``), read back here oldest first, so the average costs no Python per
+        physics step."""
+        if nstep != self._hist_n:
+            raise ValueError(f"nstep={nstep} differs from the F/T history length {self._hist_n}")
         m, d = self.model, self.data
-        if self._ctrl.shape[1] != nstep:
-            self._ctrl = np.zeros((1, nstep, m.nu))
-            self._sensor = np.zeros((1, nstep, m.nsensordata))
-            self._rstate = np.zeros((1, nstep, self.nstate))
         d.ctrl[:] = ctrl
-        self._ctrl[0, :] = ctrl
-        mujoco.mj_getState(m, d, self._state[0], _STATE_SPEC)
-        self._warm[0] = d.qacc_warmstart
-        self._rollout.rollout([m], [d], nstep, _CTRL_SPEC, self._state, self._warm, self._ctrl,
-                              self._rstate, self._sensor, None)
-        return self._sensor[0].sum(axis=0) * (1.0 / nstep)
+        mujoco.mj_step(m, d, nstep)
+        h, n, out = d.history, nstep, self._hist
+        for col, adr in zip((0, 3), self._hist_adr, strict=True):
+            cur = int(h[adr + 1])  # the newest sample's slot
+            vals = h[adr + 2 + n:adr + 2 + 4 * n].reshape(n, 3)
+            k = n - 1 - cur  # rows from the oldest (slot cur + 1) to the end of the buffer
+            out[:k, col:col + 3] = vals[cur + 1:]
+            out[k:, col:col + 3] = vals[:cur + 1]
+        return out.sum(axis=0) * (1.0 / nstep)
 
     # accessors -----------------------------------------------------------------------------------------
     @property
     def qpos(self) -> np.ndarray:
-        return self.data.qpos
+        return self._qpos
 
     @property
     def qvel(self) -> np.ndarray:
-        return self.data.qvel
+        return self._qvel
+
+    @property
+    def act(self) -> np.ndarray:
+        return self._act
+
+    @property
+    def board_qpos(self) -> np.ndarray:
+        """Board displacement (x, y) from its rest pose, in the base frame (zeros for a static board)."""
+        return self.data.qpos[self._bq] if self.moving else np.zeros(2)
 
     def tcp_pose_abs(self) -> np.ndarray:
         """TCP pose in the base frame: x, y, z, qw, qx, qy, qz."""
@@ -93,17 +133,38 @@ class InsertionPhysics:
         d = self.data
         return float(-d.contact.dist.min()) if d.ncon else 0.0
 
+    def _warnings(self) -> np.ndarray:
+        return self.data.warning.number[_FAULT_WARNING_IDS]
+
+    def fault(self, wrench: np.ndarray) -> str:
+        """Why this state is not a trustworthy simulation ("" if it is): non-finite values, a MuJoCo
+        integration warning (MuJoCo resets the data then, hiding the NaN), a runaway speed, or contact
+        penetration beyond ``penetration_limit``."""
+        d = self.data
+        if not math.isfinite(sum(self._qpos_all.tolist()) + sum(wrench.tolist()) + sum(self._qvel_all.tolist())):
+            return "nan"
+        w = self._warnings()
+        if w.sum() != self._warn_total:
+            names = [n for n, new, old in zip(_FAULT_WARNINGS.values(), w, self._warn_seen, strict=True) if new > old]
+            self._warn_seen[:] = w
+            self._warn_total = int(w.sum())
+            if names:
+                return "mujoco_warning:" + ",".join(names)
+        vx, vy, vz, wz, wy, wx = self._qvel.tolist()
+        lin, ang = self.max_speed, 25 * self.max_speed
+        if not (abs(vx) <= lin and abs(vy) <= lin and abs(vz) <= lin
+                and abs(wz) <= ang and abs(wy) <= ang and abs(wx) <= ang):
+            return "divergence"
+        if d.ncon and -d.contact.dist.min() > self.penetration_limit:
+            return "penetration"
+        return ""
+
 
 def _euler_zyx_to_quat(rz: float, ry: float, rx: float) -> np.ndarray:
     q = np.empty(4)
     mujoco.mju_euler2Quat(q, np.array([rz, ry, rx]), "zyx")  # intrinsic, as the joint chain
     return q
 
-
-def _quat_rotvec(q: np.ndarray) -> np.ndarray:
-    v = np.empty(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
 
 
 @dataclasses.dataclass
@@ -113,10 +174,20 @@ class ResetOptions:
     Attributes:
         epsilon: reset perturbation bound (x, y, z, rz) in m / rad; None keeps the task's.
         action_scale: fraction of the task's maximum speed that action 1.0 means (action-space curriculum).
+        offset_range: the x/y bound b of the reset offset U[-b, b] (m), overriding epsilon's x and y (the
+            key-lock curriculum knob).
+        offset: an exact reset offset (x, y, z, rz) from the nominal pose instead of a random one (the
+            integrator's perturbation grid).
+        socket_range: bound of the moving socket's random start position, +-m in x and y (HDMI curriculum).
+        socket_speed: the moving socket's maximum speed, m/s (HDMI curriculum).
     """
 
     epsilon: tuple[float, float, float, float] | None = None
     action_scale: float = 1.0
+    offset_range: float | None = None
+    offset: tuple[float, float, float, float] | None = None
+    socket_range: float | None = None
+    socket_speed: float | None = None
 
     def __post_init__(self) -> None:
         if self.epsilon is not None:
@@ -125,10 +196,21 @@ class ResetOptions:
                 raise ConfigError("options.epsilon", self.epsilon, "needs 4 non-negative bounds")
         if not 0 < self.action_scale <= 1:
             raise ConfigError("options.action_scale", self.action_scale, "must be in (0, 1]")
+        if self.offset is not None:
+            self.offset = tuple(float(e) for e in self.offset)  # type: ignore[assignment]
+            if len(self.offset) != 4 or not all(math.isfinite(e) for e in self.offset):
+                raise ConfigError("options.offset", self.offset, "needs 4 finite values (x, y, z m; rz rad)")
+        for name in ("offset_range", "socket_range", "socket_speed"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"options.{name}", v, "must be a non-negative number")
+
+
+RESET_OPTION_NAMES = tuple(f.name for f in dataclasses.fields(ResetOptions))
 
 
 class InsertionTask:
-    """Reset distribution, relative observation (paper Alg. 2), sparse reward and termination."""
+    """Reset distribution, socket motion, relative observation (paper Alg. 2), sparse reward, termination."""
 
     def __init__(self, spec: TaskSpec) -> None:
         self.spec = spec
@@ -136,18 +218,32 @@ class InsertionTask:
         self.hole_half = np.array(s.hole) / 2
         self.success_depth = s.depth - spec.success_tol
         self.nominal = np.zeros(6)  # joint offsets from the wrist (nominal TCP) frame
+        self.nominal[3] = spec.socket_yaw
         self.reset_q = np.zeros(6)
         self.eps = np.array(spec.epsilon, dtype=float)
         self.action_scale = 1.0
         self._r0 = np.eye(3)
         self._q0inv = np.array([1.0, 0, 0, 0])
+        self._qrel = np.array([1.0, 0, 0, 0])
+        self._qtcp = np.array([1.0, 0, 0, 0])
         self._cmd_index = np.array([0, 1, 2, 3, 3, 3])
         self._cmd_mask = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 1.0])
+        self._hole_w0 = np.array([0.0, 0.0, -spec.nominal_height])  # hole mouth in the wrist frame at rest
+        self._sc, self._ss = math.cos(spec.socket_yaw), math.sin(spec.socket_yaw)
+        self.motion: dict[str, Any] | None = None
+        self.board_q0 = np.zeros(2)
 
     def sample_reset(self, rng: np.random.Generator, opts: ResetOptions) -> np.ndarray:
-        self.eps = np.array(opts.epsilon if opts.epsilon is not None else self.spec.epsilon, dtype=float)
+        sp = self.spec
+        self.eps = np.array(opts.epsilon if opts.epsilon is not None else sp.epsilon, dtype=float)
+        if opts.offset_range is not None:
+            self.eps[:2] = opts.offset_range
         self.action_scale = opts.action_scale
-        sigma = rng.uniform(-self.eps, self.eps)
+        if opts.offset is not None:
+            sigma = np.array(opts.offset, dtype=float)
+            self.eps = np.maximum(self.eps, np.abs(sigma))
+        else:
+            sigma = rng.uniform(-self.eps, self.eps)
         q = self.nominal.copy()
         q[[0, 1, 2, 3]] += sigma
         self.reset_q = q
@@ -158,14 +254,14 @@ class InsertionTask:
         m = self.spec.workspace_margin
         e = self.eps
         # Workspace box for the impedance targets, in the wrist frame, around the reset pose.
-        reach = max(e[0], e[1]) + m
+        reach = sp.workspace_xy if sp.workspace_xy is not None else max(e[0], e[1]) + m
         self.target_lo = np.array([q[0] - reach, q[1] - reach,
                                    q[2] - e[2] - self.spec.nominal_height - self.spec.socket.depth - 0.002,
                                    q[3] - e[3] - 0.1, -0.05, -0.05])
         self.target_hi = np.array([q[0] + reach, q[1] + reach, q[2] + 0.01, q[3] + e[3] + 0.1, 0.05, 0.05])
         self.workspace_lo = self.target_lo - np.array([0.002, 0.002, 0.002, 0.1, 0.2, 0.2])
         self.workspace_hi = self.target_hi + np.array([0.002, 0.002, 0.002, 0.1, 0.2, 0.2])
-        sp = self.spec
+        self._ws = list(zip(self.workspace_lo.tolist(), self.workspace_hi.tolist(), strict=True))
         self._cmd_scale = self.action_scale * np.array([sp.max_lin_speed] * 3 + [sp.max_rot_speed])
         # cmd (reset-frame twist vx vy vz wx wy wz) -> joint rates (x y z rz ry rx) of the wrist frame
         self._r0_6 = np.zeros((6, 6))
@@ -176,134 +272,313 @@ class InsertionTask:
         g = sp.max_target_gap
         self._gap = np.array([g, g, g, 0.2, 0.2, 0.2])
         self._hole_rel = self._r0.T @ -np.array([q[0], q[1], q[2] + sp.nominal_height])
+        self.motion, self.board_q0 = None, np.zeros(2)
+        if sp.motion is not None:  # drawn after the reset pose, so static tasks keep their distribution
+            self._sample_motion(rng, opts, sigma)
         return q
+
+    def _sample_motion(self, rng: np.random.Generator, opts: ResetOptions, sigma: np.ndarray) -> None:
+        mo = self.spec.motion
+        if isinstance(mo, WanderMotion):
+            amp = rng.uniform(np.abs(sigma[:2]), np.maximum(self.eps[:2], np.abs(sigma[:2])))
+            omega = 2 * math.pi * rng.uniform(*mo.freq_hz, 2)
+            phi = np.arcsin(np.divide(-sigma[:2], amp, out=np.zeros(2), where=amp > 0))
+            flip = rng.random(2) < 0.5
+            phi = np.where(flip, math.pi - phi, phi)
+            self.motion = {"kind": "wander", "sigma": sigma[:2].tolist(), "amplitude": amp.tolist(),
+                           "omega": omega.tolist(), "phase": phi.tolist()}
+            self._motion_arrays = (sigma[:2].copy(), amp, omega, phi)
+            self.board_q0 = np.zeros(2)
+        else:
+            assert isinstance(mo, CircleMotion)
+            rng_max = mo.socket_range if opts.socket_range is None else opts.socket_range
+            v_max = mo.socket_speed if opts.socket_speed is None else opts.socket_speed
+            start = rng.uniform(-rng_max, rng_max, 2)
+            radius = rng.uniform(*mo.radius)
+            speed = rng.uniform(0.0, v_max)
+            phase = rng.uniform(0.0, 2 * math.pi)
+            direction = 1.0 if rng.random() < 0.5 else -1.0
+            centre = start - radius * np.array([math.cos(phase), math.sin(phase)])
+            self.motion = {"kind": "circle", "start": start.tolist(), "centre": centre.tolist(),
+                           "radius": radius, "speed": speed, "phase": phase, "direction": direction,
+                           "socket_range": rng_max, "socket_speed": v_max}
+            self._motion_arrays = (centre,)
+            self.board_q0 = start
+
+    def board_target(self, t: float) -> np.ndarray:
+        """The board displacement (x, y) the drive should reach at time t (s)."""
+        mo, arr = self.motion, self._motion_arrays
+        assert mo is not None
+        if mo["kind"] == "wander":
+            sig, amp, omega, phase = arr
+            return sig + amp * np.sin(omega * t + phase)
+        a = mo["phase"] + mo["direction"] * mo["speed"] / mo["radius"] * t
+        return arr[0] + mo["radius"] * np.array([math.cos(a), math.sin(a)])
 
     # ----------------------------------------------------------------------------------------- controls
     def ctrl_for(self, action: np.ndarray, qpos: np.ndarray, act: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Impedance-target velocities for a normalised action, limited to the workspace and target gap.
 
         Returns (ctrl for the 6 joints, commanded twist in the reset frame in SI)."""
-        a = np.clip(action, -1.0, 1.0) * self._cmd_scale
+        # np.clip is min(max(x, lo), hi); the ufuncs directly skip its Python wrapper (same bits).
+        a = np.minimum(np.maximum(action, -1.0), 1.0) * self._cmd_scale
         cmd = a[self._cmd_index] * self._cmd_mask
         ctrl = self._r0_6 @ cmd
         nxt = act + ctrl * self._period
         lo = np.maximum(self.target_lo, qpos - self._gap)
         hi = np.minimum(self.target_hi, qpos + self._gap)
-        np.clip(nxt, lo, hi, out=nxt)
+        np.maximum(nxt, lo, out=nxt)
+        np.minimum(nxt, hi, out=nxt)
         return (nxt - act) * self._rate, cmd
 
     # --------------------------------------------------------------------------------------- observation
-    def relative_pose(self, qpos: np.ndarray) -> np.ndarray:
+    def relative_pose(self, qpos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """TCP pose relative to the reset pose, in the reset frame: position m + rotation vector rad."""
-        p = self._r0.T @ (qpos[:3] - self.reset_q[:3])
-        q = _euler_zyx_to_quat(qpos[3], qpos[4], qpos[5])
-        qr = np.empty(4)
+        out = np.empty(6) if out is None else out
+        np.matmul(self._r0.T, qpos[:3] - self.reset_q[:3], out=out[:3])
+        q = self._qtcp
+        mujoco.mju_euler2Quat(q, qpos[3:6], "zyx")  # (rz, ry, rx), intrinsic, as the joint chain
+        qr = self._qrel
         mujoco.mju_mulQuat(qr, self._q0inv, q)
-        return np.concatenate([p, _quat_rotvec(qr)])
+        mujoco.mju_quat2Vel(out[3:6], qr, 1.0)
+        return out
 
-    def twist(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    def twist(self, qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """TCP twist in the reset frame (linear m/s, angular rad/s)."""
+        out = np.empty(6) if out is None else out
         rz, ry = qpos[3], qpos[4]
         cz, sz, cy, sy = math.cos(rz), math.sin(rz), math.cos(ry), math.sin(ry)
         # omega = ez*rz' + Rz(rz) ey*ry' + Rz(rz) Ry(ry) ex*rx'
         w = np.array([-sz * qvel[4] + cz * cy * qvel[5],
                       cz * qvel[4] + sz * cy * qvel[5],
                       qvel[3] - sy * qvel[5]])
-        return np.concatenate([self._r0.T @ qvel[:3], self._r0.T @ w])
+        np.matmul(self._r0.T, qvel[:3], out=out[:3])
+        np.matmul(self._r0.T, w, out=out[3:])
+        return out
 
-    def hole_rel(self) -> np.ndarray:
+    def tcp_twist(self, twist_reset: np.ndarray) -> np.ndarray:
+        """The reset-frame twist expressed in the TCP frame (needs ``relative_pose`` of the same state)."""
+        qc = self._qrel.copy()
+        qc[1:] *= -1
+        out = np.empty(6)
+        v = np.empty(3)
+        mujoco.mju_rotVecQuat(v, twist_reset[:3], qc)
+        out[:3] = v
+        mujoco.mju_rotVecQuat(v, twist_reset[3:], qc)
+        out[3:] = v
+        return out
+
+    def outside(self, qpos: np.ndarray) -> bool:
+        """Whether the plug has left the workspace box (any joint beyond its bound)."""
+        return any(q < lo or q > hi for q, (lo, hi) in zip(qpos.tolist(), self._ws, strict=True))
+
+    def hole_w(self, board_q: np.ndarray) -> np.ndarray:
+        """The hole mouth centre in the wrist frame (base axes, origin at the nominal TCP position)."""
+        return self._hole_w0 + np.array([board_q[0], board_q[1], 0.0])
+
+    def hole_rel(self, board_q: np.ndarray | None = None) -> np.ndarray:
         """Privileged: the hole mouth centre in the reset frame (scripted demonstrators only)."""
-        return self._hole_rel.copy()
+        if board_q is None or self.motion is None:
+            return self._hole_rel.copy()
+        return self._r0.T @ (self.hole_w(board_q) - self.reset_q[:3])
 
-    def insertion(self, qpos: np.ndarray) -> tuple[float, bool]:
-        """(depth of the tip below the socket mouth, tip inside the hole's x/y)."""
-        depth = -(qpos[2] + self.spec.nominal_height)
-        inside = abs(qpos[0]) < self.hole_half[0] and abs(qpos[1]) < self.hole_half[1]
+    def insertion(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> tuple[float, bool]:
+        """(depth of the tip below the socket mouth, tip inside the hole's outline)."""
+        x, y, z = qpos[:3].tolist()
+        hx, hy, hz = self._hole_w0.tolist()
+        if board_q is not None and self.motion is not None:
+            bx, by = board_q.tolist()
+            hx, hy = hx + bx, hy + by
+        depth = -(z - hz)
+        dx, dy = x - hx, y - hy
+        c, s = self._sc, self._ss
+        inside = self.spec.socket.contains(c * dx + s * dy, -s * dx + c * dy)
         return depth, inside
 
 
 class InsertionEnv(gym.Env):
-    """Gymnasium env of one insertion task.
+    """Gymnasium env of one insertion task under one condition.
 
-    Observation: ``observation.state`` (schema.STATE_NAMES) restricted to the modality's components.
+    Observation: by ``modality`` (``observation.MODALITIES``): a flat float32 Box of state components for
+    ``pose`` / ``pose-ft``; a Dict ``{"state", "image"}`` for the image modalities.
     Action: normalised TCP velocity (vx, vy, vz, wz) in the reset frame, in [-1, 1].
     Reward: 1 on success (tip within tolerance of full depth and inside the hole), else 0.
-    ``terminated``: success, leaving the workspace, or the force limit. ``truncated``: time limit or a
-    physics fault (``info["sim_fault"]``).
+    ``terminated``: success, leaving the workspace, or the force/torque limit. ``truncated``: time limit or
+    a physics fault (``info["sim_fault"]``, reason in ``info["sim_fault_reason"]``).
+    ``info``: ``state`` (the full ``observation.state`` row), ``hole_rel`` (privileged, for scripted
+    stand-ins of people), ``insertion_time_s`` (time of success, else None), and ``image`` whenever the
+    camera is on.
+
+    Args:
+        task: a task name of ``tasks.TASKS`` or a TaskSpec.
+        modality: observation spec name; None: the task's (``pose-ft``, ``vision-ft`` for the moving HDMI).
+        render_mode: None or ``rgb_array`` (``render()`` returns the wrist camera frame).
+        condition: ``tasks.CONDITIONS`` name applied to the task.
+        image_size: (height, width) of the wrist camera.
+        camera: render the wrist camera every step; default: when the modality observes images.
     """
 
-    metadata = {"render_modes": [], "render_fps": 20}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, task: str | TaskSpec = "nist-usb", modality: str = "pose-ft",
-                 render_mode: str | None = None) -> None:
-        self.spec_task = get_task(task) if isinstance(task, str) else task
+    def __init__(self, task: str | TaskSpec = "nist-usb", modality: str | None = None,
+                 render_mode: str | None = None, *, condition: str = "perturbation",
+                 image_size: tuple[int, int] = (64, 64), camera: bool | None = None) -> None:
+        base = get_task(task) if isinstance(task, str) else task
+        self.spec_task = apply_condition(base, condition)
+        self.condition = self.spec_task.condition
+        modality = self.spec_task.modality if modality is None else modality
         self.modality = modality
-        self._obs_idx = np.array(schema.state_indices(modality))
-        self.physics = InsertionPhysics(self.spec_task.compile())
-        self.task = InsertionTask(self.spec_task)
-        self.nstep = self.spec_task.nstep
-        self.max_steps = self.spec_task.max_steps
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (len(self._obs_idx),), np.float32)
+        self.obs_spec = get_modality(modality)
+        self._obs_idx = np.array(self.obs_spec.indices())
+        self._ext = any(i >= len(schema.STATE_NAMES) for i in self._obs_idx)
+        i0 = int(self._obs_idx[0])
+        contiguous = np.array_equal(self._obs_idx, np.arange(i0, i0 + len(self._obs_idx)))
+        self._obs_slice = slice(i0, i0 + len(self._obs_idx)) if contiguous else None
+        sp = self.spec_task
+        self.physics = InsertionPhysics(sp.compile(), sp.penetration_limit, sp.max_speed)
+        self.task = InsertionTask(sp)
+        self.nstep = sp.nstep
+        self.max_steps = sp.max_steps
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError("render_mode", render_mode, "must be None or 'rgb_array'")
+        h, w = (int(v) for v in image_size)
+        if h < 1 or w < 1:
+            raise ConfigError("image_size", image_size, "must be positive (height, width)")
+        self.image_size = (h, w)
+        self.camera_on = self.obs_spec.image if camera is None else bool(camera)
+        if self.obs_spec.image and not self.camera_on:
+            raise ConfigError("camera", camera, f"modality {modality} observes the camera")
+        self._camera = None
+        n_state = len(self._obs_idx)
+        state_space = gym.spaces.Box(-np.inf, np.inf, (n_state,), np.float32)
+        if self.obs_spec.image:
+            self.observation_space = gym.spaces.Dict({
+                STATE_KEY: state_space,
+                IMAGE_KEY: gym.spaces.Box(0, 255, (h, w, 3), np.uint8),
+            })
+        else:
+            self.observation_space = state_space
         self.action_space = gym.spaces.Box(-1.0, 1.0, (len(schema.ACTION_NAMES_XYZRZ),), np.float32)
         self.render_mode = render_mode
         self._state = np.zeros(len(schema.STATE_NAMES))
+        self._ext_state = np.zeros(len(schema.STATE_NAMES) + 6)
         self._wrench = np.zeros(6)
         self._t = 0
+        self._image: np.ndarray | None = None
+        self._success_step: int | None = None
         self.last_cmd = np.zeros(6)
         self.options = ResetOptions()
+        self._ctrl = np.zeros(self.physics.model.nu)
 
     # ------------------------------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        unknown = sorted(set(options or {}) - {f.name for f in dataclasses.fields(ResetOptions)})
+        unknown = sorted(set(options or {}) - set(RESET_OPTION_NAMES))
         if unknown:
-            raise ConfigError("options", unknown, f"unknown reset options; known: "
-                                                  f"{[f.name for f in dataclasses.fields(ResetOptions)]}")
+            raise ConfigError("options", unknown, f"unknown reset options; known: {list(RESET_OPTION_NAMES)}")
         self.options = ResetOptions(**(options or {}))
+        o = self.options
+        if (o.socket_range is not None or o.socket_speed is not None) and not isinstance(
+                self.spec_task.motion, CircleMotion):
+            raise ConfigError("options.socket_range" if o.socket_range is not None else "options.socket_speed",
+                              o.socket_range if o.socket_range is not None else o.socket_speed,
+                              f"task {self.spec_task.name} ({self.condition}) has no circling socket")
         q = self.task.sample_reset(self.np_random, self.options)
-        self.physics.reset(q)
+        self.physics.reset(q, self.task.board_q0 if self.physics.moving else None)
         self._t = 0
+        self._success_step = None
         self._wrench = self.physics.data.sensordata[:6].copy()  # the F/T reading at rest, after mj_forward
         self._update_state()
-        return self._obs(), self._info(success=False, fault=False)
+        self._render_frame()
+        return self._obs(), self._info(success=False, fault="")
 
     def step(self, action):
         ph, task = self.physics, self.task
-        ctrl, self.last_cmd = task.ctrl_for(np.asarray(action, dtype=float), ph.qpos, ph.data.act)
+        ctrl, self.last_cmd = task.ctrl_for(np.asarray(action, dtype=float), ph.qpos, ph.act)
+        if ph.moving:
+            full = self._ctrl
+            full[:6] = ctrl
+            t_next = (self._t + 1) / self.spec_task.control_hz
+            full[6:8] = (task.board_target(t_next) - ph.data.act[6:8]) * self.spec_task.control_hz
+            ctrl = full
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
         qpos = ph.qpos
-        fault = not math.isfinite(qpos.sum() + self._wrench.sum()) or (
-            ph.max_penetration() > ph.penetration_limit)
+        reason = ph.fault(self._wrench)
+        fault = bool(reason)
         self._update_state()
-        depth, inside = task.insertion(qpos)
+        depth, inside = task.insertion(qpos, ph.board_qpos if ph.moving else None)
         success = (not fault) and inside and depth >= task.success_depth
-        out = bool((qpos < task.workspace_lo).any() or (qpos > task.workspace_hi).any())
-        f = self._wrench
-        over = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]) > self.spec_task.force_limit
+        out = task.outside(qpos)
+        fx, fy, fz, tx, ty, tz = self._wrench.tolist()
+        over = math.sqrt(fx * fx + fy * fy + fz * fz) > self.spec_task.force_limit or (
+            math.sqrt(tx * tx + ty * ty + tz * tz) > self.spec_task.torque_limit)
         terminated = success or ((out or over) and not fault)
         truncated = (not terminated) and (fault or self._t >= self.max_steps)
-        info = self._info(success=success, fault=fault)
+        if success:
+            self._success_step = self._t
+        self._render_frame()
+        info = self._info(success=success, fault=reason)
         info["workspace_exit"], info["force_limit"] = out, over
         return self._obs(), float(success), bool(terminated), bool(truncated), info
 
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._image is None:
+            return self._ensure_camera().render(self.physics.data)
+        return self._image
+
+    def close(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None
+        super().close()
+
     # ---------------------------------------------------------------------------------------- internals
+    def _ensure_camera(self):
+        if self._camera is None:
+            from shield_data.sim_collect.rendering import WristCamera
+
+            self._camera = WristCamera(self.physics.model, "wrist_cam", *self.image_size)
+        return self._camera
+
+    def _render_frame(self) -> None:
+        if self.camera_on:
+            self._image = self._ensure_camera().render(self.physics.data)
+
     def _update_state(self) -> None:
         ph, task = self.physics, self.task
         s = self._state
         if not math.isfinite(ph.qpos.sum()):
             s[:] = 0.0
+            self._ext_state[:] = 0.0
             return
-        s[0:6] = task.relative_pose(ph.qpos)
-        s[6:12] = task.twist(ph.qpos, ph.qvel)
+        task.relative_pose(ph.qpos, out=s[0:6])
+        task.twist(ph.qpos, ph.qvel, out=s[6:12])
         s[12:18] = self._wrench
+        if self._ext:
+            self._ext_state[:18] = s
+            self._ext_state[18:24] = task.tcp_twist(s[6:12])
 
-    def _obs(self) -> np.ndarray:
-        return self._state[self._obs_idx].astype(np.float32)
+    def _obs(self):
+        src = self._ext_state if self._ext else self._state
+        state = (src[self._obs_slice] if self._obs_slice is not None else src[self._obs_idx]).astype(np.float32)
+        if self.obs_spec.image:
+            return {STATE_KEY: state, IMAGE_KEY: self._image}
+        return state
 
-    def _info(self, *, success: bool, fault: bool) -> dict[str, Any]:
-        return {"state": self._state.copy(), "step": self._t, "success": success, "sim_fault": fault,
-                "hole_rel": self.task.hole_rel(), "is_success": success}
+    def _info(self, *, success: bool, fault: str) -> dict[str, Any]:
+        ph = self.physics
+        info = {"state": self._state.copy(), "step": self._t, "success": success, "sim_fault": bool(fault),
+                "hole_rel": self.task.hole_rel(ph.board_qpos if ph.moving else None), "is_success": success,
+                "insertion_time_s": (self._success_step / self.spec_task.control_hz
+                                     if self._success_step is not None else None)}
+        if fault:
+            info["sim_fault_reason"] = fault
+        if self.camera_on:
+            info["image"] = self._image
+        return info
 
     # ------------------------------------------------------------------------------------- for loggers
     @property
@@ -314,20 +589,20 @@ class InsertionEnv(gym.Env):
         return self.physics.tcp_pose_abs()
 
     def episode_meta(self) -> dict[str, Any]:
-        """Reset-time metadata for the log: task, epsilon, nominal and reset poses (base frame)."""
+        """Reset-time metadata for the log: task, condition, epsilon, nominal and reset poses (base frame)."""
         sp, task = self.spec_task, self.task
         sock = self.physics.socket_pose_abs()
         wrist = np.array(sp.socket_pos) + np.array([0, 0, sp.nominal_height])
         r = task.reset_q
-        c, s = math.cos(sp.socket_yaw), math.sin(sp.socket_yaw)
-        rpos = wrist + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]])
-        return {
+        rpos = wrist + np.array([r[0], r[1], r[2]])
+        meta = {
             "task": sp.name,
             "task_description": sp.description,
+            "condition": self.condition,
             "epsilon": task.eps.tolist(),
             "action_scale": task.action_scale,
             "nominal_pose": [*wrist.tolist(), 0.0, 0.0, sp.socket_yaw],
-            "reset_pose": [*rpos.tolist(), float(r[5]), float(r[4]), sp.socket_yaw + float(r[3])],
+            "reset_pose": [*rpos.tolist(), float(r[5]), float(r[4]), float(r[3])],
             "socket_pose": sock.tolist(),
             "hole_size": list(sp.socket.hole),
             "clearance": sp.socket.clearance,
@@ -335,3 +610,9 @@ class InsertionEnv(gym.Env):
             "physics_dt": sp.timestep,
             "modality": self.modality,
         }
+        if task.motion is not None:
+            meta["socket_motion"] = task.motion
+        if self.camera_on:
+            meta["camera"] = {"name": CAMERA_NAME, "height": self.image_size[0], "width": self.image_size[1],
+                              "fovy_deg": sp.camera.fovy}
+        return meta

@@ -5,7 +5,7 @@
 <mujoco model="$model_name">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="$timestep" integrator="implicitfast" cone="elliptic" impratio="1" iterations="$iterations"
-          ls_iterations="$ls_iterations" tolerance="1e-10">
+          ls_iterations="$ls_iterations" tolerance="1e-10"$ccd>
     <flag warmstart="enable"$flags/>
   </option>
   <size memory="$memory"/>
@@ -34,7 +34,7 @@ $assets
     <body name="board" pos="0 0 0">
 $board_joints
       <body name="socket" pos="$socket_pos" quat="$socket_quat">
-        <site name="socket_top" pos="0 0 0" size="0.001" rgba="0 1 0 1"/>
+        <site name="socket_top" pos="0 0 0" size="0.001" rgba="0 1 0 1" group="4"/>
 $socket_geoms
       </body>
 $fixtures
@@ -51,8 +51,8 @@ $fixtures
         <joint name="rx" class="hinge" axis="1 0 0"/>
         <inertial pos="0 0 $plug_com_z" mass="$plug_mass" diaginertia="1e-5 1e-5 1e-5"/>
 $plug_geoms
-        <site name="tcp" pos="0 0 0" size="0.0005" rgba="1 0 0 1"/>
-        <site name="ft" pos="0 0 $ft_z" size="0.001" rgba="0 0 1 1"/>
+        <site name="tcp" pos="0 0 0" size="0.0005" rgba="1 0 0 1" group="4"/>
+        <site name="ft" pos="0 0 $ft_z" size="0.001" rgba="0 0 1 1" group="4"/>
         <camera name="wrist_cam" pos="$cam_pos" xyaxes="$cam_xyaxes" fovy="$cam_fovy"/>
       </body>
     </body>
@@ -69,7 +69,8 @@ $board_actuators
   </actuator>
 
   <sensor>
-    <force name="ft_force" site="ft"/>
-    <torque name="ft_torque" site="ft"/>
+    <!-- History buffers of one control period: the env averages the F/T over its physics steps. -->
+    <force name="ft_force" site="ft" nsample="$nstep"/>
+    <torque name="ft_torque" site="ft" nsample="$nstep"/>
   </sensor>
 </mujoco>

@@ -42,6 +42,20 @@ class DemonstratorConfig:
         action_noise: std of the hand jitter added to every normalised action.
         max_lin_speed: the env's speed that action 1.0 means (m/s), for the servo gain.
         search_pitch: radius growth of the search circle per revolution (m).
+        gain: proportional servo gain (1/s).
+        contact_force: press force (N) that ends the descent and starts the search.
+        hover: range of the height above the mouth the operator aligns at (m), drawn per episode.
+        align_tol: x/y error (m) below which the operator starts descending.
+        track: follow the hole every step (a moving socket) instead of fixing it at the reset.
+        lead: feed-forward of the hole's estimated velocity (0: none, 1: full), when tracking.
+        control_hz: the env's control rate, for the velocity estimate.
+        settle_depth: during the search, a drop below the mouth deeper than this (m) makes the operator stop
+            circling and press for up to ``settle_steps`` steps, letting the lead-in centre the plug
+            (None: never; a person feels the drop).
+        settle_steps: how long to press after such a drop before circling on.
+        settle_wiggle: radius (m) of the small circles the operator wiggles in while pressing after a drop
+            (finds a key slot); 0 holds still.
+        search_max_radius: the search restarts from the estimate beyond this radius (m); None: never.
     """
 
     hole_noise: float = 0.0004
@@ -50,6 +64,15 @@ class DemonstratorConfig:
     search_pitch: float = 0.0003
     gain: float = 5.0
     contact_force: float = 2.0
+    hover: tuple[float, float] = (0.001, 0.002)
+    align_tol: float = 0.0003
+    track: bool = False
+    lead: float = 1.0
+    control_hz: float = 20.0
+    settle_depth: float | None = None
+    settle_steps: int = 12
+    settle_wiggle: float = 0.0
+    search_max_radius: float | None = None
 
 
 class ScriptedDemonstrator:
@@ -64,15 +87,29 @@ class ScriptedDemonstrator:
         c = self.cfg
         self.rng = rng
         h = np.asarray(info["hole_rel"], dtype=float)
-        self.est = h + np.array([*rng.normal(0.0, c.hole_noise, 2), 0.0])
+        self.bias = np.array([*rng.normal(0.0, c.hole_noise, 2), 0.0])  # the operator's misjudgement
+        self.est = h + self.bias
         self.phase = "align"
         self.theta = 0.0
         self.speed = rng.uniform(0.35, 0.7)  # how fast this operator descends (normalised)
-        self.hover = rng.uniform(0.001, 0.002)
+        self.hover = rng.uniform(*c.hover)
+        self._last_hole = h
+        self.hole_vel = np.zeros(3)
+        self.settle = 0
+
+    def _track(self, info: dict[str, Any]) -> np.ndarray:
+        """Follow a moving hole: the estimate moves with it, and its velocity is fed forward."""
+        c = self.cfg
+        h = np.asarray(info["hole_rel"], dtype=float)
+        self.hole_vel = 0.5 * self.hole_vel + 0.5 * (h - self._last_hole) * c.control_hz
+        self._last_hole = h
+        self.est = h + self.bias
+        return c.lead * self.hole_vel[:2] / c.max_lin_speed
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
         c = self.cfg
         s = info["state"]
+        ff = self._track(info) if c.track else 0.0
         p, fz = s[:3], s[14] - _GRAVITY_FZ
         depth = self.est[2] - p[2]  # how far the tip is below the hole mouth
         a = np.zeros(4)
@@ -80,7 +117,7 @@ class ScriptedDemonstrator:
         if self.phase == "align":
             a[:2] = _servo(target, p[:2], c.gain, c.max_lin_speed)
             a[2] = _servo(self.est[2] + self.hover, p[2], c.gain, c.max_lin_speed)[()]
-            if np.max(np.abs(target - p[:2])) < 0.0003:
+            if np.max(np.abs(target - p[:2])) < c.align_tol:
                 self.phase = "descend"
         elif self.phase == "descend":
             a[:2] = _servo(target, p[:2], c.gain, c.max_lin_speed)
@@ -89,9 +126,27 @@ class ScriptedDemonstrator:
                 self.phase = "insert"
             elif -fz > c.contact_force:
                 self.phase = "search"
+        elif self.phase == "search" and c.settle_depth is not None and depth > c.settle_depth and (
+                self.settle < c.settle_steps):
+            if self.settle == 0:
+                self.settle_at = p[:2].copy()
+            self.settle += 1  # it dropped into the lead-in: press and let the chamfer centre it
+            if c.settle_wiggle > 0:
+                w = 0.9 * self.settle
+                goal = self.settle_at + c.settle_wiggle * np.array([math.cos(w), math.sin(w)])
+                a[:2] = _servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
+            else:
+                a[:2] = 0.0
+            a[2] = -0.3
+            if depth > 0.0015:
+                self.phase = "insert"
         elif self.phase == "search":
+            if c.settle_depth is not None and depth <= c.settle_depth:
+                self.settle = 0
             # Small circles of growing radius around the estimate while pressing lightly, as a person would.
             r = c.search_pitch * (1.0 + self.theta / (2 * math.pi))
+            if c.search_max_radius is not None and r > c.search_max_radius:
+                self.theta, r = 0.0, c.search_pitch
             self.theta += 0.5
             goal = target + r * np.array([math.cos(self.theta), math.sin(self.theta)])
             a[:2] = _servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
@@ -101,6 +156,8 @@ class ScriptedDemonstrator:
         else:  # insert
             a[:2] = 0.0
             a[2] = -1.0
+        if c.track:
+            a[:2] += ff
         a[:3] += self.rng.normal(0.0, c.action_noise, 3)
         a[3] = self.rng.normal(0.0, c.action_noise / 4)
         return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.DEMO
@@ -126,7 +183,7 @@ class SpiralConfig:
     contact_force: float = 3.0
     target_force: float = 5.0
     force_gain: float = 0.08
-    torque_gain: float = 2.0
+    torque_gain: float = 30.0  # at max_rot_speed 0.05 rad/s: 1.5 rad/s per N*m, enough to undo a 2 deg rz error
     pitch: float = 0.0005
     spiral_speed: float = 0.010
     insert_travel: float = 0.0015
@@ -175,10 +232,22 @@ class SpiralSearch:
         return a.astype(np.float32), ActionSource.AGENT
 
 
+SCRIPTED_POLICIES = ("scripted", "spiral")
+"""Names :func:`make_scripted_policy` knows (the CLI's ``--policy`` values besides run directories)."""
+
+
 def make_scripted_policy(name: str, task_spec: Any) -> Policy:
-    """The shipped policy of this name, parameterised by the task's speeds."""
+    """The shipped policy of this name, parameterised by the task's speeds and its tuning data
+    (``TaskSpec.demo`` / ``TaskSpec.spiral``: field overrides of the policy's config)."""
     if name == "scripted":
-        return ScriptedDemonstrator(DemonstratorConfig(max_lin_speed=task_spec.max_lin_speed))
+        over = dict(getattr(task_spec, "demo", ()))
+        if getattr(task_spec, "motion", None) is not None:
+            over.setdefault("track", True)
+        if task_spec.control_hz != DemonstratorConfig.control_hz:
+            over.setdefault("control_hz", task_spec.control_hz)
+        return ScriptedDemonstrator(DemonstratorConfig(max_lin_speed=task_spec.max_lin_speed, **over))
     if name == "spiral":
-        return SpiralSearch(SpiralConfig(max_lin_speed=task_spec.max_lin_speed, control_hz=task_spec.control_hz))
+        over = dict(getattr(task_spec, "spiral", ()))
+        return SpiralSearch(SpiralConfig(max_lin_speed=task_spec.max_lin_speed, control_hz=task_spec.control_hz,
+                                         **over))
     raise KeyError(name)

@@ -136,3 +136,52 @@ def test_spiral_regulates_the_tared_normal_force(make_env) -> None:
         pressed.append(rest - info["state"][14])
     assert policy.phase == "spiral"
     assert abs(np.mean(pressed[40:]) - cfg.target_force) < 0.1
+
+
+# ---------------------------------------------------------------------------------- the task suite
+SUITE = [("nist-usb", "rot45"), ("nist-usb", "moving"), ("nist-dsub", "perturbation"), ("nist-dsub", "rot45"),
+         ("nist-dsub", "moving"), ("nist-waterproof", "perturbation"), ("nist-waterproof", "rot45"),
+         ("nist-waterproof", "moving"), ("hdmi-moving", "perturbation"), ("key-lock", "perturbation")]
+
+
+@pytest.mark.parametrize("name, condition", SUITE)
+def test_scripted_demonstrator_success_rate_every_task(name: str, condition: str) -> None:
+    """>= 95% on every task and condition (20 episodes here; 100 per task in the report)."""
+    from shield_data.sim_collect.env import InsertionEnv
+
+    env = InsertionEnv(name, condition=condition)
+    assert success_count(env, make_scripted_policy("scripted", env.spec_task)) >= 19
+
+
+def test_demonstrator_is_human_like_not_an_oracle(task) -> None:
+    """It misjudges the hole (noise on its estimate) and jitters, so its actions differ from a perfect
+    servo and some episodes need a search on contact."""
+    from shield_data.sim_collect.env import InsertionEnv
+
+    env = InsertionEnv("nist-dsub")
+    searched = 0
+    for i in range(10):
+        pol = make_scripted_policy("scripted", env.spec_task)
+        obs, info = env.reset(seed=episode_seed(SEED, i))
+        pol.reset(np.random.default_rng([i, 1]), info)
+        assert np.abs(pol.est - info["hole_rel"]).max() > 0  # a noisy estimate, not the truth
+        phases = set()
+        while True:
+            a, _ = pol.act(obs, info)
+            phases.add(pol.phase)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        searched += "search" in phases
+    assert searched >= 1
+
+
+def test_hdmi_demonstrator_is_about_as_fast_as_a_person() -> None:
+    """Paper Sec. VI-B: a person takes 1,041 ms on average (the agent 1,093 ms); the stand-in is close."""
+    from shield_data.sim_collect.env import InsertionEnv
+
+    env = InsertionEnv("hdmi-moving", "vision-ft")
+    pol = make_scripted_policy("scripted", env.spec_task)
+    times = [run_episode(env, pol, seed=episode_seed(SEED, i)).insertion_time_s for i in range(10)]
+    assert all(t is not None for t in times)
+    assert 0.7 < float(np.mean(times)) < 2.0

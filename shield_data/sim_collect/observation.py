@@ -1,0 +1,82 @@
+"""Observation specs: which state components and whether the wrist image a policy sees, by modality name.
+
+The env's full state row is ``schema.STATE_NAMES`` (relative pose, reset-frame twist, wrench) followed by
+the TCP-frame twist (:data:`TCP_VEL_NAMES`), which the ``vision-ft`` modality uses instead of any pose.
+Non-image modalities observe a flat float32 Box (``pose`` and ``pose-ft`` exactly as ``schema.MODALITIES``);
+image modalities observe a Dict ``{"state": Box float32, "image": Box uint8 (H, W, 3)}``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from shield_data import schema
+from shield_data.errors import ConfigError
+
+TCP_VEL_NAMES = ["tcp_vel_x", "tcp_vel_y", "tcp_vel_z", "tcp_vel_rx", "tcp_vel_ry", "tcp_vel_rz"]
+"""TCP twist in the TCP (plug) frame, m/s and rad/s: what a robot without a calibrated base pose reports."""
+
+EXT_STATE_NAMES = schema.STATE_NAMES + TCP_VEL_NAMES
+"""The env's extended state row: ``observation.state`` then the TCP-frame twist."""
+
+_PARTS = {**schema.STATE_SLICES, "velocity_tcp": slice(18, 24)}
+
+IMAGE_KEY = "image"
+STATE_KEY = "state"
+CAMERA_NAME = "wrist"
+"""The camera's name in logs and ``Episode.images`` (the MJCF camera is ``wrist_cam``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationSpec:
+    """One modality: the extended-state parts a policy observes, and whether it sees the wrist image."""
+
+    name: str
+    parts: tuple[str, ...]
+    image: bool = False
+
+    def indices(self) -> list[int]:
+        """Indices into the extended state row (equal to ``schema.state_indices`` for pose / pose-ft)."""
+        idx: list[int] = []
+        for p in self.parts:
+            s = _PARTS[p]
+            idx.extend(range(s.start, s.stop))
+        return idx
+
+    def state_names(self) -> list[str]:
+        return [EXT_STATE_NAMES[i] for i in self.indices()]
+
+
+MODALITIES: dict[str, ObservationSpec] = {
+    "pose": ObservationSpec("pose", ("pose", "velocity")),
+    "pose-ft": ObservationSpec("pose-ft", ("pose", "velocity", "wrench")),
+    "pose-ft-vision": ObservationSpec("pose-ft-vision", ("pose", "velocity", "wrench"), image=True),
+    "vision-ft": ObservationSpec("vision-ft", ("velocity_tcp", "wrench"), image=True),
+}
+"""Paper Fig. 3's input modalities: proprioception; + F/T; + F/T + wrist camera; and the moving-HDMI
+modality, TCP-frame velocity + F/T + camera with no pose at all."""
+
+
+def get_modality(name: str) -> ObservationSpec:
+    try:
+        return MODALITIES[name]
+    except KeyError:
+        raise ConfigError("modality", name, f"unknown modality; known: {', '.join(MODALITIES)}") from None
+
+
+def tcp_frame_twist(pose_rel: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """TCP-frame twists (..., 6) from relative poses (..., 6: position, rotation vector) and reset-frame
+    twists (..., 6): ``R_rel^T v`` for both halves, for converting logged states to the ``vision-ft`` row."""
+    pose_rel, velocity = np.asarray(pose_rel, float), np.asarray(velocity, float)
+    rv = pose_rel[..., 3:6]
+    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
+    k = np.divide(rv, angle, out=np.zeros_like(rv), where=angle > 0)
+    c, s = np.cos(angle), np.sin(angle)
+
+    def rot_t(v: np.ndarray) -> np.ndarray:  # Rodrigues with -angle: R^T v
+        kv = np.sum(k * v, axis=-1, keepdims=True)
+        return v * c - np.cross(k, v) * s + k * kv * (1 - c)
+
+    return np.concatenate([rot_t(velocity[..., :3]), rot_t(velocity[..., 3:])], axis=-1)
