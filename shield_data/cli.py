@@ -43,7 +43,9 @@ class CollectConfig:
         seed: base seed (episode i is seeded from (seed, i)).
         out: log directory (one ``episode_NNNNNN.mcap`` per episode); existing logs are never overwritten.
         epsilon: reset perturbation bound (x, y, z, rz) overriding the task's, or None.
-        modality: observation modality the env exposes (policies read the full state).
+        modality: observation modality the env exposes (default: the task's; policies read the full state).
+        condition: test condition: perturbation | rot45 | moving.
+        camera: also render and log the wrist camera (always on for image modalities).
     """
 
     task: str
@@ -52,7 +54,9 @@ class CollectConfig:
     seed: int
     out: pathlib.Path
     epsilon: tuple[float, float, float, float] | None = None
-    modality: str = "pose-ft"
+    modality: str | None = None
+    condition: str = "perturbation"
+    camera: bool = False
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -153,7 +157,7 @@ def cmd_collect(cfg: CollectConfig) -> int:
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(cfg.epsilon))
     policy, pid = resolve_policy(cfg.policy, task)
-    env = InsertionEnv(task, cfg.modality)
+    env = InsertionEnv(task, cfg.modality, condition=cfg.condition, camera=cfg.camera or None)
     results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
                       progress=_progress("collect", cfg.episodes), command=_command_line())
     k = sum(r.success for r in results)
@@ -229,12 +233,41 @@ def cmd_eval(cfg) -> int:
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(cfg.epsilon))
     policy, pid = resolve_policy(cfg.policy, task)
-    res = evaluate_policy(InsertionEnv(task), policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
-                          log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
+    if cfg.sweep:
+        return _eval_sweep(cfg, task, policy, pid)
+    res = evaluate_policy(InsertionEnv(task, condition=cfg.condition), policy, episodes=cfg.episodes, seed=cfg.seed,
+                          policy_id=pid, log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
+    res["condition"] = cfg.condition
     print(results_table([res]))
     if cfg.out is not None:
         write_results(res, cfg.out)
         print(f"results: {pathlib.Path(cfg.out).resolve()}")
+    return 0
+
+
+def _eval_sweep(cfg, task, policy, pid) -> int:
+    """The second vendor's perturbation-grid protocol (paper Sec. V-B); JSON + PNG of success vs offset."""
+    from tqdm import tqdm
+
+    from shield_data.sim_collect.sweep import plot_sweep, spiral_sweep
+    from shield_data.training.evaluate import write_results
+
+    bar = tqdm(desc="sweep", unit="pt", file=sys.stderr, disable=None)
+
+    def show(point: dict) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"offset {1e3 * point.get('radius_m', 0):.2f} mm: "
+                            f"{point.get('successes', '?')}/{point.get('attempts', '?')}")
+
+    res = spiral_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, progress=show)
+    bar.close()
+    res["policy"] = pid
+    print(f"{task.name} ({cfg.condition}), {pid}: largest perturbation solved "
+          f"{1e3 * (res.get('largest_solved_m') or 0):.2f} mm over {len(res['points'])} grid points")
+    if cfg.out is not None:
+        write_results(res, cfg.out)
+        png = plot_sweep(res, pathlib.Path(cfg.out).with_suffix(".png"))
+        print(f"results: {pathlib.Path(cfg.out).resolve()}\nplot: {png.resolve()}")
     return 0
 
 
@@ -496,7 +529,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", type=pathlib.Path, required=True, help="log directory")
     c.add_argument("--epsilon", type=_floats4, default=None, help="reset perturbation bound 'x,y,z,rz'")
-    c.add_argument("--modality", default="pose-ft")
+    c.add_argument("--modality", default=None, help="pose | pose-ft | pose-ft-vision | vision-ft (default: the task's)")
+    c.add_argument("--condition", default="perturbation", help="perturbation | rot45 | moving")
+    c.add_argument("--camera", action="store_true", help="render and log the wrist camera")
 
     v = sub.add_parser("convert", help="convert MCAP episode logs into a LeRobot dataset")
     v.add_argument("log_dir", type=pathlib.Path)
@@ -538,6 +573,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=pathlib.Path, default=None, help="RESULTS.json")
     e.add_argument("--log-dir", type=pathlib.Path, default=None, help="also log evaluation episodes to MCAP")
     e.add_argument("--epsilon", type=_floats4, default=None, help="reset perturbation bound 'x,y,z,rz'")
+    e.add_argument("--condition", default="perturbation", help="perturbation | rot45 | moving")
+    e.add_argument("--sweep", action="store_true",
+                   help="run the vendor's perturbation-grid protocol instead; saves a PNG next to --out")
 
     w = sub.add_parser("view", help="write a rerun recording of a log or a dataset episode")
     w.add_argument("input", type=pathlib.Path, help="LOG.mcap or DATASET_DIR")
@@ -601,7 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _config(args: argparse.Namespace):
     if args.verb == "collect":
         return CollectConfig(task=args.task, policy=args.policy, episodes=args.episodes, seed=args.seed,
-                             out=args.out, epsilon=args.epsilon, modality=args.modality), cmd_collect
+                             out=args.out, epsilon=args.epsilon, modality=args.modality, condition=args.condition,
+                             camera=args.camera), cmd_collect
     if args.verb == "convert":
         return ConvertConfig(log_dir=args.log_dir, repo_id=args.repo_id, root=args.root,
                              include_incomplete=args.include_incomplete, append=args.append,
@@ -619,7 +658,8 @@ def _config(args: argparse.Namespace):
         from shield_data.training.evaluate import EvalConfig
 
         return EvalConfig(policy=args.policy, task=args.task, episodes=args.episodes, seed=args.seed,
-                          out=args.out, log_dir=args.log_dir, epsilon=args.epsilon), cmd_eval
+                          out=args.out, log_dir=args.log_dir, epsilon=args.epsilon, condition=args.condition,
+                          sweep=args.sweep), cmd_eval
     if args.verb == "view":
         return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn,
                           topic_map=args.topic_map), cmd_view

@@ -40,6 +40,8 @@ class EvalConfig:
         out: where RESULTS.json goes (refuses to overwrite); None writes nothing.
         log_dir: if set, every evaluation episode is also logged to MCAP there.
         epsilon: reset perturbation bound (x, y, z m; rz rad) overriding the task's.
+        condition: test condition (perturbation | rot45 | moving).
+        sweep: run the perturbation-grid protocol instead of random resets.
     """
 
     policy: str
@@ -49,6 +51,8 @@ class EvalConfig:
     out: pathlib.Path | None = None
     log_dir: pathlib.Path | None = None
     epsilon: tuple[float, float, float, float] | None = None
+    condition: str = "perturbation"
+    sweep: bool = False
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
