@@ -286,6 +286,11 @@ def _episode_for_view(cfg: ViewConfig):
         from shield_data.converters.lerobot_reader import dataset_episode
 
         return dataset_episode(p, cfg.episode)
+    if not p.exists() and p.suffix == "" and len(p.parts) == 2:
+        # a repo id: a dataset in the Hugging Face / LeRobot cache (HF_LEROBOT_HOME)
+        from shield_data.converters.lerobot_reader import dataset_episode
+
+        return dataset_episode(None, cfg.episode, repo_id=str(p))
     if not p.exists():
         raise LogError(p, "no such file or directory")
     from shield_data.logs import read_episode
@@ -578,7 +583,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the vendor's perturbation-grid protocol instead; saves a PNG next to --out")
 
     w = sub.add_parser("view", help="write a rerun recording of a log or a dataset episode")
-    w.add_argument("input", type=pathlib.Path, help="LOG.mcap or DATASET_DIR")
+    w.add_argument("input", type=pathlib.Path, help="LOG.mcap, DATASET_DIR, a bag (with --topic-map), or a "
+                                                    "cached dataset's repo id (user/name)")
     w.add_argument("--episode", type=int, default=0)
     w.add_argument("--save", type=pathlib.Path, default=None)
     w.add_argument("--spawn", action="store_true")

@@ -17,16 +17,16 @@ def _rotz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def dataset_episode(root: pathlib.Path, index: int, repo_id: str | None = None, *, ds=None) -> Episode:
+def dataset_episode(root: pathlib.Path | None, index: int, repo_id: str | None = None, *, ds=None) -> Episode:
     """Episode ``index`` of a shield-data LeRobot dataset, with its sidecar metadata.
 
     The absolute TCP path is rebuilt from the relative pose and the logged reset pose. Pass an already
     open ``LeRobotDataset`` as ``ds`` to read many episodes with one load."""
     from shield_data.datasets.replay import _column, load_dataset
 
-    root = pathlib.Path(root)
     if ds is None:
-        ds = load_dataset(repo_id or f"local/{root.name}", root)
+        ds = load_dataset(repo_id or f"local/{pathlib.Path(root).name}", root)
+    root = pathlib.Path(ds.root)  # a cached Hub dataset (root=None) lives under HF_LEROBOT_HOME
     n_ep = ds.meta.total_episodes
     if not 0 <= index < n_ep:
         raise DatasetError(root, f"--episode {index} out of range; the dataset has episodes 0..{n_ep - 1}")
