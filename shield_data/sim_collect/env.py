@@ -47,7 +47,7 @@ class InsertionPhysics:
         ids = [model.sensor("ft_force").id, model.sensor("ft_torque").id]
         self._hist_n = int(model.sensor_history[ids[0], 0])
         self._hist_adr = [int(model.sensor_historyadr[i]) for i in ids]
-        self._hist = np.empty((self._hist_n, 6))
+        self._mean = np.empty(6)
         self._tcp_site = model.site("tcp").id
         self._socket_site = model.site("socket_top").id
         self.penetration_limit = penetration_limit
@@ -88,14 +88,13 @@ class InsertionPhysics:
         m, d = self.model, self.data
         d.ctrl[:] = ctrl
         mujoco.mj_step(m, d, nstep)
-        h, n, out = d.history, nstep, self._hist
-        for col, adr in zip((0, 3), self._hist_adr, strict=True):
-            cur = int(h[adr + 1])  # the newest sample's slot
-            vals = h[adr + 2 + n:adr + 2 + 4 * n].reshape(n, 3)
-            k = n - 1 - cur  # rows from the oldest (slot cur + 1) to the end of the buffer
-            out[:k, col:col + 3] = vals[cur + 1:]
-            out[k:, col:col + 3] = vals[:cur + 1]
-        return out.sum(axis=0) * (1.0 / nstep)
+        # The mean needs no ordering of the circular buffers: sum every slot of force and torque.
+        h, n = d.history, nstep
+        f, t = self._hist_adr
+        out = self._mean
+        out[:3] = h[f + 2 + n:f + 2 + 4 * n].reshape(n, 3).sum(axis=0)
+        out[3:] = h[t + 2 + n:t + 2 + 4 * n].reshape(n, 3).sum(axis=0)
+        return out * (1.0 / nstep)
 
     # accessors -----------------------------------------------------------------------------------------
     @property
