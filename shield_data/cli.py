@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
 import os
 import pathlib
 import sys
-import time
 from collections.abc import Iterator, Sequence
 
 from shield_data.errors import ConfigError, ShieldDataError

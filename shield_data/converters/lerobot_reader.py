@@ -50,17 +50,14 @@ def dataset_episode(root: pathlib.Path | None, index: int, repo_id: str | None =
     if reset is not None:
         r0 = _rotz(float(reset[5]))
         pose_abs[:, :3] = np.asarray(reset[:3]) + states[:, :3] @ r0.T
+        import mujoco
+
         from shield_data.logs.mcap_log import rotvec_to_quat
 
         yaw = float(reset[5])
-        qz = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        q_reset = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
         for k, rv in enumerate(states[:, 3:6]):
-            q = np.asarray(rotvec_to_quat(rv))
-            # q_abs = q_reset * q_rel
-            w1, x1, y1, z1 = qz
-            w2, x2, y2, z2 = q
-            pose_abs[k, 3:] = [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                               w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2]
+            mujoco.mju_mulQuat(pose_abs[k, 3:], q_reset, np.asarray(rotvec_to_quat(rv)))  # q_abs = q_reset * q_rel
     fps = ds.meta.fps
     T = len(rows)
     done = _column(sub, schema.DONE, root).reshape(-1).astype(bool)

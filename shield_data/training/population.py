@@ -67,18 +67,17 @@ def train_population(base: TrainConfig, seeds: list[int], *,
                 break
             time.sleep(poll_s)
     finally:
-        for s, p in procs.items():
+        for p in procs.values():
             if p.is_alive():
                 p.terminate()
             p.join()
-    failed = [s for s, p in procs.items() if p.exitcode not in (0, None) and s != winner
-              and _summary(runs[s]) is None and winner is None]
     summaries = {s: _summary(r) for s, r in runs.items()}
     done = {s: v for s, v in summaries.items() if v}
     if not done:
         from shield_data.errors import ShieldDataError
 
-        raise ShieldDataError(f"every training seed failed (exit codes {[procs[s].exitcode for s in failed]}); "
+        codes = {s: p.exitcode for s, p in procs.items()}
+        raise ShieldDataError(f"every training seed failed (exit codes by seed {codes}); "
                               f"see {base.out}/seed_*/train_log.jsonl")
     best = winner if winner is not None else max(done, key=lambda s: done[s].get("selected_success", 0.0))
     return runs[best], summaries
