@@ -149,13 +149,16 @@ def cmd_collect(cfg: CollectConfig) -> int:
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.actor_policy import policy_modality, resolve_policy
 
     task = get_task(cfg.task)
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(cfg.epsilon))
     policy, pid = resolve_policy(cfg.policy, task)
-    env = InsertionEnv(task, cfg.modality, condition=cfg.condition, camera=cfg.camera or None)
+    need = policy_modality(policy)
+    if need is not None and cfg.modality is not None and cfg.modality != need:
+        raise ConfigError("--modality", cfg.modality, f"the policy {cfg.policy} observes {need}")
+    env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None)
     results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
                       progress=_progress("collect", cfg.episodes), command=_command_line())
     k = sum(r.success for r in results)
@@ -222,7 +225,7 @@ def cmd_train(cfg) -> int:
 def cmd_eval(cfg) -> int:
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.actor_policy import policy_modality, resolve_policy
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
 
     if cfg.out is not None and pathlib.Path(cfg.out).exists():
@@ -233,7 +236,8 @@ def cmd_eval(cfg) -> int:
     policy, pid = resolve_policy(cfg.policy, task)
     if cfg.sweep:
         return _eval_sweep(cfg, task, policy, pid)
-    res = evaluate_policy(InsertionEnv(task, condition=cfg.condition), policy, episodes=cfg.episodes, seed=cfg.seed,
+    env = InsertionEnv(task, policy_modality(policy), condition=cfg.condition)
+    res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed,
                           policy_id=pid, log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
     res["condition"] = cfg.condition
     print(results_table([res]))
@@ -556,7 +560,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--dataset", type=pathlib.Path, required=True)
     t.add_argument("--repo-id", default=None)
     t.add_argument("--task", default="nist-usb")
-    t.add_argument("--modality", default="pose-ft")
+    t.add_argument("--modality", default=None,
+                   help="pose | pose-ft | pose-ft-vision | vision-ft (default: the task's)")
+    t.add_argument("--condition", default="perturbation", help="online condition: perturbation | rot45 | moving")
+    t.add_argument("--vae", type=pathlib.Path, default=None,
+                   help="pretrained beta-VAE dir (pretrain-vae) for the image modalities' frozen features")
+    t.add_argument("--camera", default="wrist", help="dataset camera the VAE features are computed from")
     t.add_argument("--out", type=pathlib.Path, required=True)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--offline-steps", type=int, default=2000)
@@ -657,7 +666,8 @@ def _config(args: argparse.Namespace):
                            modality=args.modality, seed=args.seed, offline_steps=args.offline_steps,
                            online_episodes=args.online_episodes, online_minutes=args.online_minutes,
                            updates_per_step=args.updates_per_step, target_success=args.target_success, window=args.window,
-                           log_online=not args.no_log_online, epsilon=args.epsilon), cmd_train
+                           log_online=not args.no_log_online, epsilon=args.epsilon, condition=args.condition,
+                           vae=args.vae, camera=args.camera), cmd_train
     if args.verb == "eval":
         from shield_data.training.evaluate import EvalConfig
 

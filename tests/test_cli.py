@@ -119,6 +119,50 @@ def test_collect_convert_train_eval(tmp_path, capsys) -> None:
     assert "0 errors" in out
 
 
+SUITE_CLI = [("nist-dsub", "rot45"), ("nist-waterproof", "moving"), ("key-lock", "perturbation"),
+             ("hdmi-moving", "perturbation"), ("nist-usb", "rot45")]
+
+
+@pytest.mark.parametrize("task, condition", SUITE_CLI)
+def test_every_task_runs_collect_convert_train_eval(task, condition, tmp_path, capsys) -> None:
+    """Tiny budgets; the moving HDMI task observes vision-ft, so it goes through pretrain-vae and --vae."""
+    from shield_data.sim_collect.tasks import get_task
+
+    vision = get_task(task).modality == "vision-ft"
+    logs, ds, run_dir = tmp_path / "logs", tmp_path / "ds", tmp_path / "run"
+    ok(capsys, "collect", "--task", task, "--condition", condition, "--policy", "scripted", "--episodes", 2,
+       "--out", logs)
+    eps = [read_episode(p) for p in list_episode_logs(logs)]
+    assert all(e.meta["task"] == task and e.meta["condition"] == condition for e in eps)
+    assert bool(eps[0].images) == vision
+    ok(capsys, "convert", logs, "--repo-id", "local/ds", "--root", ds)
+    extra: list = []
+    if vision:
+        out = ok(capsys, "pretrain-vae", "--dataset", ds, "--camera", "wrist", "--out", tmp_path / "vae",
+                 "--steps", 3, "--latent", 4)
+        assert "beta-VAE on" in out
+        extra = ["--vae", tmp_path / "vae"]
+    out = ok(capsys, "train", "--dataset", ds, "--task", task, "--condition", condition, "--out", run_dir,
+             "--offline-steps", 3, "--online-episodes", 1, "--updates-per-step", 0.05, *extra)
+    assert json.loads(out[: out.rindex("}") + 1])["online_episodes"] == 1
+    cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["task"] == task and cfg["condition"] == condition
+    assert cfg["modality"] == get_task(task).modality
+    online = read_episode(list_episode_logs(run_dir / "online_logs")[0])
+    assert online.meta["condition"] == condition and online.meta["modality"] == cfg["modality"]
+    res_path = tmp_path / "RESULTS.json"
+    ok(capsys, "eval", "--policy", run_dir, "--task", task, "--condition", condition, "--episodes", 1,
+       "--out", res_path)
+    res = json.loads(res_path.read_text())
+    assert res["task"] == task and res["condition"] == condition and res["episodes"] == 1
+
+
+def test_train_image_modality_without_vae_is_one_line(dataset, tmp_path, capsys) -> None:
+    rc, _, err = run(capsys, "train", "--dataset", dataset.root, "--modality", "pose-ft-vision", "--out",
+                     tmp_path / "r")
+    assert rc == 2 and "--vae" in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("policy", ["scripted", "spiral"])
 def test_eval_baselines(policy, tmp_path, capsys) -> None:
     out = tmp_path / "RESULTS.json"

@@ -25,7 +25,7 @@ import numpy as np
 from shield_data.errors import ConfigError
 from shield_data.sim_collect.collector import episode_seed, run_episode
 from shield_data.sim_collect.policies import Policy, make_scripted_policy
-from shield_data.sim_collect.tasks import TaskSpec, get_task
+from shield_data.sim_collect.tasks import TaskSpec, apply_condition, get_task
 
 
 def spiral_grid(max_ring: int) -> Iterator[tuple[int, int]]:
@@ -110,8 +110,8 @@ def spiral_sweep(task: str | TaskSpec = "nist-usb", *, policy: str | Policy = "s
         raise ConfigError("sweep", settings, "needs step > 0, attempts >= 1, stop_after >= 1, 0 < solve_rate <= 1, "
                                              "max_offset >= 0")
     spec = get_task(task) if isinstance(task, str) else task
-    env = InsertionEnv(spec, "pose-ft", condition=condition)
-    pol = make_scripted_policy(policy, env.spec_task) if isinstance(policy, str) else policy
+    pol = make_scripted_policy(policy, apply_condition(spec, condition)) if isinstance(policy, str) else policy
+    env = InsertionEnv(spec, getattr(pol, "modality", None) or "pose-ft", condition=condition)
     rng = np.random.default_rng([seed, 2])
     rz_max = math.radians(rz_max_deg)
 

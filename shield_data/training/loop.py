@@ -11,6 +11,7 @@ import collections
 import dataclasses
 import json
 import pathlib
+import shutil
 import time
 import warnings
 from collections.abc import Callable
@@ -24,11 +25,14 @@ from shield_data.datasets import load_replay
 from shield_data.errors import ConfigError, DatasetError
 from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
-from shield_data.sim_collect.tasks import get_task
+from shield_data.sim_collect.observation import CAMERA_NAME, get_modality
+from shield_data.sim_collect.tasks import apply_condition, get_task
 from shield_data.training.actor_policy import ActorPolicy
 from shield_data.training.curriculum import CurriculumConfig, PerturbationCurriculum
 from shield_data.training.ddpg import DDPGConfig, DDPGLearner
+from shield_data.training.features import Featurizer
 from shield_data.training.replay import UniformReplay
+from shield_data.training.vae import dataset_frames, load_vae
 
 
 @dataclasses.dataclass
@@ -40,7 +44,11 @@ class TrainConfig:
         out: run directory (checkpoints, config, online MCAP logs, training log); must not exist.
         repo_id: the dataset's repo id (default ``local/<dataset dir name>``).
         task: sim task for the online phase.
-        modality: observation spec the networks see (``pose`` | ``pose-ft``).
+        modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
+        condition: test condition of the online phase (``tasks.CONDITIONS``).
+        vae: pretrained beta-VAE directory (``shield-data pretrain-vae``) whose frozen features the image
+            modalities observe; copied into the run so the actor is self-contained.
+        camera: the dataset camera those features are computed from.
         epsilon: reset perturbation bound (x, y, z m; rz rad) of the online phase; None keeps the task's.
         seed: seeds networks, minibatch sampling and online episodes.
         offline_steps: gradient updates on the dataset before acting.
@@ -61,7 +69,10 @@ class TrainConfig:
     out: pathlib.Path
     repo_id: str | None = None
     task: str = "nist-usb"
-    modality: str = "pose-ft"
+    modality: str | None = None
+    condition: str = "perturbation"
+    vae: pathlib.Path | None = None
+    camera: str = "wrist"
     epsilon: tuple[float, float, float, float] | None = None
     seed: int = 0
     offline_steps: int = 2000
@@ -78,9 +89,17 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         self.dataset, self.out = pathlib.Path(self.dataset), pathlib.Path(self.out)
-        get_task(self.task)
-        if self.modality not in schema.MODALITIES:
-            raise ConfigError("modality", self.modality, f"known: {sorted(schema.MODALITIES)}")
+        spec = apply_condition(get_task(self.task), self.condition)
+        if self.modality is None:
+            self.modality = spec.modality
+        image = get_modality(self.modality).image
+        if self.vae is not None:
+            self.vae = pathlib.Path(self.vae)
+        if image and self.vae is None:
+            raise ConfigError("vae", None, f"modality {self.modality} observes the wrist camera: pass --vae "
+                                           "VAE_DIR from shield-data pretrain-vae")
+        if not image and self.vae is not None:
+            raise ConfigError("vae", str(self.vae), f"modality {self.modality} observes no image")
         for f in ("offline_steps", "online_episodes"):
             if getattr(self, f) < 0:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")
@@ -91,11 +110,16 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         d["ddpg"]["hidden"] = list(self.ddpg.hidden)
         d["dataset"], d["out"] = str(self.dataset), str(self.out)
+        d["vae"] = None if self.vae is None else str(self.vae)
         return d
 
 
-def _episodes_from_replay(rt) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, bool]]:
-    """Split bulk replay tensors into per-episode arrays for n-step targets."""
+def _episodes_from_replay(rt) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, bool]]:
+    """Split bulk replay tensors into per-episode arrays for n-step targets.
+
+    Each item: (T+1 states, T+1 dataset frame indices, actions, rewards, terminated, sources, valid). A
+    dataset has no frame of the final state, so its image is the last step's (only bootstrapping from a
+    truncated episode's end reads it; a terminal end is never bootstrapped)."""
     ep = rt.episode_index.numpy()
     cuts = np.flatnonzero(np.diff(ep)) + 1
     bounds = np.split(np.arange(len(ep)), cuts)
@@ -106,7 +130,8 @@ def _episodes_from_replay(rt) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, 
             continue
         states = np.concatenate([obs[idx], nxt[idx[-1:]]], axis=0)
         last = idx[-1]
-        out.append((states, rt.action.numpy()[idx], rt.reward.numpy()[idx], bool(rt.terminated[last]),
+        frames = np.concatenate([idx, idx[-1:]])
+        out.append((states, frames, rt.action.numpy()[idx], rt.reward.numpy()[idx], bool(rt.terminated[last]),
                     rt.source.numpy()[idx], bool(rt.valid[last])))
     return out
 
@@ -126,16 +151,26 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     task = get_task(cfg.task)
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(float(e) for e in cfg.epsilon))
-    indices = schema.state_indices(cfg.modality)
-    scale = [schema.STATE_SCALE[i] for i in indices]
+    featurizer = Featurizer(cfg.modality, load_vae(cfg.vae) if cfg.vae is not None else None)
+    frames = None
+    if featurizer.image:
+        say(f"vision: frozen beta-VAE features ({featurizer.latent}) of camera {cfg.camera!r}")
+        frames = dataset_frames(cfg.dataset, cfg.camera, repo_id=repo_id)
+        if len(frames) != len(rt):
+            raise DatasetError(cfg.dataset, f"camera {cfg.camera!r} has {len(frames)} frames for {len(rt)} steps")
+    indices, scale = featurizer.indices, featurizer.scale
     action_dim = rt.action.shape[1]
     learner = DDPGLearner(cfg.ddpg, action_dim, indices, scale, seed=cfg.seed)
-    replay = UniformReplay(len(schema.STATE_NAMES), action_dim, gamma=cfg.ddpg.gamma, n_step=cfg.ddpg.n_step)
-    for states, actions, rewards, term, sources, valid in _episodes_from_replay(rt):
-        replay.add_episode(states, actions, rewards, term, sources, bootstrap_last=valid)
+    replay = UniformReplay(featurizer.dim, action_dim, gamma=cfg.ddpg.gamma, n_step=cfg.ddpg.n_step)
+    for states, fidx, actions, rewards, term, sources, valid in _episodes_from_replay(rt):
+        rows = featurizer.rows(states, None if frames is None else frames[fidx])
+        replay.add_episode(rows, actions, rewards, term, sources, bootstrap_last=valid)
     rng = np.random.default_rng([cfg.seed, 7])
     cfg.out.mkdir(parents=True, exist_ok=True)
-    extra = {"task": cfg.task, "modality": cfg.modality, "obs_indices": indices, "obs_scale": scale,
+    if cfg.vae is not None:  # the run carries its frozen encoder, so eval needs nothing else
+        shutil.copytree(cfg.vae, cfg.out / "vae", ignore=shutil.ignore_patterns(".*"))
+    extra = {"task": cfg.task, "condition": cfg.condition, "modality": cfg.modality, "obs_indices": indices,
+             "obs_scale": scale, "obs_names": featurizer.names, "vae": "vae" if cfg.vae is not None else None,
              "action_names": rt.action_names or schema.ACTION_NAMES_XYZRZ, "state_names": schema.STATE_NAMES,
              "train": cfg.to_json()}
     log_path = cfg.out / "train_log.jsonl"
@@ -152,8 +187,8 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
                               "wall_s": time.perf_counter() - t0}) + "\n")
     learner.save(cfg.out, extra)
 
-    env = InsertionEnv(task, cfg.modality)
-    policy = ActorPolicy(learner.actor, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
+    env = InsertionEnv(task, cfg.modality, condition=cfg.condition)
+    policy = ActorPolicy(learner.actor, featurizer, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
     recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
     curriculum = PerturbationCurriculum(task.epsilon, cfg.curriculum)
     online_dir = cfg.out / "online_logs"
@@ -179,7 +214,8 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         ep = r.episode
         assert ep is not None
         if not r.sim_fault:  # a faulted episode is never used as data (it stays in its log, flagged)
-            replay.add_episode(ep.state(), ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
+            rows = featurizer.rows(ep.state(), ep.images.get(CAMERA_NAME) if featurizer.image else None)
+            replay.add_episode(rows, ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
         m = learner.run(replay, rng, int(round(r.steps * cfg.updates_per_step)))
         episodes += 1
         successes += int(r.success)

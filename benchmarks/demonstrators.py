@@ -1,0 +1,68 @@
+"""Scripted-demonstrator and spiral-baseline success rates per task and condition (issue 3's >= 95% of 500).
+
+Runs ``--episodes`` seeded episodes of each policy on every task x condition it supports, in ``--jobs``
+processes, and prints ``<policy>.<task>.<condition>.success: k/n`` with the Wilson 95% interval and the
+mean insertion time. Ends with ``ratio: R``, the smallest demonstrator success rate over the suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from shield_data.sim_collect.env import InsertionEnv
+from shield_data.sim_collect.policies import make_scripted_policy
+from shield_data.sim_collect.tasks import CONDITIONS, TASKS
+from shield_data.training.evaluate import evaluate_policy
+
+
+def suite() -> list[tuple[str, str]]:
+    out = []
+    for name, spec in TASKS.items():
+        for cond in CONDITIONS:
+            if cond == "perturbation" or (spec.motion is None and cond in ("rot45", "moving")):
+                out.append((name, cond))
+    return out
+
+
+def run_one(args: tuple[str, str, str, int, int]) -> tuple[str, str, str, dict, float]:
+    policy, name, cond, episodes, seed = args
+    env = InsertionEnv(name, condition=cond)
+    t0 = time.perf_counter()
+    r = evaluate_policy(env, make_scripted_policy(policy, env.spec_task), episodes=episodes, seed=seed,
+                        policy_id=policy)
+    env.close()
+    return policy, name, cond, r, time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--policies", default="scripted", help="comma-separated: scripted,spiral")
+    ap.add_argument("--tasks", default=None, help="comma-separated task names (default: all)")
+    a = ap.parse_args()
+    tasks = None if a.tasks is None else set(a.tasks.split(","))
+    jobs = [(p, n, c, a.episodes, a.seed) for p in a.policies.split(",") for n, c in suite()
+            if tasks is None or n in tasks]
+    worst = 1.0
+    with cf.ProcessPoolExecutor(a.jobs) as pool:
+        for policy, name, cond, r, wall in pool.map(run_one, jobs):
+            lo, hi = r["wilson95"]
+            t = r["insertion_time_s"]["mean"]
+            print(f"{policy}.{name}.{cond}.success: {r['successes']}/{r['episodes']} "
+                  f"({100 * r['success_rate']:.1f}%, wilson95 [{100 * lo:.1f}, {100 * hi:.1f}]%, "
+                  f"mean time {t if t is None else round(t, 2)} s, faults {r['sim_faults']}, wall {wall:.0f} s)",
+                  flush=True)
+            if policy == "scripted":
+                worst = min(worst, r["success_rate"])
+    print(f"ratio: {worst:.4f}")
+
+
+if __name__ == "__main__":
+    main()
