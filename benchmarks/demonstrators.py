@@ -16,16 +16,21 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import make_scripted_policy
-from shield_data.sim_collect.tasks import CONDITIONS, TASKS
+from shield_data.errors import ConfigError
+from shield_data.sim_collect.tasks import CONDITIONS, TASKS, apply_condition
 from shield_data.training.evaluate import evaluate_policy
 
 
 def suite() -> list[tuple[str, str]]:
+    """Every (task, condition) pair the task supports."""
     out = []
     for name, spec in TASKS.items():
         for cond in CONDITIONS:
-            if cond == "perturbation" or (spec.motion is None and cond in ("rot45", "moving")):
-                out.append((name, cond))
+            try:
+                apply_condition(spec, cond)
+            except ConfigError:
+                continue
+            out.append((name, cond))
     return out
 
 

@@ -3,8 +3,20 @@
 from __future__ import annotations
 
 
+def _rebuild(cls: type, message: str, state: dict) -> ShieldDataError:
+    err = cls.__new__(cls)
+    Exception.__init__(err, message)
+    err.__dict__.update(state)
+    return err
+
+
 class ShieldDataError(Exception):
-    """Base of every error shield-data raises for a user's input or a file's content."""
+    """Base of every error shield-data raises for a user's input or a file's content.
+
+    Picklable with its message and fields (worker processes send them back to the parent)."""
+
+    def __reduce__(self):
+        return _rebuild, (type(self), str(self), dict(self.__dict__))
 
 
 class ConfigError(ShieldDataError, ValueError):

@@ -31,6 +31,9 @@ _FAULT_WARNINGS = {
 }
 """MuJoCo warnings that mean the integration failed (MuJoCo then resets the data, which hides the NaN)."""
 _FAULT_WARNING_IDS = np.array(list(_FAULT_WARNINGS))
+_W0, _W1 = int(_FAULT_WARNING_IDS.min()), int(_FAULT_WARNING_IDS.max()) + 1
+assert sorted(_FAULT_WARNINGS) == list(range(_W0, _W1)), "fault warnings must be contiguous ids"
+_FAULT_NAMES = [_FAULT_WARNINGS[i] for i in range(_W0, _W1)]
 
 
 class InsertionPhysics:
@@ -48,6 +51,15 @@ class InsertionPhysics:
         self._hist_n = int(model.sensor_history[ids[0], 0])
         self._hist_adr = [int(model.sensor_historyadr[i]) for i in ids]
         self._mean = np.empty(6)
+        # One (2, nsample, 3) view of both sensors' sample values in d.history (which never moves), so the
+        # period's mean is a single reduction.
+        n, (fa, ta) = self._hist_n, self._hist_adr
+        h = self.data.history
+        self._ft_samples = np.lib.stride_tricks.as_strided(
+            h[fa + 2 + n:], shape=(2, n, 3), strides=((ta - fa) * h.itemsize, 3 * h.itemsize, h.itemsize),
+            writeable=False)
+        self._mean23 = self._mean.reshape(2, 3)
+        self._inv_n = 1.0 / n
         self._tcp_site = model.site("tcp").id
         self._socket_site = model.site("socket_top").id
         self.penetration_limit = penetration_limit
@@ -64,6 +76,7 @@ class InsertionPhysics:
             self._bq = slice(ba, ba + 2)
         self._warn_seen = np.zeros(len(_FAULT_WARNINGS), dtype=np.int64)
         self._warn_total = 0
+        self._warn_view = self.data.warning.number[_W0:_W1]
 
     def reset(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> None:
         m, d = self.model, self.data
@@ -85,16 +98,12 @@ class InsertionPhysics:
         physics step."""
         if nstep != self._hist_n:
             raise ValueError(f"nstep={nstep} differs from the F/T history length {self._hist_n}")
-        m, d = self.model, self.data
+        d = self.data
         d.ctrl[:] = ctrl
-        mujoco.mj_step(m, d, nstep)
+        mujoco.mj_step(self.model, d, nstep)
         # The mean needs no ordering of the circular buffers: sum every slot of force and torque.
-        h, n = d.history, nstep
-        f, t = self._hist_adr
-        out = self._mean
-        out[:3] = h[f + 2 + n:f + 2 + 4 * n].reshape(n, 3).sum(axis=0)
-        out[3:] = h[t + 2 + n:t + 2 + 4 * n].reshape(n, 3).sum(axis=0)
-        return out * (1.0 / nstep)
+        np.sum(self._ft_samples, axis=1, out=self._mean23)
+        return self._mean * self._inv_n
 
     # accessors -----------------------------------------------------------------------------------------
     @property
@@ -133,7 +142,7 @@ class InsertionPhysics:
         return float(-d.contact.dist.min()) if d.ncon else 0.0
 
     def _warnings(self) -> np.ndarray:
-        return self.data.warning.number[_FAULT_WARNING_IDS]
+        return self.data.warning.number[_W0:_W1].copy()
 
     def fault(self, wrench: np.ndarray) -> str:
         """Why this state is not a trustworthy simulation ("" if it is): non-finite values, a MuJoCo
@@ -142,9 +151,9 @@ class InsertionPhysics:
         d = self.data
         if not math.isfinite(sum(self._qpos_all.tolist()) + sum(wrench.tolist()) + sum(self._qvel_all.tolist())):
             return "nan"
-        w = self._warnings()
-        if w.sum() != self._warn_total:
-            names = [n for n, new, old in zip(_FAULT_WARNINGS.values(), w, self._warn_seen, strict=True) if new > old]
+        if sum(self._warn_view.tolist()) != self._warn_total:
+            w = self._warnings()
+            names = [n for n, new, old in zip(_FAULT_NAMES, w, self._warn_seen, strict=True) if new > old]
             self._warn_seen[:] = w
             self._warn_total = int(w.sum())
             if names:
@@ -228,6 +237,7 @@ class InsertionTask:
         self._cmd_index = np.array([0, 1, 2, 3, 3, 3])
         self._cmd_mask = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 1.0])
         self._hole_w0 = np.array([0.0, 0.0, -spec.nominal_height])  # hole mouth in the wrist frame at rest
+        self._hole_w0_list = self._hole_w0.tolist()
         self._sc, self._ss = math.cos(spec.socket_yaw), math.sin(spec.socket_yaw)
         self.motion: dict[str, Any] | None = None
         self.board_q0 = np.zeros(2)
@@ -271,6 +281,14 @@ class InsertionTask:
         g = sp.max_target_gap
         self._gap = np.array([g, g, g, 0.2, 0.2, 0.2])
         self._hole_rel = self._r0.T @ -np.array([q[0], q[1], q[2] + sp.nominal_height])
+        # Scalars of the per-step hot path (plain floats: cheaper than numpy on 3-vectors). The reset pose
+        # tilts only about z (q[4] = q[5] = 0), so q0^-1 q is the zyx quaternion of (rz - rz0, ry, rx).
+        assert q[4] == 0.0 and q[5] == 0.0
+        self._c0, self._s0 = c, s
+        self._p0 = q[:3].tolist()
+        self._rz0 = float(q[3])
+        self._sl, self._sw = float(self._cmd_scale[0]), float(self._cmd_scale[3])
+        self._lims = list(zip(self.target_lo.tolist(), self.target_hi.tolist(), self._gap.tolist(), strict=True))
         self.motion, self.board_q0 = None, np.zeros(2)
         if sp.motion is not None:  # drawn after the reset pose, so static tasks keep their distribution
             self._sample_motion(rng, opts, sigma)
@@ -286,7 +304,7 @@ class InsertionTask:
             phi = np.where(flip, math.pi - phi, phi)
             self.motion = {"kind": "wander", "sigma": sigma[:2].tolist(), "amplitude": amp.tolist(),
                            "omega": omega.tolist(), "phase": phi.tolist()}
-            self._motion_arrays = (sigma[:2].copy(), amp, omega, phi)
+            self._motion_arrays = (sigma[:2].tolist(), amp.tolist(), omega.tolist(), phi.tolist())
             self.board_q0 = np.zeros(2)
         else:
             assert isinstance(mo, CircleMotion)
@@ -301,7 +319,7 @@ class InsertionTask:
             self.motion = {"kind": "circle", "start": start.tolist(), "centre": centre.tolist(),
                            "radius": radius, "speed": speed, "phase": phase, "direction": direction,
                            "socket_range": rng_max, "socket_speed": v_max}
-            self._motion_arrays = (centre,)
+            self._motion_arrays = (centre.tolist(),)
             self.board_q0 = start
 
     def board_target(self, t: float) -> np.ndarray:
@@ -310,25 +328,33 @@ class InsertionTask:
         assert mo is not None
         if mo["kind"] == "wander":
             sig, amp, omega, phase = arr
-            return sig + amp * np.sin(omega * t + phase)
+            return [s + a * math.sin(w * t + p) for s, a, w, p in zip(sig, amp, omega, phase, strict=True)]
         a = mo["phase"] + mo["direction"] * mo["speed"] / mo["radius"] * t
-        return arr[0] + mo["radius"] * np.array([math.cos(a), math.sin(a)])
+        r, (cx, cy) = mo["radius"], arr[0]
+        return [cx + r * math.cos(a), cy + r * math.sin(a)]
 
     # ----------------------------------------------------------------------------------------- controls
     def ctrl_for(self, action: np.ndarray, qpos: np.ndarray, act: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Impedance-target velocities for a normalised action, limited to the workspace and target gap.
 
         Returns (ctrl for the 6 joints, commanded twist in the reset frame in SI)."""
-        # np.clip is min(max(x, lo), hi); the ufuncs directly skip its Python wrapper (same bits).
-        a = np.minimum(np.maximum(action, -1.0), 1.0) * self._cmd_scale
-        cmd = a[self._cmd_index] * self._cmd_mask
-        ctrl = self._r0_6 @ cmd
-        nxt = act + ctrl * self._period
-        lo = np.maximum(self.target_lo, qpos - self._gap)
-        hi = np.minimum(self.target_hi, qpos + self._gap)
-        np.maximum(nxt, lo, out=nxt)
-        np.minimum(nxt, hi, out=nxt)
-        return (nxt - act) * self._rate, cmd
+        # Plain-float clipping (conditional expressions; NaN passes through as with np.clip).
+        ax, ay, az, aw = ((-1.0 if v < -1.0 else (1.0 if v > 1.0 else v))
+                          for v in np.asarray(action, dtype=float).tolist())
+        vx, vy, vz, wz = ax * self._sl, ay * self._sl, az * self._sl, aw * self._sw
+        c, s = self._c0, self._s0
+        rates = (c * vx - s * vy, s * vx + c * vy, vz, wz, 0.0, 0.0)  # joint rates x y z rz ry rx
+        period, rate = self._period, self._rate
+        ctrl = []
+        for r, a0, q, (lo, hi, gap) in zip(rates, act.tolist(), qpos.tolist(), self._lims, strict=True):
+            nxt = a0 + r * period
+            lo_q, hi_q = q - gap, q + gap
+            if lo_q > lo:
+                lo = lo_q
+            if hi_q < hi:
+                hi = hi_q
+            ctrl.append(((lo if nxt < lo else (hi if nxt > hi else nxt)) - a0) * rate)
+        return np.array(ctrl), np.array([vx, vy, vz, 0.0, 0.0, wz])
 
     # --------------------------------------------------------------------------------------- observation
     def relative_pose(self, qpos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -354,6 +380,41 @@ class InsertionTask:
         np.matmul(self._r0.T, qvel[:3], out=out[:3])
         np.matmul(self._r0.T, w, out=out[3:])
         return out
+
+    def state12(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[list[float], tuple[float, ...]]:
+        """``relative_pose`` + ``twist`` of one state as 12 floats, and the relative quaternion (w, x, y, z).
+
+        The same quantities in plain float arithmetic: the per-step path of the env (see ``relative_pose``
+        and ``twist`` for the definitions; tests hold the two equal)."""
+        x, y, z, rz, ry, rx = qpos.tolist()
+        vxj, vyj, vzj, wzj, wyj, wxj = qvel.tolist()
+        c0, s0 = self._c0, self._s0
+        px, py, pz = self._p0
+        dx, dy = x - px, y - py
+        # q_rel = qz(rz - rz0) qy(ry) qx(rx)
+        hz, hy, hx = 0.5 * (rz - self._rz0), 0.5 * ry, 0.5 * rx
+        cz, sz, cy, sy, cx, sx = math.cos(hz), math.sin(hz), math.cos(hy), math.sin(hy), math.cos(hx), math.sin(hx)
+        a, b, cc, d = cz * cy, -sz * sy, cz * sy, sz * cy
+        qw, qx, qy, qz = a * cx - b * sx, a * sx + b * cx, cc * cx + d * sx, d * cx - cc * sx
+        if qw < 0.0:  # the same rotation; keeps the angle in [0, pi] as mju_quat2Vel does
+            qw, qx, qy, qz = -qw, -qx, -qy, -qz
+        sn = math.sqrt(qx * qx + qy * qy + qz * qz)
+        k = 2.0 * math.atan2(sn, qw) / sn if sn >= 1e-15 else 0.0
+        # angular velocity of the zyx joint chain, base frame
+        Cz, Sz, Cy, Sy = math.cos(rz), math.sin(rz), math.cos(ry), math.sin(ry)
+        ox, oy, oz = -Sz * wyj + Cz * Cy * wxj, Cz * wyj + Sz * Cy * wxj, wzj - Sy * wxj
+        return [c0 * dx + s0 * dy, -s0 * dx + c0 * dy, z - pz, qx * k, qy * k, qz * k,
+                c0 * vxj + s0 * vyj, -s0 * vxj + c0 * vyj, vzj, c0 * ox + s0 * oy, -s0 * ox + c0 * oy, oz], (
+                    qw, qx, qy, qz)
+
+    @staticmethod
+    def rotate_inverse(q: tuple[float, ...], v: list[float]) -> list[float]:
+        """R(q)^T v for a unit quaternion (w, x, y, z) and a 3-vector, in floats."""
+        w, x, y, z = q
+        a, b, c = v
+        # t = 2 (u x v) with u = -(x, y, z) for the conjugate; v' = v + w t + u x t
+        tx, ty, tz = 2.0 * (z * b - y * c), 2.0 * (x * c - z * a), 2.0 * (y * a - x * b)
+        return [a + w * tx - (y * tz - z * ty), b + w * ty - (z * tx - x * tz), c + w * tz - (x * ty - y * tx)]
 
     def tcp_twist(self, twist_reset: np.ndarray) -> np.ndarray:
         """The reset-frame twist expressed in the TCP frame (needs ``relative_pose`` of the same state)."""
@@ -384,7 +445,7 @@ class InsertionTask:
     def insertion(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> tuple[float, bool]:
         """(depth of the tip below the socket mouth, tip inside the hole's outline)."""
         x, y, z = qpos[:3].tolist()
-        hx, hy, hz = self._hole_w0.tolist()
+        hx, hy, hz = self._hole_w0_list
         if board_q is not None and self.motion is not None:
             bx, by = board_q.tolist()
             hx, hy = hx + bx, hy + by
@@ -493,12 +554,13 @@ class InsertionEnv(gym.Env):
 
     def step(self, action):
         ph, task = self.physics, self.task
-        ctrl, self.last_cmd = task.ctrl_for(np.asarray(action, dtype=float), ph.qpos, ph.act)
+        ctrl, self.last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
         if ph.moving:
             full = self._ctrl
             full[:6] = ctrl
-            t_next = (self._t + 1) / self.spec_task.control_hz
-            full[6:8] = (task.board_target(t_next) - ph.data.act[6:8]) * self.spec_task.control_hz
+            hz = self.spec_task.control_hz
+            (bx, by), (ax, ay) = task.board_target((self._t + 1) / hz), ph.data.act[6:8].tolist()
+            full[6], full[7] = (bx - ax) * hz, (by - ay) * hz
             ctrl = full
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
@@ -553,12 +615,12 @@ class InsertionEnv(gym.Env):
             s[:] = 0.0
             self._ext_state[:] = 0.0
             return
-        task.relative_pose(ph.qpos, out=s[0:6])
-        task.twist(ph.qpos, ph.qvel, out=s[6:12])
+        row, qrel = task.state12(ph.qpos, ph.qvel)
+        s[0:12] = row
         s[12:18] = self._wrench
         if self._ext:
             self._ext_state[:18] = s
-            self._ext_state[18:24] = task.tcp_twist(s[6:12])
+            self._ext_state[18:24] = task.rotate_inverse(qrel, row[6:9]) + task.rotate_inverse(qrel, row[9:12])
 
     def _obs(self):
         src = self._ext_state if self._ext else self._state
