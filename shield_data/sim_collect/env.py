@@ -102,7 +102,7 @@ class InsertionPhysics:
         d.ctrl[:] = ctrl
         mujoco.mj_step(self.model, d, nstep)
         # The mean needs no ordering of the circular buffers: sum every slot of force and torque.
-        np.sum(self._ft_samples, axis=1, out=self._mean23)
+        np.add.reduce(self._ft_samples, axis=1, out=self._mean23)
         return self._mean * self._inv_n
 
     # accessors -----------------------------------------------------------------------------------------
@@ -144,12 +144,18 @@ class InsertionPhysics:
     def _warnings(self) -> np.ndarray:
         return self.data.warning.number[_W0:_W1].copy()
 
-    def fault(self, wrench: np.ndarray) -> str:
+    def fault(self, wrench, qpos: list[float] | None = None, qvel: list[float] | None = None) -> str:
         """Why this state is not a trustworthy simulation ("" if it is): non-finite values, a MuJoCo
         integration warning (MuJoCo resets the data then, hiding the NaN), a runaway speed, or contact
-        penetration beyond ``penetration_limit``."""
+        penetration beyond ``penetration_limit``.
+
+        ``qpos``/``qvel``: the plug's joints as lists when the caller has them already (the env's step)."""
         d = self.data
-        if not math.isfinite(sum(self._qpos_all.tolist()) + sum(wrench.tolist()) + sum(self._qvel_all.tolist())):
+        q = self._qpos.tolist() if qpos is None else qpos
+        v = self._qvel.tolist() if qvel is None else qvel
+        w = wrench.tolist() if isinstance(wrench, np.ndarray) else wrench
+        if not math.isfinite(sum(q) + sum(w) + sum(v)) or (
+                self.moving and not math.isfinite(sum(self._qpos_all.tolist()) + sum(self._qvel_all.tolist()))):
             return "nan"
         if sum(self._warn_view.tolist()) != self._warn_total:
             w = self._warnings()
@@ -158,7 +164,7 @@ class InsertionPhysics:
             self._warn_total = int(w.sum())
             if names:
                 return "mujoco_warning:" + ",".join(names)
-        vx, vy, vz, wz, wy, wx = self._qvel.tolist()
+        vx, vy, vz, wz, wy, wx = v
         lin, ang = self.max_speed, 25 * self.max_speed
         if not (abs(vx) <= lin and abs(vy) <= lin and abs(vz) <= lin
                 and abs(wz) <= ang and abs(wy) <= ang and abs(wx) <= ang):
@@ -381,13 +387,13 @@ class InsertionTask:
         np.matmul(self._r0.T, w, out=out[3:])
         return out
 
-    def state12(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[list[float], tuple[float, ...]]:
+    def state12(self, qpos, qvel) -> tuple[list[float], tuple[float, ...]]:
         """``relative_pose`` + ``twist`` of one state as 12 floats, and the relative quaternion (w, x, y, z).
 
         The same quantities in plain float arithmetic: the per-step path of the env (see ``relative_pose``
         and ``twist`` for the definitions; tests hold the two equal)."""
-        x, y, z, rz, ry, rx = qpos.tolist()
-        vxj, vyj, vzj, wzj, wyj, wxj = qvel.tolist()
+        x, y, z, rz, ry, rx = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
+        vxj, vyj, vzj, wzj, wyj, wxj = qvel.tolist() if isinstance(qvel, np.ndarray) else qvel
         c0, s0 = self._c0, self._s0
         px, py, pz = self._p0
         dx, dy = x - px, y - py
@@ -428,9 +434,13 @@ class InsertionTask:
         out[3:] = v
         return out
 
-    def outside(self, qpos: np.ndarray) -> bool:
+    def outside(self, qpos) -> bool:
         """Whether the plug has left the workspace box (any joint beyond its bound)."""
-        return any(q < lo or q > hi for q, (lo, hi) in zip(qpos.tolist(), self._ws, strict=True))
+        q = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
+        for v, (lo, hi) in zip(q, self._ws, strict=True):
+            if v < lo or v > hi:
+                return True
+        return False
 
     def hole_w(self, board_q: np.ndarray) -> np.ndarray:
         """The hole mouth centre in the wrist frame (base axes, origin at the nominal TCP position)."""
@@ -442,9 +452,9 @@ class InsertionTask:
             return self._hole_rel.copy()
         return self._r0.T @ (self.hole_w(board_q) - self.reset_q[:3])
 
-    def insertion(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> tuple[float, bool]:
+    def insertion(self, qpos, board_q: np.ndarray | None = None) -> tuple[float, bool]:
         """(depth of the tip below the socket mouth, tip inside the hole's outline)."""
-        x, y, z = qpos[:3].tolist()
+        x, y, z = (qpos.tolist() if isinstance(qpos, np.ndarray) else qpos)[:3]
         hx, hy, hz = self._hole_w0_list
         if board_q is not None and self.motion is not None:
             bx, by = board_q.tolist()
@@ -564,14 +574,15 @@ class InsertionEnv(gym.Env):
             ctrl = full
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
-        qpos = ph.qpos
-        reason = ph.fault(self._wrench)
+        # One conversion to floats per step, shared by the checks and the observation.
+        q, v, w = ph.qpos.tolist(), ph.qvel.tolist(), self._wrench.tolist()
+        reason = ph.fault(w, q, v)
         fault = bool(reason)
-        self._update_state()
-        depth, inside = task.insertion(qpos, ph.board_qpos if ph.moving else None)
+        self._update_state(q, v)
+        depth, inside = task.insertion(q, ph.board_qpos if ph.moving else None)
         success = (not fault) and inside and depth >= task.success_depth
-        out = task.outside(qpos)
-        fx, fy, fz, tx, ty, tz = self._wrench.tolist()
+        out = task.outside(q)
+        fx, fy, fz, tx, ty, tz = w
         over = math.sqrt(fx * fx + fy * fy + fz * fz) > self.spec_task.force_limit or (
             math.sqrt(tx * tx + ty * ty + tz * tz) > self.spec_task.torque_limit)
         terminated = success or ((out or over) and not fault)
@@ -608,14 +619,15 @@ class InsertionEnv(gym.Env):
         if self.camera_on:
             self._image = self._ensure_camera().render(self.physics.data)
 
-    def _update_state(self) -> None:
+    def _update_state(self, q: list[float] | None = None, v: list[float] | None = None) -> None:
         ph, task = self.physics, self.task
         s = self._state
-        if not math.isfinite(ph.qpos.sum()):
+        q = ph.qpos.tolist() if q is None else q
+        if not math.isfinite(sum(q)):
             s[:] = 0.0
             self._ext_state[:] = 0.0
             return
-        row, qrel = task.state12(ph.qpos, ph.qvel)
+        row, qrel = task.state12(q, ph.qvel.tolist() if v is None else v)
         s[0:12] = row
         s[12:18] = self._wrench
         if self._ext:
