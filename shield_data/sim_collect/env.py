@@ -90,8 +90,8 @@ class InsertionPhysics:
         self._warn_seen[:] = self._warnings()
         self._warn_total = int(self._warn_seen.sum())
 
-    def step(self, ctrl: np.ndarray, nstep: int) -> np.ndarray:
-        """Advance one control period; returns the wrench averaged over its ``nstep`` physics steps.
+    def step(self, ctrl, nstep: int) -> list[float]:
+        """Advance one control period; returns the wrench (6 floats) averaged over its ``nstep`` physics steps.
 
         One ``mj_step(m, d, nstep)`` call; the F/T sensors record every physics step in their history
         buffers (``nsample = nstep``), read back here oldest first, so the average costs no Python per
@@ -103,7 +103,8 @@ class InsertionPhysics:
         mujoco.mj_step(self.model, d, nstep)
         # The mean needs no ordering of the circular buffers: sum every slot of force and torque.
         np.add.reduce(self._ft_samples, axis=1, out=self._mean23)
-        return self._mean * self._inv_n
+        inv = self._inv_n
+        return [x * inv for x in self._mean.tolist()]
 
     # accessors -----------------------------------------------------------------------------------------
     @property
@@ -340,13 +341,13 @@ class InsertionTask:
         return [cx + r * math.cos(a), cy + r * math.sin(a)]
 
     # ----------------------------------------------------------------------------------------- controls
-    def ctrl_for(self, action: np.ndarray, qpos: np.ndarray, act: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def ctrl_for(self, action: np.ndarray, qpos: np.ndarray, act: np.ndarray) -> tuple[list[float], tuple]:
         """Impedance-target velocities for a normalised action, limited to the workspace and target gap.
 
-        Returns (ctrl for the 6 joints, commanded twist in the reset frame in SI)."""
+        Returns (ctrl for the 6 joints, commanded twist in the reset frame in SI), as floats."""
         # Plain-float clipping (conditional expressions; NaN passes through as with np.clip).
-        ax, ay, az, aw = ((-1.0 if v < -1.0 else (1.0 if v > 1.0 else v))
-                          for v in np.asarray(action, dtype=float).tolist())
+        vals = action.tolist() if isinstance(action, np.ndarray) else [float(v) for v in action]
+        ax, ay, az, aw = ((-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)) for v in vals)
         vx, vy, vz, wz = ax * self._sl, ay * self._sl, az * self._sl, aw * self._sw
         c, s = self._c0, self._s0
         rates = (c * vx - s * vy, s * vx + c * vy, vz, wz, 0.0, 0.0)  # joint rates x y z rz ry rx
@@ -360,7 +361,7 @@ class InsertionTask:
             if hi_q < hi:
                 hi = hi_q
             ctrl.append(((lo if nxt < lo else (hi if nxt > hi else nxt)) - a0) * rate)
-        return np.array(ctrl), np.array([vx, vy, vz, 0.0, 0.0, wz])
+        return ctrl, (vx, vy, vz, 0.0, 0.0, wz)
 
     # --------------------------------------------------------------------------------------- observation
     def relative_pose(self, qpos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -532,11 +533,11 @@ class InsertionEnv(gym.Env):
         self.render_mode = render_mode
         self._state = np.zeros(len(schema.STATE_NAMES))
         self._ext_state = np.zeros(len(schema.STATE_NAMES) + 6)
-        self._wrench = np.zeros(6)
+        self._wrench: list[float] = [0.0] * 6
         self._t = 0
         self._image: np.ndarray | None = None
         self._success_step: int | None = None
-        self.last_cmd = np.zeros(6)
+        self._last_cmd: tuple = (0.0,) * 6
         self.options = ResetOptions()
         self._ctrl = np.zeros(self.physics.model.nu)
 
@@ -557,14 +558,14 @@ class InsertionEnv(gym.Env):
         self.physics.reset(q, self.task.board_q0 if self.physics.moving else None)
         self._t = 0
         self._success_step = None
-        self._wrench = self.physics.data.sensordata[:6].copy()  # the F/T reading at rest, after mj_forward
+        self._wrench = self.physics.data.sensordata[:6].tolist()  # the F/T reading at rest, after mj_forward
         self._update_state()
         self._render_frame()
         return self._obs(), self._info(success=False, fault="")
 
     def step(self, action):
         ph, task = self.physics, self.task
-        ctrl, self.last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
+        ctrl, self._last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
         if ph.moving:
             full = self._ctrl
             full[:6] = ctrl
@@ -575,7 +576,7 @@ class InsertionEnv(gym.Env):
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
         # One conversion to floats per step, shared by the checks and the observation.
-        q, v, w = ph.qpos.tolist(), ph.qvel.tolist(), self._wrench.tolist()
+        q, v, w = ph.qpos.tolist(), ph.qvel.tolist(), self._wrench
         reason = ph.fault(w, q, v)
         fault = bool(reason)
         self._update_state(q, v)
@@ -593,6 +594,11 @@ class InsertionEnv(gym.Env):
         info = self._info(success=success, fault=reason)
         info["workspace_exit"], info["force_limit"] = out, over
         return self._obs(), float(success), bool(terminated), bool(truncated), info
+
+    @property
+    def last_cmd(self) -> np.ndarray:
+        """The last commanded twist in the reset frame (vx, vy, vz, wx, wy, wz; SI), as logged."""
+        return np.array(self._last_cmd)
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -628,8 +634,7 @@ class InsertionEnv(gym.Env):
             self._ext_state[:] = 0.0
             return
         row, qrel = task.state12(q, ph.qvel.tolist() if v is None else v)
-        s[0:12] = row
-        s[12:18] = self._wrench
+        s[:] = row + self._wrench
         if self._ext:
             self._ext_state[:18] = s
             self._ext_state[18:24] = task.rotate_inverse(qrel, row[6:9]) + task.rotate_inverse(qrel, row[9:12])
