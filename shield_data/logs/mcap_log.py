@@ -566,6 +566,9 @@ class EpisodeWriter:
         self._finished = True
         try:
             self._add(S.TOPIC_EPISODE, self._last_t, _encode_string(end_json))
+            # The last steps reach the file before the end metadata does: a kill inside finish() never
+            # leaves a log whose end metadata describes steps that are missing.
+            self._writer.flush()
             self._writer.add_metadata(S.METADATA_END, encoded)
             self._writer.finish()
         finally:

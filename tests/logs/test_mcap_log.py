@@ -240,6 +240,24 @@ def test_truncated_files_recover_a_consistent_prefix(
     assert len(set(recovered)) >= 4  # several chunks: cuts land in different places
 
 
+def test_end_metadata_follows_every_step(tmp_path: Path, log_path: Path, data: dict[str, np.ndarray]) -> None:
+    """A kill inside finish() right after the end metadata is written still leaves every step before it."""
+    import struct
+
+    blob = log_path.read_bytes()
+    name = S.METADATA_END.encode()
+    # a Metadata record: opcode 0x0C, u64 record length, u32 name length, name, ...
+    at = blob.find(struct.pack("<I", len(name)) + name)
+    assert at > 0 and blob[at - 9] == 0x0C, "no end metadata record"
+    end_at = at - 9 + 9 + struct.unpack_from("<Q", blob, at - 8)[0]
+    assert end_at < len(blob) - 40  # the footer (summary, magic) comes after it
+    cut = tmp_path / "cut_after_end_meta.mcap"
+    cut.write_bytes(blob[:end_at])
+    ep = read_episode(cut, allow_incomplete=True)
+    assert not ep.complete and ep.meta["success"] is True
+    assert_prefix(ep, data, 40)
+
+
 def test_killed_writer_leaves_a_readable_prefix(tmp_path: Path) -> None:
     """A real ``kill -9`` mid-episode: finished chunks are on disk, the chunk in progress is lost."""
     path = tmp_path / "killed.mcap"
