@@ -535,11 +535,7 @@ class _Resolver:
             if isinstance(step, str):
                 if kind != 2:
                     raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
+                        self.bag, role, topic, msgtype, path,
                         f"{_steps_name(done)!r} is {_node_name(node)}, which has no field {step!r}"
                         + ("; index it first, e.g. [0]" if kind in (3, 4) else ""),
                     )
@@ -547,33 +543,21 @@ class _Resolver:
                 if step not in fields:
                     where = f"{_steps_name(done)!r} ({arg})" if done else arg
                     raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
+                        self.bag, role, topic, msgtype, path,
                         f"{where} has no field {step!r}; its fields are: {self.fields_of(arg)}",
                     )
                 node = fields[step]
             else:
                 if kind not in (3, 4):
                     raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
+                        self.bag, role, topic, msgtype, path,
                         f"{_steps_name(done)!r} is {_node_name(node)}, not an array; it cannot "
                         f"be indexed with [{step}]",
                     )
                 sub, n = arg
                 if kind == 3 and step >= n:
                     raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
+                        self.bag, role, topic, msgtype, path,
                         f"index [{step}] is out of range: {_steps_name(done)!r} has {n} elements",
                     )
                 node = sub
@@ -600,11 +584,7 @@ class _Resolver:
                 out.extend(self._expand(role, topic, msgtype, path, (*steps, i), sub))
             return out
         raise FieldPathError(
-            self.bag,
-            role,
-            topic,
-            msgtype,
-            path,
+            self.bag, role, topic, msgtype, path,
             f"{_steps_name(steps)!r} is a sequence of {_node_name(sub)} messages of varying "
             f"length; pick one element, e.g. {_steps_name(steps)}[0]",
         )
@@ -618,11 +598,7 @@ class _Resolver:
             bad = [leaf for leaf in got if leaf.base not in _NUMERIC and (numeric or leaf.vector)]
             if bad:
                 raise FieldPathError(
-                    self.bag,
-                    role,
-                    topic,
-                    msgtype,
-                    path,
+                    self.bag, role, topic, msgtype, path,
                     f"{bad[0].name!r} is {bad[0].base}{'[]' if bad[0].vector else ''}, not a "
                     f"number{'' if numeric else ' or a string'}; the fields of {msgtype} are: "
                     f"{self.fields_of(msgtype)}",
@@ -696,10 +672,7 @@ class _Stream:
                 first = len(raw[0])
                 k = next(i for i, r in enumerate(raw) if len(r) != first)
                 raise FieldPathError(
-                    bag,
-                    self.role,
-                    self.topic,
-                    self.msgtype,
+                    bag, self.role, self.topic, self.msgtype,
                     ",".join(self.names) or "fields",
                     f"message {k} has {len(raw[k])} values, message 0 has {first}",
                 )
@@ -1063,10 +1036,7 @@ class _BagEpisodes:
             want = _WIDTH.get(role)
             if want is not None and ex.width is not None and ex.width != want:
                 raise FieldPathError(
-                    self.bag,
-                    role,
-                    spec.topic,
-                    msgtype,
+                    self.bag, role, spec.topic, msgtype,
                     ", ".join(paths),
                     f"these fields hold {ex.width} values ({', '.join(ex.names(ex.width))}); "
                     f"{role} needs {want}"
@@ -1092,11 +1062,7 @@ class _BagEpisodes:
             ex = res.extractor(role, spec.topic, msgtype, [field], numeric=role != "boundary")
             if ex.width != 1:
                 raise FieldPathError(
-                    self.bag,
-                    role,
-                    spec.topic,
-                    msgtype,
-                    field,
+                    self.bag, role, spec.topic, msgtype, field,
                     f"must name one value, it holds {ex.width or 'a sequence of'} values",
                 )
             self._add_stream(role, spec, msgtype, ex)
@@ -1114,11 +1080,7 @@ class _BagEpisodes:
         stamp = getattr(spec, "stamp", "auto")
         if stamp == "header" and not header:
             raise FieldPathError(
-                self.bag,
-                role,
-                spec.topic,
-                msgtype,
-                "header.stamp",
+                self.bag, role, spec.topic, msgtype, "header.stamp",
                 f"stamp = 'header' but {msgtype} has no header; its fields are: "
                 f"{self.resolver.fields_of(msgtype)}",
             )
@@ -1189,10 +1151,7 @@ class _BagEpisodes:
                     self.bag, f"cannot read messages (after log time {t_log} ns): {type(exc).__name__}: {exc}"
                 ) from None
             raise FieldPathError(
-                self.bag,
-                current.role,
-                current.topic,
-                current.msgtype,
+                self.bag, current.role, current.topic, current.msgtype,
                 ", ".join(current.names),
                 f"message at log time {t_log} ns: {type(exc).__name__}: {exc}",
             ) from None
@@ -1290,10 +1249,7 @@ class _BagEpisodes:
         bad = np.flatnonzero(~np.isfinite(norm) | (norm < 1e-6))
         if bad.size:
             raise FieldPathError(
-                self.bag,
-                "pose",
-                pose.topic,
-                pose.msgtype,
+                self.bag, "pose", pose.topic, pose.msgtype,
                 ", ".join(pose.names),
                 f"message {bad[0]} has orientation {pose.v[bad[0], 3:7].tolist()}, not a "
                 f"quaternion (order {self.map.pose.quaternion_order})",
@@ -1567,20 +1523,14 @@ class _BagEpisodes:
         names = list(spec.names) if spec.names is not None else ex.names(width)
         if len(names) != width:
             raise FieldPathError(
-                self.bag,
-                "action",
-                st.topic,
-                st.msgtype,
+                self.bag, "action", st.topic, st.msgtype,
                 ", ".join(st.names),
                 f"these fields hold {width} values but action.names has {len(names)}: {names}",
             )
         scale = list(spec.scale) if isinstance(spec.scale, tuple) else [float(spec.scale)] * width
         if len(scale) != width:
             raise FieldPathError(
-                self.bag,
-                "action",
-                st.topic,
-                st.msgtype,
+                self.bag, "action", st.topic, st.msgtype,
                 ", ".join(st.names),
                 f"these fields hold {width} values but action.scale has {len(scale)}: {scale}",
             )
