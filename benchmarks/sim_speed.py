@@ -8,8 +8,8 @@ For every task (scripted-demonstrator actions recorded first, so policy time is 
 * ``<task>.camera_ratio``: env steps/s with the 64x64 wrist camera on ÷ 1 / (bare physics + bare rendering)
   time per step, the bare rendering being ``mj_kinematics + mj_camlight + update_scene + render`` of the
   same states on a bare ``mujoco.Renderer`` (target >= 0.8);
-* ``<task>.two_process_ratio``: env steps/s of two processes run at once ÷ one process alone
-  (target >= 1.8; needs two idle cores).
+* ``<task>.two_process_ratio``: env steps/s of two processes run at once ÷ one process alone, the median
+  of three back-to-back trials (target >= 1.8; needs two idle cores).
 
 Timings go episode by episode (env, bare physics, camera env, bare rendering in turn) and keep each
 episode's best of ``--repeats``, against a busy neighbour process. Prints ``name: value`` lines and
@@ -129,19 +129,25 @@ def _worker(task: str, episodes: int, repeats: int, barrier, queue) -> None:
     queue.put((steps, time.perf_counter() - t0))
 
 
-def two_process_ratio(task: str, episodes: int, repeats: int) -> float:
+def _rate(ctx, task: str, episodes: int, repeats: int, nproc: int) -> float:
+    barrier, queue = ctx.Barrier(nproc), ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(task, episodes, repeats, barrier, queue)) for _ in range(nproc)]
+    for p in procs:
+        p.start()
+    res = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return sum(n for n, _ in res) / max(t for _, t in res)
+
+
+def two_process_ratio(task: str, episodes: int, repeats: int, trials: int = 3) -> float:
+    """Median over ``trials`` of (2 processes ÷ 1 process), the two measured back to back each trial."""
     ctx = mp.get_context("spawn")
-    rates = {}
-    for nproc in (1, 2):
-        barrier, queue = ctx.Barrier(nproc), ctx.Queue()
-        procs = [ctx.Process(target=_worker, args=(task, episodes, repeats, barrier, queue)) for _ in range(nproc)]
-        for p in procs:
-            p.start()
-        res = [queue.get() for _ in procs]
-        for p in procs:
-            p.join()
-        rates[nproc] = sum(n for n, _ in res) / max(t for _, t in res)
-    return rates[2] / rates[1]
+    ratios = []
+    for _ in range(trials):
+        one = _rate(ctx, task, episodes, repeats, 1)
+        ratios.append(_rate(ctx, task, episodes, repeats, 2) / one)
+    return float(np.median(ratios))
 
 
 def _episode_times(env: InsertionEnv, cam_env: InsertionEnv, plan: Plan, trace, size, repeats: int):
