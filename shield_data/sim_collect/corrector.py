@@ -45,6 +45,8 @@ class CorrectorConfig:
         gain: servo gain (1/s); max_lin_speed: the env's speed of action 1.0 (m/s).
         cooldown_steps: steps after a hand-back before the detectors may fire again.
         max_takeovers: stop correcting after this many takeovers in an episode (None: no limit).
+        track: feed the hole's velocity forward (a moving socket: the person follows it).
+        control_hz: the env's control rate, for that velocity estimate.
     """
 
     jam_force: float = 6.0
@@ -60,6 +62,8 @@ class CorrectorConfig:
     hole_half: tuple[float, float] = (0.006, 0.00225)
     cooldown_steps: int = 10
     max_takeovers: int | None = None
+    track: bool = False
+    control_hz: float = 20.0
 
     def __post_init__(self) -> None:
         for name in ("jam_steps", "stall_steps"):
@@ -76,7 +80,8 @@ class CorrectorConfig:
         fast = task.max_lin_speed > 0.05
         tol = min(0.0003, 0.5 * task.socket.capture)
         base = {"max_lin_speed": task.max_lin_speed, "hole_half": (hole[0] / 2, hole[1] / 2),
-                "align_tol": tol, "hole_noise": tol / 3}
+                "align_tol": tol, "hole_noise": tol / 3, "track": task.motion is not None,
+                "control_hz": task.control_hz}
         if fast:
             base.update(hover=0.004, gain=6.0, stall_steps=40)
         base.update(changes)
@@ -102,6 +107,8 @@ class Corrector:
         self.takeovers = 0
         self.corrected_steps = 0
         self.cooldown = 0
+        self._last_hole = np.asarray(info["hole_rel"], dtype=float)
+        self.hole_vel = np.zeros(3)
         self._clear_history()
 
     def act(self, obs: Any, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
@@ -110,6 +117,9 @@ class Corrector:
         s = info["state"]
         p = np.asarray(s[:3], dtype=float)
         hole = np.asarray(info["hole_rel"], dtype=float)
+        if c.track:  # smoothed finite difference of the (privileged) hole position
+            self.hole_vel = 0.5 * self.hole_vel + 0.5 * (hole - self._last_hole) * c.control_hz
+            self._last_hole = hole
         press = -(float(s[14]) - _GRAVITY_FZ)
         depth = hole[2] - p[2]
         if not self.active:
@@ -165,6 +175,8 @@ class Corrector:
                 self.phase = "move"
         if self.phase == "move":
             a[:2] = _servo(target[:2], p[:2], c.gain, c.max_lin_speed)
+            if c.track:
+                a[:2] += self.hole_vel[:2] / c.max_lin_speed
             a[2] = _servo(np.array([z_hover]), p[2:3], c.gain, c.max_lin_speed)[0]
             if max(abs(err[0]), abs(err[1])) < c.align_tol and abs(p[2] - z_hover) < c.hover:
                 self.active, self.phase = False, ""

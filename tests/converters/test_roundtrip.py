@@ -183,3 +183,27 @@ def test_incomplete_log_is_skipped_or_included(tmp_path, dataset) -> None:
         and "success" not in read_episode(logs / "b.mcap", allow_incomplete=True).meta
     )
     np.testing.assert_array_equal(part.state()[:-1], full.state()[: part.num_steps])
+
+
+def test_a_faulted_episode_is_skipped_by_name_and_never_becomes_data(tmp_path, scripted_logs) -> None:
+    """The collector flags a physics fault in the log; convert names the log, skips it, and every episode it
+    does write carries ``sim_fault: false`` in the sidecar."""
+    from shield_data.converters.lerobot_writer import read_sidecar
+    from shield_data.sim_collect.collector import run_episode
+    from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.policies import make_scripted_policy
+    from shield_data.sim_collect.tasks import get_task
+
+    logs = tmp_path / "logs"
+    shutil.copytree(scripted_logs.dir, logs)
+    env = InsertionEnv(get_task("nist-usb").replace(penetration_limit=1e-6))
+    faulted = logs / "episode_000099.mcap"
+    res = run_episode(env, make_scripted_policy("spiral", env.spec_task), seed=3, out_path=faulted,
+                      options={"offset": (0.0015, 0.0, 0.0, 0.0)})
+    assert res.sim_fault and read_episode(faulted).meta["sim_fault"] is True
+    report = convert_logs(logs, repo_id="local/f", root=tmp_path / "ds")
+    assert report.episodes == len(scripted_logs.paths)
+    assert [p for p, _ in report.skipped] == [str(faulted)]
+    assert "sim fault" in report.skipped[0][1]
+    rows = read_sidecar(tmp_path / "ds")
+    assert len(rows) == len(scripted_logs.paths) and all(r["sim_fault"] is False for r in rows)

@@ -100,6 +100,28 @@ def test_moving_socket_corrections_follow_it() -> None:
     assert ActionSource.CORRECTION in sources and info["success"]
 
 
+def test_key_lock_jam_is_corrected_and_released() -> None:
+    """The key pushed straight down 3 mm off the keyway jams; the corrector re-aligns it and hands back."""
+    env = InsertionEnv("key-lock")
+    agent = Constant([0.0, 0.0, -0.8, 0.0])
+    policy = make_corrector(agent, env.spec_task)
+    sources, _, info = run(env, policy, options={"offset": (0.003, 0.0, 0.0, 0.0)}, steps=300)
+    assert info["success"] and policy.reason == "jammed" and not policy.active
+    assert [k for k, _ in spans(sources)] == [ActionSource.AGENT, ActionSource.CORRECTION, ActionSource.AGENT]
+
+
+def test_circling_hdmi_socket_is_followed_and_released() -> None:
+    """The HDMI socket moves on its circle: the corrector feeds its velocity forward, so it catches up,
+    releases over the hole, and the straight-down agent inserts into the moving socket."""
+    env = InsertionEnv("hdmi-moving", "pose-ft")
+    policy = make_corrector(Constant([0.0, 0.0, -0.8, 0.0]), env.spec_task)
+    assert policy.cfg.track
+    sources, _, info = run(env, policy, options=None, steps=300, seed=1)
+    assert env.task.motion["speed"] > 0.005  # really moving
+    assert info["success"] and policy.takeovers >= 1 and not policy.active, spans(sources)
+    assert sources[-1] is ActionSource.AGENT
+
+
 def test_corrections_are_logged_as_correction_steps(tmp_path) -> None:
     from shield_data.logs import read_episode
 

@@ -276,9 +276,10 @@ def test_key_lock_terminates_on_the_force_limit() -> None:
 
 
 # ----------------------------------------------------------------------------------------- faults
-def test_nan_in_qvel_is_a_sim_fault(tmp_path, monkeypatch) -> None:
+@pytest.mark.parametrize("name", list(TASKS))
+def test_nan_in_qvel_is_a_sim_fault(name, tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
-    env = InsertionEnv("nist-usb")
+    env = InsertionEnv(name, "pose-ft")
     env.reset(seed=0)
     env.step(DOWN)
     env.physics.data.qvel[0] = np.nan
