@@ -3,7 +3,7 @@
 A curriculum only chooses each online episode's reset options; the learner and the replay never know it
 exists. Usage::
 
-    cur = PerturbationCurriculum(target=(0.002, 0.002, 0.001, 0.0))
+    cur = PerturbationCurriculum(target=(0.002, 0.002, 0.001, 0.0))   # + socket=(0.06, 0.025) for HDMI
     options = cur.options()            # env.reset(options=options)
     cur.update(success)                # after the episode
 """
@@ -44,11 +44,16 @@ class CurriculumConfig:
 
 
 class PerturbationCurriculum:
-    """Geometric levels of the reset perturbation bound (and optionally the action scale)."""
+    """Geometric levels of the reset perturbation bound (and optionally the action scale).
 
-    def __init__(self, target: tuple[float, ...], config: CurriculumConfig | None = None) -> None:
+    ``socket``: the moving socket's (start range m, speed m/s) at the final level, scaled by the same
+    fractions (the HDMI task's curriculum knobs); None for tasks without a circling socket."""
+
+    def __init__(self, target: tuple[float, ...], config: CurriculumConfig | None = None,
+                 socket: tuple[float, float] | None = None) -> None:
         self.cfg = config or CurriculumConfig()
         self.target = tuple(float(t) for t in target)
+        self.socket = None if socket is None else (float(socket[0]), float(socket[1]))
         n = self.cfg.levels
         f0 = self.cfg.start_fraction
         self.fractions = [f0 ** (1 - i / (n - 1)) if n > 1 else 1.0 for i in range(n)]
@@ -63,7 +68,10 @@ class PerturbationCurriculum:
 
     def options(self) -> dict:
         f = self.fractions[self.level]
-        return {"epsilon": tuple(t * f for t in self.target), "action_scale": self.scales[self.level]}
+        out = {"epsilon": tuple(t * f for t in self.target), "action_scale": self.scales[self.level]}
+        if self.socket is not None:
+            out["socket_range"], out["socket_speed"] = self.socket[0] * f, self.socket[1] * f
+        return out
 
     def update(self, success: bool) -> bool:
         """Record an episode at the current level; returns True when this promoted to the next level."""

@@ -26,7 +26,7 @@ from shield_data.errors import ConfigError, DatasetError
 from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME, get_modality
-from shield_data.sim_collect.tasks import apply_condition, get_task
+from shield_data.sim_collect.tasks import CircleMotion, apply_condition, get_task
 from shield_data.training.actor_policy import ActorPolicy
 from shield_data.training.curriculum import CurriculumConfig, PerturbationCurriculum
 from shield_data.training.ddpg import DDPGConfig, DDPGLearner
@@ -190,7 +190,9 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     env = InsertionEnv(task, cfg.modality, condition=cfg.condition)
     policy = ActorPolicy(learner.actor, featurizer, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
     recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
-    curriculum = PerturbationCurriculum(task.epsilon, cfg.curriculum)
+    circle = task.motion if isinstance(task.motion, CircleMotion) else None
+    curriculum = PerturbationCurriculum(task.epsilon, cfg.curriculum,
+                                        socket=None if circle is None else (circle.socket_range, circle.socket_speed))
     online_dir = cfg.out / "online_logs"
     t_online = time.perf_counter()
     episodes = successes = 0
