@@ -119,8 +119,28 @@ def test_collect_convert_train_eval(tmp_path, capsys) -> None:
     assert "0 errors" in out
 
 
-SUITE_CLI = [("nist-dsub", "rot45"), ("nist-waterproof", "moving"), ("key-lock", "perturbation"),
-             ("hdmi-moving", "perturbation"), ("nist-usb", "rot45")]
+def _suite() -> list[tuple[str, str]]:
+    """Every (task, condition) pair the registry supports."""
+    from shield_data.errors import ConfigError
+    from shield_data.sim_collect.tasks import CONDITIONS, TASKS, apply_condition
+
+    out = []
+    for name, spec in TASKS.items():
+        for cond in CONDITIONS:
+            try:
+                apply_condition(spec, cond)
+            except ConfigError:
+                continue
+            out.append((name, cond))
+    return out
+
+
+SUITE_CLI = _suite()
+
+
+def test_the_suite_is_every_task_and_its_conditions() -> None:
+    assert len(SUITE_CLI) == 12 and {t for t, _ in SUITE_CLI} == {"nist-usb", "nist-dsub", "nist-waterproof",
+                                                                  "hdmi-moving", "key-lock"}
 
 
 @pytest.mark.parametrize("task, condition", SUITE_CLI)
