@@ -451,14 +451,18 @@ class InsertionTask:
         """Privileged: the hole mouth centre in the reset frame (scripted demonstrators only)."""
         if board_q is None or self.motion is None:
             return self._hole_rel.copy()
-        return self._r0.T @ (self.hole_w(board_q) - self.reset_q[:3])
+        bx, by = board_q.tolist() if isinstance(board_q, np.ndarray) else board_q
+        hx, hy, hz = self._hole_w0_list
+        px, py, pz = self._p0
+        dx, dy, c, s = hx + bx - px, hy + by - py, self._c0, self._s0
+        return np.array([c * dx + s * dy, -s * dx + c * dy, hz - pz])  # R0^T (hole_w - reset position)
 
     def insertion(self, qpos, board_q: np.ndarray | None = None) -> tuple[float, bool]:
         """(depth of the tip below the socket mouth, tip inside the hole's outline)."""
         x, y, z = (qpos.tolist() if isinstance(qpos, np.ndarray) else qpos)[:3]
         hx, hy, hz = self._hole_w0_list
         if board_q is not None and self.motion is not None:
-            bx, by = board_q.tolist()
+            bx, by = board_q.tolist() if isinstance(board_q, np.ndarray) else board_q
             hx, hy = hx + bx, hy + by
         depth = -(z - hz)
         dx, dy = x - hx, y - hy
@@ -539,7 +543,6 @@ class InsertionEnv(gym.Env):
         self._success_step: int | None = None
         self._last_cmd: tuple = (0.0,) * 6
         self.options = ResetOptions()
-        self._ctrl = np.zeros(self.physics.model.nu)
 
     # ------------------------------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -566,13 +569,10 @@ class InsertionEnv(gym.Env):
     def step(self, action):
         ph, task = self.physics, self.task
         ctrl, self._last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
-        if ph.moving:
-            full = self._ctrl
-            full[:6] = ctrl
+        if ph.moving:  # the board's drive: reach the trajectory's next point in one period
             hz = self.spec_task.control_hz
             (bx, by), (ax, ay) = task.board_target((self._t + 1) / hz), ph.data.act[6:8].tolist()
-            full[6], full[7] = (bx - ax) * hz, (by - ay) * hz
-            ctrl = full
+            ctrl = [*ctrl, (bx - ax) * hz, (by - ay) * hz]
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
         # One conversion to floats per step, shared by the checks and the observation.
@@ -580,7 +580,8 @@ class InsertionEnv(gym.Env):
         reason = ph.fault(w, q, v)
         fault = bool(reason)
         self._update_state(q, v)
-        depth, inside = task.insertion(q, ph.board_qpos if ph.moving else None)
+        board = ph.board_qpos.tolist() if ph.moving else None
+        depth, inside = task.insertion(q, board)
         success = (not fault) and inside and depth >= task.success_depth
         out = task.outside(q)
         fx, fy, fz, tx, ty, tz = w
@@ -591,7 +592,7 @@ class InsertionEnv(gym.Env):
         if success:
             self._success_step = self._t
         self._render_frame()
-        info = self._info(success=success, fault=reason)
+        info = self._info(success=success, fault=reason, board=board)
         info["workspace_exit"], info["force_limit"] = out, over
         return self._obs(), float(success), bool(terminated), bool(truncated), info
 
@@ -646,10 +647,12 @@ class InsertionEnv(gym.Env):
             return {STATE_KEY: state, IMAGE_KEY: self._image}
         return state
 
-    def _info(self, *, success: bool, fault: str) -> dict[str, Any]:
+    def _info(self, *, success: bool, fault: str, board=None) -> dict[str, Any]:
         ph = self.physics
+        if board is None and ph.moving:
+            board = ph.board_qpos
         info = {"state": self._state.copy(), "step": self._t, "success": success, "sim_fault": bool(fault),
-                "hole_rel": self.task.hole_rel(ph.board_qpos if ph.moving else None), "is_success": success,
+                "hole_rel": self.task.hole_rel(board), "is_success": success,
                 "insertion_time_s": (self._success_step / self.spec_task.control_hz
                                      if self._success_step is not None else None)}
         if fault:
