@@ -12,6 +12,8 @@ import dataclasses
 import json
 import multiprocessing
 import pathlib
+import signal
+import sys
 import time
 from collections.abc import Callable
 
@@ -19,6 +21,9 @@ from shield_data.training.loop import TrainConfig, train
 
 
 def _child(cfg: TrainConfig) -> None:
+    # Ended early by terminate() when another seed wins: exit through Python, so the child's semaphores
+    # (torch, multiprocessing) are released instead of reported as leaked by the resource tracker.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     train(cfg)
 
 
