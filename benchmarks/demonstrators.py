@@ -14,9 +14,9 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from shield_data.errors import ConfigError
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import make_scripted_policy
-from shield_data.errors import ConfigError
 from shield_data.sim_collect.tasks import CONDITIONS, TASKS, apply_condition
 from shield_data.training.evaluate import evaluate_policy
 

@@ -519,7 +519,7 @@ def _floats4(text: str) -> tuple[float, float, float, float]:
     try:
         vals = tuple(float(p) for p in parts)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)")
+        raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)") from None
     if len(vals) != 4:
         raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)")
     return vals  # type: ignore[return-value]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 
+
 # ----------------------------------------------------------------------------------------------- sources
 class ActionSource(enum.IntEnum):
     """Who produced the action of a step. Stored as this integer in datasets and as its name in logs."""
@@ -20,7 +21,7 @@ class ActionSource(enum.IntEnum):
     CORRECTION = 2
 
     @classmethod
-    def parse(cls, value: str | int) -> "ActionSource":
+    def parse(cls, value: str | int) -> ActionSource:
         if isinstance(value, str):
             try:
                 return cls[value.upper()]

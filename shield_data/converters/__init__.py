@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
-from shield_data.converters.lerobot_writer import ConvertReport, convert_logs, dataset_features, write_episodes
+from shield_data.converters.lerobot_writer import (
+    ConvertReport,
+    convert_logs,
+    dataset_features,
+    write_episodes,
+)
 
 __all__ = ["ConvertReport", "convert_logs", "dataset_features", "write_episodes"]

@@ -113,12 +113,11 @@ def load_recipe(path: pathlib.Path) -> Recipe:
 def build(recipe: Recipe, *, progress=None) -> Any:
     """Collect every run of the recipe into fresh logs and convert them into ``recipe.root``."""
     from shield_data.converters.lerobot_writer import convert_logs
+    from shield_data.errors import DatasetError
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import resolve_policy
-
-    from shield_data.errors import DatasetError
 
     if recipe.root.exists():
         raise DatasetError(recipe.root, "exists already, not overwriting")

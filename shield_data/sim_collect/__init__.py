@@ -6,10 +6,10 @@ from shield_data.sim_collect.rendering import set_default_gl_backend
 
 set_default_gl_backend()  # before mujoco is imported: MUJOCO_GL=egl (osmesa fallback) unless the user chose
 
-import gymnasium as gym
+import gymnasium as gym  # noqa: E402  (after the GL backend is chosen)
 
-from shield_data.sim_collect.observation import MODALITIES, ObservationSpec
-from shield_data.sim_collect.tasks import CONDITIONS, TASKS, TaskSpec, apply_condition, get_task
+from shield_data.sim_collect.observation import MODALITIES, ObservationSpec  # noqa: E402
+from shield_data.sim_collect.tasks import CONDITIONS, TASKS, TaskSpec, apply_condition, get_task  # noqa: E402
 
 for _spec in TASKS.values():
     if _spec.gym_id not in gym.registry:

@@ -23,9 +23,16 @@ import numpy as np
 from shield_data.errors import ConfigError, UnknownTaskError
 
 _SCENE = pathlib.Path(__file__).with_name("insertion.xml")
-_F7 = lambda v: " ".join(f"{x:.7g}" for x in v)
-_F9 = lambda v: " ".join(f"{x:.9g}" for x in v)
-_F17 = lambda v: " ".join(f"{x:.17g}" for x in v)
+def _F7(v) -> str:
+    return " ".join(f"{x:.7g}" for x in v)
+
+
+def _F9(v) -> str:
+    return " ".join(f"{x:.9g}" for x in v)
+
+
+def _F17(v) -> str:
+    return " ".join(f"{x:.17g}" for x in v)
 
 
 # ------------------------------------------------------------------------------------------- sockets

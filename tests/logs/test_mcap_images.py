@@ -52,7 +52,7 @@ def test_topic_schema_and_cdr_bytes_match_mcap_ros2(tmp_path: Path) -> None:
     n = 0
     with open(path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages(topics=[mcap_log.TOPIC_WRIST_IMAGE]):
+        for schema, _channel, message, decoded in reader.iter_decoded_messages(topics=[mcap_log.TOPIC_WRIST_IMAGE]):
             assert schema.name == "sensor_msgs/msg/CompressedImage"
             assert decoded.format == "png" and decoded.header.frame_id == "wrist_camera"
             assert decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec == message.log_time

@@ -42,11 +42,12 @@ def static_spec(name: str):
 
 def press_down(env: InsertionEnv, offset, steps: int):
     env.reset(seed=0, options={"offset": offset})
-    for k in range(steps):
+    n = 0
+    for n in range(1, steps + 1):  # noqa: B007  (n is the step count returned)
         _, _, term, trunc, info = env.step(DOWN)
         if term or trunc:
             break
-    return info, k + 1
+    return info, n
 
 
 # ------------------------------------------------------------------------------------ registration
