@@ -359,10 +359,11 @@ def cmd_check(cfg: CheckConfig) -> int:
 
 @dataclasses.dataclass
 class CardConfig:
-    """``shield-data card``: fill the dataset card template from the data and write it as README.md.
+    """``shield-data card``: fill the dataset card (a dataset) or the model card (a training run directory)
+    template from its files and write it as its README.md.
 
     Attributes:
-        dataset: the LeRobot dataset directory.
+        dataset: the LeRobot dataset directory, or a training run directory.
         repo_id: the dataset's repo id (default ``local/<dir name>``).
         stdout: print the card instead of writing it.
     """
@@ -374,7 +375,14 @@ class CardConfig:
 
 def cmd_card(cfg: CardConfig) -> int:
     from shield_data.converters.card import render_card, write_card
+    from shield_data.training.model_card import is_run_dir, render_model_card, write_model_card
 
+    if is_run_dir(cfg.dataset):  # a training run: its model card
+        if cfg.stdout:
+            print(render_model_card(cfg.dataset))
+        else:
+            print(f"model card: {write_model_card(cfg.dataset).resolve()}")
+        return 0
     if cfg.stdout:
         print(render_card(cfg.dataset, cfg.repo_id))
     else:
@@ -602,8 +610,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--repo-id", default=None)
     k.add_argument("--topic-map", type=pathlib.Path, default=None, help="check a ROS bag through this topic map")
 
-    cd = sub.add_parser("card", help="fill the dataset card from the data and write it as README.md")
-    cd.add_argument("dataset", type=pathlib.Path)
+    cd = sub.add_parser("card", help="fill the dataset card (DATASET_DIR) or model card (RUN_DIR) -> README.md")
+    cd.add_argument("dataset", type=pathlib.Path, metavar="DATASET_DIR|RUN_DIR")
     cd.add_argument("--repo-id", default=None)
     cd.add_argument("--stdout", action="store_true")
 

@@ -98,6 +98,9 @@ def run_demo(cfg) -> int:
         write_results(r, out / f"results_{name}.json")
         results.append(r)
 
+    from shield_data.training.model_card import write_model_card
+
+    card = write_model_card(run, [{**results[0], "condition": "perturbation"}])  # with its evaluation, baselines aside
     _stage("rerun recordings", t0)
     from shield_data.logs import list_episode_logs, read_episode
 
@@ -115,6 +118,7 @@ def run_demo(cfg) -> int:
     print()
     print(f"wrote ({total / 60:.1f} min):")
     for label, p in [("demonstration logs (MCAP)", logs), ("LeRobot dataset", ds_root), ("training run", run),
+                     ("model card", card),
                      ("online episode logs (MCAP)", run / "online_logs"),
                      ("results JSON", out / "results_ddpgfd.json"), ("", out / "results_scripted.json"),
                      ("", out / "results_spiral.json"), ("rerun recordings", rrd_demo), ("", rrd_online),

@@ -259,4 +259,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
                "wall_s": time.perf_counter() - t0}
     extra["summary"] = summary
     learner.save(cfg.out, extra)
+    from shield_data.training.model_card import write_model_card
+
+    write_model_card(cfg.out)
     return summary
