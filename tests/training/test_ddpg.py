@@ -239,6 +239,7 @@ def test_train_tiny_budget(train_run) -> None:
     assert s["replay_source_counts"] == {"agent": steps, "demo": frames, "correction": 0}
     assert s["learner_steps"] == 20 + steps
     assert sorted(p.name for p in run.iterdir()) == [
+        "README.md",  # the model card
         "actor.safetensors",
         "config.json",
         "critic.safetensors",
