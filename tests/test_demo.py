@@ -1,0 +1,28 @@
+"""The embedded default preset end to end on a tiny budget: every artefact it lists exists and reads back."""
+
+from __future__ import annotations
+
+import json
+
+from shield_data.cli import DemoConfig
+from shield_data.demo import run_demo
+
+
+def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
+    out = tmp_path / "demo"
+    rc = run_demo(DemoConfig(out=out, demos=2, eval_episodes=2, online_minutes=0.02, offline_steps=10,
+                             train_seeds=1))
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "ddpgfd (trained)" in printed and "scripted" in printed and "spiral" in printed
+    run = out / "run" / "seed_0"
+    for p in (out / "demo_logs", out / "dataset" / "meta" / "info.json", run / "actor.safetensors",
+              out / "demo_episode.rrd", out / "last_online_episode.rrd", out / "summary.json"):
+        assert p.exists(), p
+    results = {name: json.loads((out / f"results_{name}.json").read_text()) for name in ("ddpgfd", "scripted", "spiral")}
+    assert all(r["episodes"] == 2 for r in results.values())
+    card = (run / "README.md").read_text()  # the model card carries the trained policy's evaluation
+    k = results["ddpgfd"]["successes"]
+    assert f"| ddpgfd (trained) | nist-usb | perturbation | {k}/2 |" in card
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["policy"] for r in summary["results"]][1:] == ["scripted", "spiral"]
