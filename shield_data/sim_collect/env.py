@@ -30,8 +30,7 @@ _FAULT_WARNINGS = {
     int(mujoco.mjtWarning.mjWARN_BADCTRL): "bad_ctrl",
 }
 """MuJoCo warnings that mean the integration failed (MuJoCo then resets the data, which hides the NaN)."""
-_FAULT_WARNING_IDS = np.array(list(_FAULT_WARNINGS))
-_W0, _W1 = int(_FAULT_WARNING_IDS.min()), int(_FAULT_WARNING_IDS.max()) + 1
+_W0, _W1 = min(_FAULT_WARNINGS), max(_FAULT_WARNINGS) + 1
 assert sorted(_FAULT_WARNINGS) == list(range(_W0, _W1)), "fault warnings must be contiguous ids"
 _FAULT_NAMES = [_FAULT_WARNINGS[i] for i in range(_W0, _W1)]
 
@@ -159,10 +158,10 @@ class InsertionPhysics:
                 self.moving and not math.isfinite(sum(self._qpos_all.tolist()) + sum(self._qvel_all.tolist()))):
             return "nan"
         if sum(self._warn_view.tolist()) != self._warn_total:
-            w = self._warnings()
-            names = [n for n, new, old in zip(_FAULT_NAMES, w, self._warn_seen, strict=True) if new > old]
-            self._warn_seen[:] = w
-            self._warn_total = int(w.sum())
+            counts = self._warnings()
+            names = [n for n, new, old in zip(_FAULT_NAMES, counts, self._warn_seen, strict=True) if new > old]
+            self._warn_seen[:] = counts
+            self._warn_total = int(counts.sum())
             if names:
                 return "mujoco_warning:" + ",".join(names)
         vx, vy, vz, wz, wy, wx = v
@@ -173,13 +172,6 @@ class InsertionPhysics:
         if d.ncon and -d.contact.dist.min() > self.penetration_limit:
             return "penetration"
         return ""
-
-
-def _euler_zyx_to_quat(rz: float, ry: float, rx: float) -> np.ndarray:
-    q = np.empty(4)
-    mujoco.mju_euler2Quat(q, np.array([rz, ry, rx]), "zyx")  # intrinsic, as the joint chain
-    return q
-
 
 
 @dataclasses.dataclass
@@ -230,19 +222,12 @@ class InsertionTask:
     def __init__(self, spec: TaskSpec) -> None:
         self.spec = spec
         s = spec.socket
-        self.hole_half = np.array(s.hole) / 2
         self.success_depth = s.depth - spec.success_tol
         self.nominal = np.zeros(6)  # joint offsets from the wrist (nominal TCP) frame
         self.nominal[3] = spec.socket_yaw
         self.reset_q = np.zeros(6)
         self.eps = np.array(spec.epsilon, dtype=float)
         self.action_scale = 1.0
-        self._r0 = np.eye(3)
-        self._q0inv = np.array([1.0, 0, 0, 0])
-        self._qrel = np.array([1.0, 0, 0, 0])
-        self._qtcp = np.array([1.0, 0, 0, 0])
-        self._cmd_index = np.array([0, 1, 2, 3, 3, 3])
-        self._cmd_mask = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 1.0])
         self._hole_w0 = np.array([0.0, 0.0, -spec.nominal_height])  # hole mouth in the wrist frame at rest
         self._hole_w0_list = self._hole_w0.tolist()
         self._sc, self._ss = math.cos(spec.socket_yaw), math.sin(spec.socket_yaw)
@@ -264,9 +249,7 @@ class InsertionTask:
         q[[0, 1, 2, 3]] += sigma
         self.reset_q = q
         c, s = math.cos(q[3]), math.sin(q[3])
-        self._r0 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        q0 = _euler_zyx_to_quat(q[3], q[4], q[5])
-        self._q0inv = np.array([q0[0], -q0[1], -q0[2], -q0[3]])
+        r0 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         m = self.spec.workspace_margin
         e = self.eps
         # Workspace box for the impedance targets, in the wrist frame, around the reset pose.
@@ -278,23 +261,18 @@ class InsertionTask:
         self.workspace_lo = self.target_lo - np.array([0.002, 0.002, 0.002, 0.1, 0.2, 0.2])
         self.workspace_hi = self.target_hi + np.array([0.002, 0.002, 0.002, 0.1, 0.2, 0.2])
         self._ws = list(zip(self.workspace_lo.tolist(), self.workspace_hi.tolist(), strict=True))
-        self._cmd_scale = self.action_scale * np.array([sp.max_lin_speed] * 3 + [sp.max_rot_speed])
-        # cmd (reset-frame twist vx vy vz wx wy wz) -> joint rates (x y z rz ry rx) of the wrist frame
-        self._r0_6 = np.zeros((6, 6))
-        self._r0_6[:3, :3] = self._r0
-        self._r0_6[3, 5] = 1.0
         self._period = 1.0 / sp.control_hz
         self._rate = sp.control_hz
         g = sp.max_target_gap
         self._gap = np.array([g, g, g, 0.2, 0.2, 0.2])
-        self._hole_rel = self._r0.T @ -np.array([q[0], q[1], q[2] + sp.nominal_height])
+        self._hole_rel = r0.T @ -np.array([q[0], q[1], q[2] + sp.nominal_height])
         # Scalars of the per-step hot path (plain floats: cheaper than numpy on 3-vectors). The reset pose
         # tilts only about z (q[4] = q[5] = 0), so q0^-1 q is the zyx quaternion of (rz - rz0, ry, rx).
         assert q[4] == 0.0 and q[5] == 0.0
         self._c0, self._s0 = c, s
         self._p0 = q[:3].tolist()
         self._rz0 = float(q[3])
-        self._sl, self._sw = float(self._cmd_scale[0]), float(self._cmd_scale[3])
+        self._sl, self._sw = self.action_scale * sp.max_lin_speed, self.action_scale * sp.max_rot_speed
         self._lims = list(zip(self.target_lo.tolist(), self.target_hi.tolist(), self._gap.tolist(), strict=True))
         self.motion, self.board_q0 = None, np.zeros(2)
         if sp.motion is not None:  # drawn after the reset pose, so static tasks keep their distribution
@@ -329,7 +307,7 @@ class InsertionTask:
             self._motion_arrays = (centre.tolist(),)
             self.board_q0 = start
 
-    def board_target(self, t: float) -> np.ndarray:
+    def board_target(self, t: float) -> list[float]:
         """The board displacement (x, y) the drive should reach at time t (s)."""
         mo, arr = self.motion, self._motion_arrays
         assert mo is not None
@@ -364,35 +342,16 @@ class InsertionTask:
         return ctrl, (vx, vy, vz, 0.0, 0.0, wz)
 
     # --------------------------------------------------------------------------------------- observation
-    def relative_pose(self, qpos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def relative_pose(self, qpos) -> np.ndarray:
         """TCP pose relative to the reset pose, in the reset frame: position m + rotation vector rad."""
-        out = np.empty(6) if out is None else out
-        np.matmul(self._r0.T, qpos[:3] - self.reset_q[:3], out=out[:3])
-        q = self._qtcp
-        mujoco.mju_euler2Quat(q, qpos[3:6], "zyx")  # (rz, ry, rx), intrinsic, as the joint chain
-        qr = self._qrel
-        mujoco.mju_mulQuat(qr, self._q0inv, q)
-        mujoco.mju_quat2Vel(out[3:6], qr, 1.0)
-        return out
-
-    def twist(self, qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """TCP twist in the reset frame (linear m/s, angular rad/s)."""
-        out = np.empty(6) if out is None else out
-        rz, ry = qpos[3], qpos[4]
-        cz, sz, cy, sy = math.cos(rz), math.sin(rz), math.cos(ry), math.sin(ry)
-        # omega = ez*rz' + Rz(rz) ey*ry' + Rz(rz) Ry(ry) ex*rx'
-        w = np.array([-sz * qvel[4] + cz * cy * qvel[5],
-                      cz * qvel[4] + sz * cy * qvel[5],
-                      qvel[3] - sy * qvel[5]])
-        np.matmul(self._r0.T, qvel[:3], out=out[:3])
-        np.matmul(self._r0.T, w, out=out[3:])
-        return out
+        return np.array(self.state12(qpos, (0.0,) * 6)[0][:6])
 
     def state12(self, qpos, qvel) -> tuple[list[float], tuple[float, ...]]:
-        """``relative_pose`` + ``twist`` of one state as 12 floats, and the relative quaternion (w, x, y, z).
+        """One state's relative pose (position, rotation vector) and TCP twist in the reset frame (linear,
+        angular) as 12 floats, and the relative quaternion (w, x, y, z).
 
-        The same quantities in plain float arithmetic: the per-step path of the env (see ``relative_pose``
-        and ``twist`` for the definitions; tests hold the two equal)."""
+        Plain float arithmetic, the per-step path of the env: joints x, y, z (slides) and rz, ry, rx
+        (intrinsic zyx hinges), so omega = ez*rz' + Rz ey*ry' + Rz Ry ex*rx'."""
         x, y, z, rz, ry, rx = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
         vxj, vyj, vzj, wzj, wyj, wxj = qvel.tolist() if isinstance(qvel, np.ndarray) else qvel
         c0, s0 = self._c0, self._s0
@@ -423,18 +382,6 @@ class InsertionTask:
         tx, ty, tz = 2.0 * (z * b - y * c), 2.0 * (x * c - z * a), 2.0 * (y * a - x * b)
         return [a + w * tx - (y * tz - z * ty), b + w * ty - (z * tx - x * tz), c + w * tz - (x * ty - y * tx)]
 
-    def tcp_twist(self, twist_reset: np.ndarray) -> np.ndarray:
-        """The reset-frame twist expressed in the TCP frame (needs ``relative_pose`` of the same state)."""
-        qc = self._qrel.copy()
-        qc[1:] *= -1
-        out = np.empty(6)
-        v = np.empty(3)
-        mujoco.mju_rotVecQuat(v, twist_reset[:3], qc)
-        out[:3] = v
-        mujoco.mju_rotVecQuat(v, twist_reset[3:], qc)
-        out[3:] = v
-        return out
-
     def outside(self, qpos) -> bool:
         """Whether the plug has left the workspace box (any joint beyond its bound)."""
         q = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
@@ -442,10 +389,6 @@ class InsertionTask:
             if v < lo or v > hi:
                 return True
         return False
-
-    def hole_w(self, board_q: np.ndarray) -> np.ndarray:
-        """The hole mouth centre in the wrist frame (base axes, origin at the nominal TCP position)."""
-        return self._hole_w0 + np.array([board_q[0], board_q[1], 0.0])
 
     def hole_rel(self, board_q: np.ndarray | None = None) -> np.ndarray:
         """Privileged: the hole mouth centre in the reset frame (scripted demonstrators only)."""
