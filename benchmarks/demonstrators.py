@@ -14,24 +14,10 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from shield_data.errors import ConfigError
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import make_scripted_policy
-from shield_data.sim_collect.tasks import CONDITIONS, TASKS, apply_condition
+from shield_data.sim_collect.tasks import supported_pairs
 from shield_data.training.evaluate import evaluate_policy
-
-
-def suite() -> list[tuple[str, str]]:
-    """Every (task, condition) pair the task supports."""
-    out = []
-    for name, spec in TASKS.items():
-        for cond in CONDITIONS:
-            try:
-                apply_condition(spec, cond)
-            except ConfigError:
-                continue
-            out.append((name, cond))
-    return out
 
 
 def run_one(args: tuple[str, str, str, int, int]) -> tuple[str, str, str, dict, float]:
@@ -53,7 +39,7 @@ def main() -> None:
     ap.add_argument("--tasks", default=None, help="comma-separated task names (default: all)")
     a = ap.parse_args()
     tasks = None if a.tasks is None else set(a.tasks.split(","))
-    jobs = [(p, n, c, a.episodes, a.seed) for p in a.policies.split(",") for n, c in suite()
+    jobs = [(p, n, c, a.episodes, a.seed) for p in a.policies.split(",") for n, c in supported_pairs()
             if tasks is None or n in tasks]
     worst = 1.0
     with cf.ProcessPoolExecutor(a.jobs) as pool:

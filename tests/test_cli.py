@@ -13,6 +13,7 @@ from rerun.chunk import RrdReader
 
 from shield_data.cli import main
 from shield_data.logs import list_episode_logs, read_episode
+from shield_data.sim_collect.tasks import supported_pairs
 
 RESULTS_KEYS = {"task", "policy", "episodes", "successes", "success_rate", "wilson95", "insertion_time_s"}
 
@@ -119,23 +120,7 @@ def test_collect_convert_train_eval(tmp_path, capsys) -> None:
     assert "0 errors" in out
 
 
-def _suite() -> list[tuple[str, str]]:
-    """Every (task, condition) pair the registry supports."""
-    from shield_data.errors import ConfigError
-    from shield_data.sim_collect.tasks import CONDITIONS, TASKS, apply_condition
-
-    out = []
-    for name, spec in TASKS.items():
-        for cond in CONDITIONS:
-            try:
-                apply_condition(spec, cond)
-            except ConfigError:
-                continue
-            out.append((name, cond))
-    return out
-
-
-SUITE_CLI = _suite()
+SUITE_CLI = supported_pairs()
 
 
 def test_the_suite_is_every_task_and_its_conditions() -> None:

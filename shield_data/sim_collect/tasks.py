@@ -673,6 +673,19 @@ CONDITIONS: dict[str, Callable[[TaskSpec], TaskSpec]] = {
 normal; ``moving``, the board moving on a smooth random path within the perturbation range."""
 
 
+def supported_pairs() -> list[tuple[str, str]]:
+    """Every (task name, condition name) pair of the registry that ``apply_condition`` accepts."""
+    out = []
+    for name, spec in TASKS.items():
+        for condition in CONDITIONS:
+            try:
+                apply_condition(spec, condition)
+            except ConfigError:
+                continue
+            out.append((name, condition))
+    return out
+
+
 def apply_condition(spec: TaskSpec, condition: str) -> TaskSpec:
     """The spec of ``spec`` under a named condition; raises ConfigError for an unknown or unsupported one."""
     try:
