@@ -24,7 +24,7 @@ import numpy as np
 
 from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
-from shield_data.sim_collect.policies import _GRAVITY_FZ, Policy, _servo
+from shield_data.sim_collect.policies import _GRAVITY_FZ, HoleVelocity, Policy, _servo
 
 
 @dataclasses.dataclass
@@ -107,8 +107,7 @@ class Corrector:
         self.takeovers = 0
         self.corrected_steps = 0
         self.cooldown = 0
-        self._last_hole = np.asarray(info["hole_rel"], dtype=float)
-        self.hole_vel = np.zeros(3)
+        self.hole_vel = HoleVelocity(info["hole_rel"], self.cfg.control_hz)
         self._clear_history()
 
     def act(self, obs: Any, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
@@ -117,9 +116,8 @@ class Corrector:
         s = info["state"]
         p = np.asarray(s[:3], dtype=float)
         hole = np.asarray(info["hole_rel"], dtype=float)
-        if c.track:  # smoothed finite difference of the (privileged) hole position
-            self.hole_vel = 0.5 * self.hole_vel + 0.5 * (hole - self._last_hole) * c.control_hz
-            self._last_hole = hole
+        if c.track:
+            self.hole_vel.update(hole)
         press = -(float(s[14]) - _GRAVITY_FZ)
         depth = hole[2] - p[2]
         if not self.active:
@@ -176,7 +174,7 @@ class Corrector:
         if self.phase == "move":
             a[:2] = _servo(target[:2], p[:2], c.gain, c.max_lin_speed)
             if c.track:
-                a[:2] += self.hole_vel[:2] / c.max_lin_speed
+                a[:2] += self.hole_vel.value[:2] / c.max_lin_speed
             a[2] = _servo(np.array([z_hover]), p[2:3], c.gain, c.max_lin_speed)[0]
             if max(abs(err[0]), abs(err[1])) < c.align_tol and abs(p[2] - z_hover) < c.hover:
                 self.active, self.phase = False, ""

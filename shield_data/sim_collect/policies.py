@@ -75,6 +75,22 @@ class DemonstratorConfig:
     search_max_radius: float | None = None
 
 
+class HoleVelocity:
+    """How a person follows a moving socket: a smoothed finite difference of the (privileged) hole position
+    between control steps, in the reset frame (m/s)."""
+
+    def __init__(self, hole: np.ndarray, control_hz: float) -> None:
+        self.last = np.asarray(hole, dtype=float)
+        self.value = np.zeros(3)
+        self.hz = control_hz
+
+    def update(self, hole: np.ndarray) -> np.ndarray:
+        h = np.asarray(hole, dtype=float)
+        self.value = 0.5 * self.value + 0.5 * (h - self.last) * self.hz
+        self.last = h
+        return self.value
+
+
 class ScriptedDemonstrator:
     """Noisy scripted demonstrator that stands in for the human teleoperator (ActionSource.DEMO)."""
 
@@ -93,18 +109,16 @@ class ScriptedDemonstrator:
         self.theta = 0.0
         self.speed = rng.uniform(0.35, 0.7)  # how fast this operator descends (normalised)
         self.hover = rng.uniform(*c.hover)
-        self._last_hole = h
-        self.hole_vel = np.zeros(3)
+        self.hole_vel = HoleVelocity(h, c.control_hz)
         self.settle = 0
 
     def _track(self, info: dict[str, Any]) -> np.ndarray:
         """Follow a moving hole: the estimate moves with it, and its velocity is fed forward."""
         c = self.cfg
         h = np.asarray(info["hole_rel"], dtype=float)
-        self.hole_vel = 0.5 * self.hole_vel + 0.5 * (h - self._last_hole) * c.control_hz
-        self._last_hole = h
+        vel = self.hole_vel.update(h)
         self.est = h + self.bias
-        return c.lead * self.hole_vel[:2] / c.max_lin_speed
+        return c.lead * vel[:2] / c.max_lin_speed
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
         c = self.cfg
