@@ -239,7 +239,6 @@ def cmd_eval(cfg) -> int:
     env = InsertionEnv(task, policy_modality(policy), condition=cfg.condition)
     res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed,
                           policy_id=pid, log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
-    res["condition"] = cfg.condition
     print(results_table([res]))
     if cfg.out is not None:
         write_results(res, cfg.out)

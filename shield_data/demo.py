@@ -100,7 +100,7 @@ def run_demo(cfg) -> int:
 
     from shield_data.training.model_card import write_model_card
 
-    card = write_model_card(run, [{**results[0], "condition": "perturbation"}])  # with its evaluation, baselines aside
+    card = write_model_card(run, results[:1])  # with its own evaluation; the baselines' stay in results_*.json
     _stage("rerun recordings", t0)
     from shield_data.logs import list_episode_logs, read_episode
 

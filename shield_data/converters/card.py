@@ -10,16 +10,18 @@ import numpy as np
 from shield_data import schema
 from shield_data.errors import DatasetError
 
-_TEMPLATE = pathlib.Path(__file__).resolve().parents[2] / "cards" / "dataset_card.md"
+_CARDS = pathlib.Path(__file__).resolve().parents[2] / "cards"
 PROVENANCE_FILE = "meta/shield_provenance.json"
 
 
-def _template() -> str:
-    if _TEMPLATE.is_file():
-        return _TEMPLATE.read_text()
+def card_template(name: str) -> str:
+    """A card template of the repo's ``cards/`` (``dataset_card.md``, ``model_card.md``)."""
+    path = _CARDS / name
+    if path.is_file():
+        return path.read_text()
     from importlib import resources
 
-    return resources.files("shield_data").joinpath("cards/dataset_card.md").read_text()
+    return resources.files("shield_data").joinpath(f"cards/{name}").read_text()
 
 
 def card_fields(root: pathlib.Path, repo_id: str | None = None) -> dict:
@@ -80,7 +82,7 @@ _MEANING = {
 
 
 def render_card(root: pathlib.Path, repo_id: str | None = None) -> str:
-    return _template().format(**card_fields(root, repo_id))
+    return card_template("dataset_card.md").format(**card_fields(root, repo_id))
 
 
 def write_card(root: pathlib.Path, repo_id: str | None = None) -> pathlib.Path:

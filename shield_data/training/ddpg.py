@@ -23,6 +23,7 @@ from torch import nn
 from shield_data.errors import ConfigError
 from shield_data.training.networks import Actor, Critic, ObsEncoder
 from shield_data.training.replay import UniformReplay
+from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
 
 
 @dataclasses.dataclass
@@ -143,8 +144,8 @@ def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:
 
     run_dir = pathlib.Path(run_dir)
     cfg_path, w_path = run_dir / "config.json", run_dir / "actor.safetensors"
-    if not cfg_path.is_file() or not w_path.is_file():
-        raise PolicyError(run_dir, "not a training run directory (needs config.json and actor.safetensors)")
+    if not is_run_dir(run_dir):
+        raise PolicyError(run_dir, NOT_A_RUN)
     try:
         cfg = json.loads(cfg_path.read_text())
         ddpg = DDPGConfig(**cfg["ddpg"])

@@ -82,6 +82,7 @@ def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: i
     lo, hi = wilson_interval(k, episodes)
     return {
         "task": env.spec_task.name,
+        "condition": env.condition,
         "policy": policy_id,
         "episodes": episodes,
         "successes": k,

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from shield_data import schema
-from shield_data.datasets import load_replay
+from shield_data.datasets import load_dataset, load_replay
 from shield_data.errors import ConfigError, DatasetError
 from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
@@ -145,7 +145,8 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
     repo_id = cfg.repo_id or f"local/{cfg.dataset.name}"
-    rt = load_replay(repo_id, cfg.dataset)
+    ds = load_dataset(repo_id, cfg.dataset)  # opened once: the replay columns, and the frames if any
+    rt = load_replay(repo_id, cfg.dataset, dataset=ds)
     if rt.state_names and rt.state_names != schema.STATE_NAMES:
         raise DatasetError(cfg.dataset, f"observation.state names {rt.state_names} differ from {schema.STATE_NAMES}")
     task = get_task(cfg.task)
@@ -155,7 +156,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     frames = None
     if featurizer.image:
         say(f"vision: frozen beta-VAE features ({featurizer.latent}) of camera {cfg.camera!r}")
-        frames = dataset_frames(cfg.dataset, cfg.camera, repo_id=repo_id)
+        frames = dataset_frames(cfg.dataset, cfg.camera, repo_id=repo_id, dataset=ds)
         if len(frames) != len(rt):
             raise DatasetError(cfg.dataset, f"camera {cfg.camera!r} has {len(frames)} frames for {len(rt)} steps")
     indices, scale = featurizer.indices, featurizer.scale

@@ -10,22 +10,15 @@ import json
 import pathlib
 from typing import Any
 
+from shield_data.converters.card import card_template
 from shield_data.errors import PolicyError
+from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
 
-_TEMPLATE = pathlib.Path(__file__).resolve().parents[2] / "cards" / "model_card.md"
-
-
-def _template() -> str:
-    if _TEMPLATE.is_file():
-        return _TEMPLATE.read_text()
-    from importlib import resources
-
-    return resources.files("shield_data").joinpath("cards/model_card.md").read_text()
+__all__ = ["is_run_dir", "model_card_fields", "render_model_card", "write_model_card"]
 
 
-def is_run_dir(path: pathlib.Path) -> bool:
-    path = pathlib.Path(path)
-    return (path / "config.json").is_file() and (path / "actor.safetensors").is_file()
+def _seconds(v: float | None) -> str:
+    return "–" if v is None else f"{v:.2f} s"
 
 
 def _results_table(results: list[dict[str, Any]]) -> str:
@@ -33,11 +26,10 @@ def _results_table(results: list[dict[str, Any]]) -> str:
             "|---|---|---|---|---|---|---|---|"]
     for r in results:
         t = r.get("insertion_time_s") or {}
-        fmt = lambda v: "–" if v is None else f"{v:.2f} s"  # noqa: E731
         lo, hi = r.get("wilson95", [0.0, 1.0])
         rows.append(f"| {r.get('policy', '?')} | {r.get('task', '?')} | {r.get('condition', 'perturbation')} | "
                     f"{r.get('successes')}/{r.get('episodes')} | {100 * r.get('success_rate', 0.0):.1f}% | "
-                    f"[{100 * lo:.1f}, {100 * hi:.1f}]% | {fmt(t.get('mean'))} | {fmt(t.get('median'))} |")
+                    f"[{100 * lo:.1f}, {100 * hi:.1f}]% | {_seconds(t.get('mean'))} | {_seconds(t.get('median'))} |")
     return "\n".join(rows)
 
 
@@ -59,7 +51,7 @@ def model_card_fields(run: pathlib.Path, results: list[dict[str, Any]] | None = 
 
     run = pathlib.Path(run)
     if not is_run_dir(run):
-        raise PolicyError(run, "not a training run directory (needs config.json and actor.safetensors)")
+        raise PolicyError(run, NOT_A_RUN)
     try:
         cfg = json.loads((run / "config.json").read_text())
     except ValueError as exc:
@@ -106,7 +98,7 @@ def model_card_fields(run: pathlib.Path, results: list[dict[str, Any]] | None = 
 
 
 def render_model_card(run: pathlib.Path, results: list[dict[str, Any]] | None = None) -> str:
-    return _template().format(**model_card_fields(run, results))
+    return card_template("model_card.md").format(**model_card_fields(run, results))
 
 
 def write_model_card(run: pathlib.Path, results: list[dict[str, Any]] | None = None) -> pathlib.Path:

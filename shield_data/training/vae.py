@@ -152,15 +152,15 @@ def load_vae(path: pathlib.Path) -> BetaVAE:
 
 
 def dataset_frames(root: pathlib.Path, camera: str, repo_id: str | None = None,
-                   max_frames: int | None = None) -> np.ndarray:
+                   max_frames: int | None = None, *, dataset=None) -> np.ndarray:
     """All frames of one camera of a LeRobot dataset, uint8 (N, H, W, 3).
 
     Lossless image features are decoded from the Arrow column in bulk; video features through the
-    dataset (pyav backend)."""
+    dataset (pyav backend). Pass an already open ``LeRobotDataset`` as ``dataset`` to skip opening it."""
     from shield_data import schema
     from shield_data.datasets.replay import load_dataset
 
-    ds = load_dataset(repo_id or f"local/{pathlib.Path(root).name}", root)
+    ds = dataset if dataset is not None else load_dataset(repo_id or f"local/{pathlib.Path(root).name}", root)
     key = f"{schema.OBS_IMAGES}.{camera}"
     if key not in ds.meta.features:
         cams = [k for k in ds.meta.features if k.startswith(schema.OBS_IMAGES)]

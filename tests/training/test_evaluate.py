@@ -20,6 +20,7 @@ from shield_data.training.evaluate import (
 
 RESULT_KEYS = {
     "task",
+    "condition",
     "policy",
     "episodes",
     "successes",
@@ -63,6 +64,7 @@ def test_evaluate_policy_result(make_env, task, tmp_path) -> None:
     res = evaluate_policy(make_env(), policy, episodes=4, seed=3, policy_id=pid, log_dir=tmp_path / "logs")
     assert set(res) == RESULT_KEYS
     assert res["task"] == "nist-usb" and res["policy"] == "scripted" and res["episodes"] == 4
+    assert res["condition"] == "perturbation"
     assert res["successes"] == sum(e["success"] for e in res["per_episode"])
     assert res["success_rate"] == res["successes"] / 4
     assert res["wilson95"] == list(wilson_interval(res["successes"], 4))
