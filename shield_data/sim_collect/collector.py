@@ -72,9 +72,11 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
             if image is not None:
                 writer.write_image(t_ns, image, camera=CAMERA_NAME)
         if keep:
-            for key, value in (("t", t_ns), ("pose_rel", state[0:6].copy()), ("pose_abs", pose_abs),
-                               ("vel", state[6:12].copy()), ("wrench", state[12:18].copy())):
-                rows[key].append(value)
+            rows["t"].append(t_ns)
+            rows["pose_rel"].append(state[0:6].copy())
+            rows["pose_abs"].append(pose_abs)
+            rows["vel"].append(state[6:12].copy())
+            rows["wrench"].append(state[12:18].copy())
             if image is not None:
                 rows["image"].append(image)
 
@@ -89,9 +91,11 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
                 writer.write_step(t_ns, action, schema.ACTION_NAMES_XYZRZ, env.last_cmd, source)
                 writer.write_label(env.t_ns, reward, term, trunc)
             if keep:
-                for key, value in (("action", np.asarray(action, np.float32)), ("source", int(source)),
-                                   ("reward", reward), ("term", term), ("trunc", trunc)):
-                    rows[key].append(value)
+                rows["action"].append(np.asarray(action, np.float32))
+                rows["source"].append(int(source))
+                rows["reward"].append(reward)
+                rows["term"].append(term)
+                rows["trunc"].append(trunc)
             record_state(env.t_ns, info)
             if term or trunc:
                 break
