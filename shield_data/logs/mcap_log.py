@@ -12,6 +12,7 @@ files without our code.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import struct
@@ -129,7 +130,7 @@ TOPIC_SCHEMAS: dict[str, str] = {
 }
 """The schema name of every topic an episode log has."""
 
-TOPIC_WRIST_IMAGE = getattr(S, "TOPIC_WRIST_IMAGE", "/wrist_camera/image/compressed")
+TOPIC_WRIST_IMAGE = S.TOPIC_WRIST_IMAGE
 """sensor_msgs/msg/CompressedImage (PNG), frame ``wrist_camera``, one frame per state (T+1). Optional."""
 
 _CAMERA_TOPIC_PREFIX, _CAMERA_TOPIC_SUFFIX = "/", "_camera/image/compressed"
@@ -153,12 +154,19 @@ assert camera_topic("wrist") == TOPIC_WRIST_IMAGE
 
 
 # ------------------------------------------------------------------------------------- image codecs
-def _encode_png(rgb: np.ndarray) -> bytes:
-    """Lossless PNG of an RGB uint8 (H, W, 3) frame: OpenCV if installed (fast), else Pillow."""
+@functools.cache
+def _cv2():
+    """OpenCV if installed (the fast codec), else None; looked up once, not per frame."""
     try:
         import cv2
     except ImportError:
-        cv2 = None
+        return None
+    return cv2
+
+
+def _encode_png(rgb: np.ndarray) -> bytes:
+    """Lossless PNG of an RGB uint8 (H, W, 3) frame: OpenCV if installed (fast), else Pillow."""
+    cv2 = _cv2()
     if cv2 is not None:
         ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
         if not ok:
@@ -175,10 +183,7 @@ def _encode_png(rgb: np.ndarray) -> bytes:
 
 def _decode_image(data: bytes) -> np.ndarray:
     """RGB uint8 (H, W, 3) of a PNG or JPEG frame."""
-    try:
-        import cv2
-    except ImportError:
-        cv2 = None
+    cv2 = _cv2()
     if cv2 is not None:
         bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:
@@ -411,7 +416,7 @@ class EpisodeWriter:
         self._wrench_ft = _stamped_struct(S.FRAME_FT, 6)
         self._action_structs: dict[tuple[int, int], struct.Struct] = {}
         self._schema_ids = schema_ids
-        self._image_structs: dict[str, struct.Struct] = {}
+        self._image_structs: dict[str, tuple[struct.Struct, bytes]] = {}
         self._image_shape: dict[str, tuple[int, ...]] = {}
         self._writer.add_metadata(S.METADATA_START, encoded)
         self._add(S.TOPIC_EPISODE, t0, _encode_string(start_json))
@@ -533,14 +538,14 @@ class EpisodeWriter:
             self._image_shape[topic] = img.shape
             frame = f"{camera}_camera".encode()
             # header{stamp{sec, nanosec}, frame_id}, format, data[] length; the PNG bytes follow
-            self._image_structs[topic] = _cdr_struct("i", "I", len(frame), len(b"png"), "I")
+            self._image_structs[topic] = (_cdr_struct("i", "I", len(frame), len(b"png"), "I"), frame)
         elif img.shape != self._image_shape[topic]:
             raise ValueError(f"camera {camera!r}: frame shape {img.shape} differs from the first "
                              f"frame's {self._image_shape[topic]}")
         png = _encode_png(img)
         sec, nsec = divmod(t, 1_000_000_000)
-        frame = f"{camera}_camera".encode()
-        head = self._image_structs[topic].pack(sec, nsec, len(frame) + 1, frame, 4, b"png", len(png))
+        st, frame = self._image_structs[topic]
+        head = st.pack(sec, nsec, len(frame) + 1, frame, 4, b"png", len(png))
         self._add(topic, t, _CDR_LE + head + png)
 
     def write_label(self, t_ns: int, reward: float, terminated: bool, truncated: bool) -> None:
