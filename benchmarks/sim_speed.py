@@ -12,7 +12,7 @@ For every task (scripted-demonstrator actions recorded first, so policy time is 
   of three back-to-back trials (target >= 1.8; needs two idle cores).
 
 Timings go episode by episode (env, bare physics, camera env, bare rendering in turn) and keep each
-episode's best of ``--repeats``, against a busy neighbour process. Prints ``name: value`` lines and
+episode's best of ``--repeats``, so that a busy neighbour process slows all four alike. Prints ``name: value`` lines and
 ends with ``ratio: R``, the smallest physics ratio over the tasks.
 """
 
