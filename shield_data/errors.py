@@ -2,6 +2,17 @@
 
 from __future__ import annotations
 
+import re
+
+_WS = re.compile(r"\s*\n\s*")
+
+
+def one_line(text: object, limit: int = 400) -> str:
+    """``text`` on one line (inner line breaks become ``; ``), cut to ``limit`` characters: for wrapping a
+    library's multi-line message (YAML parse errors, lerobot's compatibility notices) into ours."""
+    flat = _WS.sub("; ", str(text).strip())
+    return flat if len(flat) <= limit else flat[: limit - 1] + "…"
+
 
 def _rebuild(cls: type, message: str, state: dict) -> ShieldDataError:
     err = cls.__new__(cls)
@@ -13,7 +24,12 @@ def _rebuild(cls: type, message: str, state: dict) -> ShieldDataError:
 class ShieldDataError(Exception):
     """Base of every error shield-data raises for a user's input or a file's content.
 
-    Picklable with its message and fields (worker processes send them back to the parent)."""
+    Picklable with its message and fields (worker processes send them back to the parent). Renders on one
+    line: a message that quotes a multi-line text (a topic list, a YAML error) is folded by :func:`one_line`
+    (without a length cut, so nothing is lost)."""
+
+    def __str__(self) -> str:
+        return one_line(super().__str__(), limit=1 << 30)
 
     def __reduce__(self):
         return _rebuild, (type(self), str(self), dict(self.__dict__))
