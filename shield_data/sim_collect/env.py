@@ -342,6 +342,8 @@ class InsertionTask:
         return ctrl, (vx, vy, vz, 0.0, 0.0, wz)
 
     # --------------------------------------------------------------------------------------- observation
+    # The rotations below are scalar float copies kept for per-step speed; the batched forms of the same
+    # arithmetic (rotvec/quaternion conversions, R^T v) are in shield_data.geometry.
     def relative_pose(self, qpos) -> np.ndarray:
         """TCP pose relative to the reset pose, in the reset frame: position m + rotation vector rad."""
         return np.array(self.state12(qpos, (0.0,) * 6)[0][:6])

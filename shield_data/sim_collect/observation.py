@@ -14,6 +14,7 @@ import numpy as np
 
 from shield_data import schema
 from shield_data.errors import ConfigError
+from shield_data.geometry import rotate_inverse_rotvec
 
 TCP_VEL_NAMES = ["tcp_vel_x", "tcp_vel_y", "tcp_vel_z", "tcp_vel_rx", "tcp_vel_ry", "tcp_vel_rz"]
 """TCP twist in the TCP (plug) frame, m/s and rad/s: what a robot without a calibrated base pose reports."""
@@ -71,12 +72,6 @@ def tcp_frame_twist(pose_rel: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     twists (..., 6): ``R_rel^T v`` for both halves, for converting logged states to the ``vision-ft`` row."""
     pose_rel, velocity = np.asarray(pose_rel, float), np.asarray(velocity, float)
     rv = pose_rel[..., 3:6]
-    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
-    k = np.divide(rv, angle, out=np.zeros_like(rv), where=angle > 0)
-    c, s = np.cos(angle), np.sin(angle)
-
-    def rot_t(v: np.ndarray) -> np.ndarray:  # Rodrigues with -angle: R^T v
-        kv = np.sum(k * v, axis=-1, keepdims=True)
-        return v * c - np.cross(k, v) * s + k * kv * (1 - c)
-
-    return np.concatenate([rot_t(velocity[..., :3]), rot_t(velocity[..., 3:])], axis=-1)
+    return np.concatenate(
+        [rotate_inverse_rotvec(rv, velocity[..., :3]), rotate_inverse_rotvec(rv, velocity[..., 3:])], axis=-1
+    )

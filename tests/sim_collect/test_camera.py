@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from shield_data import schema
-from shield_data.logs import read_episode
-from shield_data.logs.mcap_log import TOPIC_WRIST_IMAGE, EpisodeReader
+from shield_data.logs import EpisodeReader, read_episode
+from shield_data.schema import TOPIC_WRIST_IMAGE
 from shield_data.sim_collect.collector import run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import MODALITIES, tcp_frame_twist

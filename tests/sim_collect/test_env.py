@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import shield_data.sim_collect  # noqa: F401  (registers the gymnasium ids)
 from shield_data import schema
 from shield_data.errors import ConfigError, UnknownTaskError
-from shield_data.logs.mcap_log import rotvec_to_quat
+from shield_data.geometry import rotvec_to_quat
 from shield_data.sim_collect import policies
 from shield_data.sim_collect.env import InsertionEnv, InsertionPhysics
 
