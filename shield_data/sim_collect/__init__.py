@@ -1,19 +1,27 @@
-"""MuJoCo insertion tasks, their gymnasium env, shipped policies, and the collector that logs to MCAP."""
+"""MuJoCo insertion tasks, their gymnasium env, shipped policies, and the collector that logs to MCAP.
+
+Importing the package is cheap (no MuJoCo): the names below load their module on first use. The gymnasium
+ids are registered by ``import shield_data`` (:mod:`shield_data.sim_collect.registration`), which also picks
+the GL backend before anything imports mujoco.
+"""
 
 from __future__ import annotations
 
-from shield_data.sim_collect.rendering import set_default_gl_backend
-
-set_default_gl_backend()  # before mujoco is imported: MUJOCO_GL=egl (osmesa fallback) unless the user chose
-
-import gymnasium as gym  # noqa: E402  (after the GL backend is chosen)
-
-from shield_data.sim_collect.observation import MODALITIES, ObservationSpec  # noqa: E402
-from shield_data.sim_collect.tasks import CONDITIONS, TASKS, TaskSpec, apply_condition, get_task  # noqa: E402
-
-for _spec in TASKS.values():
-    if _spec.gym_id not in gym.registry:
-        gym.register(id=_spec.gym_id, entry_point="shield_data.sim_collect.env:InsertionEnv",
-                     kwargs={"task": _spec.name, "modality": _spec.modality}, disable_env_checker=False)
+from typing import Any
 
 __all__ = ["CONDITIONS", "MODALITIES", "TASKS", "ObservationSpec", "TaskSpec", "apply_condition", "get_task"]
+
+_FROM_TASKS = ("CONDITIONS", "TASKS", "TaskSpec", "apply_condition", "get_task")
+_FROM_OBSERVATION = ("MODALITIES", "ObservationSpec")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_TASKS:
+        from shield_data.sim_collect import tasks
+
+        return getattr(tasks, name)
+    if name in _FROM_OBSERVATION:
+        from shield_data.sim_collect import observation
+
+        return getattr(observation, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

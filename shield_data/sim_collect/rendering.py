@@ -1,7 +1,7 @@
 """Offscreen wrist-camera rendering: EGL by default, OSMesa as the fallback, shadows and multisampling off.
 
-``MUJOCO_GL`` is read by mujoco when it is first imported, so :func:`default_gl_backend` is applied by
-``shield_data.sim_collect`` before anything imports mujoco; a value the user set is always kept.
+``MUJOCO_GL`` is read by mujoco when it is first imported, so :func:`set_default_gl_backend` is applied by
+``import shield_data`` before anything imports mujoco; a value the user set is always kept.
 """
 
 from __future__ import annotations

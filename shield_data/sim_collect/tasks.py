@@ -20,6 +20,7 @@ import mujoco
 
 from shield_data.errors import ConfigError, UnknownTaskError
 from shield_data.geometry import yaw_quat
+from shield_data.sim_collect.registration import ENV_IDS
 from shield_data.sim_collect.sockets import (
     AnySocket,
     PolygonSocket,
@@ -358,24 +359,24 @@ NIST_ALT: dict[str, tuple[float, float, float, float]] = {
 """The second board location of each socket for the ``rot45`` condition: (x, y, z, yaw)."""
 
 
-def _nist(name: str, gym_id: str, mount: str, description: str, **kw: object) -> TaskSpec:
+def _nist(name: str, mount: str, description: str, **kw: object) -> TaskSpec:
     m = NIST_MOUNTS[mount]
     others = tuple(v for k, v in NIST_MOUNTS.items() if k != mount)
-    return TaskSpec(name=name, gym_id=gym_id, description=description, socket=m.socket, socket_pos=m.pos,
+    return TaskSpec(name=name, gym_id=ENV_IDS[name], description=description, socket=m.socket, socket_pos=m.pos,
                     socket_yaw=m.yaw, fixtures=others, alt_mount=NIST_ALT[mount], **kw)  # type: ignore[arg-type]
 
 
 TASKS: dict[str, TaskSpec] = {
-    "nist-usb": _nist("nist-usb", "shield_data/NistUsb-v0", "usb-a",
+    "nist-usb": _nist("nist-usb", "usb-a",
                       "Insert the grasped USB-A plug into the NIST board's USB socket."),
-    "nist-dsub": _nist("nist-dsub", "shield_data/NistDsub-v0", "dsub",
+    "nist-dsub": _nist("nist-dsub", "dsub",
                        "Insert the grasped D-sub plug into the NIST board's D-sub socket.", ccd_tolerance=1e-9),
-    "nist-waterproof": _nist("nist-waterproof", "shield_data/NistWaterproof-v0", "waterproof",
+    "nist-waterproof": _nist("nist-waterproof", "waterproof",
                              "Insert the grasped keyed waterproof plug into the NIST board's round socket.",
                              ccd_tolerance=1e-9, demo=(("settle_depth", 0.0002), ("settle_wiggle", 0.00015),
                                                        ("search_max_radius", 0.0015))),
     "hdmi-moving": TaskSpec(
-        name="hdmi-moving", gym_id="shield_data/HdmiMoving-v0",
+        name="hdmi-moving", gym_id=ENV_IDS["hdmi-moving"],
         description="Insert the grasped HDMI plug into a socket moving on a random circle.",
         socket=HDMI, nominal_height=0.15, epsilon=(0.0, 0.0, 0.0, 0.0), max_lin_speed=0.25,
         episode_s=10.0, workspace_xy=0.1, max_target_gap=0.012, motion=CircleMotion(), ccd_tolerance=1e-9,
@@ -386,7 +387,7 @@ TASKS: dict[str, TaskSpec] = {
               ("lead", 1.0)),
     ),
     "key-lock": TaskSpec(
-        name="key-lock", gym_id="shield_data/KeyLock-v0",
+        name="key-lock", gym_id=ENV_IDS["key-lock"],
         description="Insert the grasped key into the lock's keyway from 5 cm away.",
         socket=KEYWAY, nominal_height=0.05, epsilon=(0.01, 0.01, 0.0, 0.0), max_lin_speed=0.03,
         episode_s=15.0, timestep=0.0005, solref=(0.002, 1.0), solimp=(0.97, 0.995, 0.0002),

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import shield_data.sim_collect  # noqa: F401  (registers the gymnasium ids)
+import shield_data  # noqa: F401  (registers the gymnasium ids)
 from shield_data import schema
 from shield_data.errors import ConfigError, UnknownTaskError
 from shield_data.geometry import rotvec_to_quat

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import shield_data.sim_collect  # noqa: F401  (registers the gymnasium ids)
+import shield_data  # noqa: F401  (registers the gymnasium ids)
 from shield_data.errors import ConfigError
 from shield_data.logs import read_episode
 from shield_data.sim_collect.collector import run_episode

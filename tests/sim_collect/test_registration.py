@@ -1,0 +1,59 @@
+"""Gymnasium registration on ``import shield_data`` (the README's form) and with no import at all (gymnasium
+1.x's ``module:id`` form), each in a fresh interpreter; the import itself stays free of MuJoCo."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+from shield_data.sim_collect.registration import ENTRY_POINT, ENV_IDS
+from shield_data.sim_collect.tasks import TASKS
+
+
+def _run(code: str, cwd, **env_changes: str | None) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    for k, v in env_changes.items():
+        if v is not None:
+            env[k] = v
+    out = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True,
+                         timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_make_after_import_shield_data(tmp_path) -> None:
+    code = (
+        "import json, os, sys; import shield_data; import gymnasium\n"
+        "light = 'mujoco' not in sys.modules and 'shield_data.sim_collect.tasks' not in sys.modules\n"
+        "gl = os.environ.get('MUJOCO_GL')\n"
+        "e = gymnasium.make('shield_data/NistUsb-v0'); o, _ = e.reset(seed=0)\n"
+        "h = gymnasium.make('shield_data/HdmiMoving-v0').unwrapped.modality\n"
+        "print(json.dumps({'light': light, 'gl': gl, 'obs': len(o), 'modality': e.unwrapped.modality, 'hdmi': h}))"
+    )
+    res = _run(code, tmp_path)
+    assert res == {"light": True, "gl": "egl", "obs": 18, "modality": "pose-ft", "hdmi": "vision-ft"}
+
+
+def test_make_with_the_module_prefix_and_no_import(tmp_path) -> None:
+    code = (
+        "import json, sys; import gymnasium\n"
+        "before = 'shield_data' in sys.modules\n"
+        "e = gymnasium.make('shield_data:shield_data/KeyLock-v0'); e.reset(seed=0)\n"
+        "print(json.dumps({'before': before, 'task': e.unwrapped.spec_task.name}))"
+    )
+    assert _run(code, tmp_path) == {"before": False, "task": "key-lock"}
+
+
+def test_a_users_gl_backend_is_kept(tmp_path) -> None:
+    code = "import json, os; import shield_data; print(json.dumps(os.environ['MUJOCO_GL']))"
+    assert _run(code, tmp_path, MUJOCO_GL="osmesa") == "osmesa"
+
+
+def test_every_task_is_registered_under_its_spec_id() -> None:
+    import gymnasium
+
+    assert {name: spec.gym_id for name, spec in TASKS.items()} == ENV_IDS
+    for gym_id in ENV_IDS.values():
+        assert gymnasium.spec(gym_id).entry_point == ENTRY_POINT
