@@ -8,21 +8,23 @@ and appended to the replay.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import pathlib
 import shutil
 import time
 import warnings
-from collections.abc import Callable
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 import torch
 
+from shield_data import progress as progress_events
 from shield_data import schema
 from shield_data.datasets import load_dataset, load_replay
 from shield_data.errors import ConfigError, DatasetError
+from shield_data.progress import Event, Note, ProgressSink, StopReason, TrainFinished, TrainProgress, emit
 from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME, get_modality
@@ -30,9 +32,16 @@ from shield_data.sim_collect.tasks import CircleMotion, apply_condition, get_tas
 from shield_data.training.actor_policy import ActorPolicy
 from shield_data.training.curriculum import CurriculumConfig, PerturbationCurriculum
 from shield_data.training.ddpg import DDPGConfig, DDPGLearner
+from shield_data.training.episodes import add_episodes, check_replay_tensors, dataset_episodes, from_episode
 from shield_data.training.features import Featurizer
+from shield_data.training.model_card import write_model_card
 from shield_data.training.replay import UniformReplay
 from shield_data.training.vae import dataset_frames, load_vae
+
+TRAIN_LOG = "train_log.jsonl"
+"""Metrics of a run: one JSON line per offline chunk of updates and per online episode."""
+PROGRESS_LOG = "progress.jsonl"
+"""Progress events of a run, one ``progress.to_dict`` JSON line each (what ``train_population`` forwards)."""
 
 
 @dataclasses.dataclass
@@ -114,39 +123,76 @@ class TrainConfig:
         return d
 
 
-def _episodes_from_replay(rt) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray, bool]]:
-    """Split bulk replay tensors into per-episode arrays for n-step targets.
+class _RunLog:
+    """The run's two logs, closed and flushed however the run ends: ``train_log.jsonl`` (metrics, one line
+    per offline chunk and online episode) and ``progress.jsonl`` (every progress event, ``progress.to_dict``,
+    flushed per event so a parent process can follow it: ``population.py``)."""
 
-    Each item: (T+1 states, T+1 dataset frame indices, actions, rewards, terminated, sources, valid). A
-    dataset has no frame of the final state, so its image is the last step's (only bootstrapping from a
-    truncated episode's end reads it; a terminal end is never bootstrapped)."""
-    ep = rt.episode_index.numpy()
-    cuts = np.flatnonzero(np.diff(ep)) + 1
-    bounds = np.split(np.arange(len(ep)), cuts)
-    out = []
-    obs, nxt = rt.obs.numpy(), rt.next_obs.numpy()
-    for idx in bounds:
-        if len(idx) == 0:
-            continue
-        states = np.concatenate([obs[idx], nxt[idx[-1:]]], axis=0)
-        last = idx[-1]
-        frames = np.concatenate([idx, idx[-1:]])
-        out.append((states, frames, rt.action.numpy()[idx], rt.reward.numpy()[idx], bool(rt.terminated[last]),
-                    rt.source.numpy()[idx], bool(rt.valid[last])))
-    return out
+    def __init__(self, out: pathlib.Path, sink: ProgressSink | None) -> None:
+        self.out, self.sink = out, sink
+        self._metrics: TextIO | None = None
+        self._events: TextIO | None = None
+        self._pending: list[Event] = []
+
+    def __enter__(self) -> _RunLog:
+        with contextlib.ExitStack() as stack:
+            self._metrics = stack.enter_context(open(self.out / TRAIN_LOG, "x"))
+            self._events = stack.enter_context(open(self.out / PROGRESS_LOG, "x"))
+            stack.pop_all()
+        for event in self._pending:
+            self._write_event(event)
+        self._pending.clear()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for fh in (self._metrics, self._events):
+            if fh is not None:
+                fh.close()
+
+    def metrics(self, row: dict[str, Any], *, flush: bool = False) -> None:
+        assert self._metrics is not None
+        self._metrics.write(json.dumps(row) + "\n")
+        if flush:
+            self._metrics.flush()
+
+    def event(self, event: Event) -> None:
+        """Emit ``event`` to the sink and log it (events before the logs open are logged when they do)."""
+        if self._events is None:
+            self._pending.append(event)
+        else:
+            self._write_event(event)
+        emit(self.sink, event)
+
+    def _write_event(self, event: Event) -> None:
+        assert self._events is not None
+        self._events.write(json.dumps(progress_events.to_dict(event)) + "\n")
+        self._events.flush()
 
 
-def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run DDPGfD; returns a summary and leaves ``cfg.out`` with actor/critic safetensors + config.json."""
-    say = progress or (lambda s: None)
-    if cfg.out.exists() and any(cfg.out.iterdir()):
-        raise ConfigError("out", str(cfg.out), "exists already and is not empty, not overwriting")
+def _check_out(out: pathlib.Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ConfigError("out", str(out), "exists already and is a file, not a run directory; not overwriting")
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError("out", str(out), "exists already and is not empty, not overwriting")
+
+
+def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str, Any]:
+    """Run DDPGfD; returns a summary and leaves ``cfg.out`` with actor/critic safetensors + config.json.
+
+    ``progress`` gets typed events (``shield_data.progress``): ``TrainProgress`` after each offline chunk
+    and each online episode, ``Note`` for remarks such as curriculum promotions, ``TrainFinished`` at the
+    end; the same events go to ``cfg.out/progress.jsonl``. The summary records the seed and the typed stop
+    reason (``summary["stop"]``, a ``StopReason`` value) beside the readable ``summary["stop_reason"]``.
+    """
+    _check_out(cfg.out)
+    runlog = _RunLog(cfg.out, progress)
     torch.set_num_threads(cfg.torch_threads)
     torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
     repo_id = cfg.repo_id or f"local/{cfg.dataset.name}"
     ds = load_dataset(repo_id, cfg.dataset)  # opened once: the replay columns, and the frames if any
     rt = load_replay(repo_id, cfg.dataset, dataset=ds)
+    check_replay_tensors(rt, cfg.dataset)
     if rt.state_names and rt.state_names != schema.STATE_NAMES:
         raise DatasetError(cfg.dataset, f"observation.state names {rt.state_names} differ from {schema.STATE_NAMES}")
     task = get_task(cfg.task)
@@ -155,7 +201,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     featurizer = Featurizer(cfg.modality, load_vae(cfg.vae) if cfg.vae is not None else None)
     frames = None
     if featurizer.image:
-        say(f"vision: frozen beta-VAE features ({featurizer.latent}) of camera {cfg.camera!r}")
+        runlog.event(Note(f"vision: frozen beta-VAE features ({featurizer.latent}) of camera {cfg.camera!r}"))
         frames = dataset_frames(cfg.dataset, cfg.camera, repo_id=repo_id, dataset=ds)
         if len(frames) != len(rt):
             raise DatasetError(cfg.dataset, f"camera {cfg.camera!r} has {len(frames)} frames for {len(rt)} steps")
@@ -163,9 +209,7 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     action_dim = rt.action.shape[1]
     learner = DDPGLearner(cfg.ddpg, action_dim, indices, scale, seed=cfg.seed)
     replay = UniformReplay(featurizer.dim, action_dim, gamma=cfg.ddpg.gamma, n_step=cfg.ddpg.n_step)
-    for states, fidx, actions, rewards, term, sources, valid in _episodes_from_replay(rt):
-        rows = featurizer.rows(states, None if frames is None else frames[fidx])
-        replay.add_episode(rows, actions, rewards, term, sources, bootstrap_last=valid)
+    add_episodes(replay, featurizer, dataset_episodes(rt, frames))
     rng = np.random.default_rng([cfg.seed, 7])
     cfg.out.mkdir(parents=True, exist_ok=True)
     if cfg.vae is not None:  # the run carries its frozen encoder, so eval needs nothing else
@@ -174,18 +218,34 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
              "obs_scale": scale, "obs_names": featurizer.names, "vae": "vae" if cfg.vae is not None else None,
              "action_names": rt.action_names or schema.ACTION_NAMES_XYZRZ, "state_names": schema.STATE_NAMES,
              "train": cfg.to_json()}
-    log_path = cfg.out / "train_log.jsonl"
-    log = open(log_path, "a")
+    with runlog:
+        return _train_run(cfg, task, featurizer, learner, replay, rng, extra, runlog)
+
+
+def _train_run(cfg: TrainConfig, task, featurizer: Featurizer, learner: DDPGLearner, replay: UniformReplay,
+               rng: np.random.Generator, extra: dict[str, Any], runlog: _RunLog) -> dict[str, Any]:
+    """The offline and online phases with the logs open."""
     t0 = time.perf_counter()
-    say(f"offline: {len(replay)} transitions from {replay.episodes} dataset episodes; {cfg.offline_steps} updates")
+    budget_s = cfg.online_minutes * 60
+
+    def tick(phase: str, episode: int, rate: float = 0.0, level: int = 0,
+             budget_left: float | None = None) -> None:
+        runlog.event(TrainProgress(seed=cfg.seed, phase=phase, episode=episode, learner_steps=learner.steps,
+                                   recent_success=rate, curriculum_level=level,
+                                   elapsed_s=time.perf_counter() - t0, budget_left_s=budget_left,
+                                   replay=len(replay)))
+
+    runlog.event(Note(f"offline: {len(replay)} transitions from {replay.episodes} dataset episodes; "
+                      f"{cfg.offline_steps} updates"))
     chunk = 500
     done_steps = 0
     while done_steps < cfg.offline_steps:
         n = min(chunk, cfg.offline_steps - done_steps)
         m = learner.run(replay, rng, n)
         done_steps += n
-        log.write(json.dumps({"phase": "offline", "learner_steps": learner.steps, **m,
-                              "wall_s": time.perf_counter() - t0}) + "\n")
+        runlog.metrics({"phase": "offline", "learner_steps": learner.steps, **m,
+                        "wall_s": time.perf_counter() - t0})
+        tick("offline", 0)
     learner.save(cfg.out, extra)
 
     env = InsertionEnv(task, cfg.modality, condition=cfg.condition)
@@ -195,15 +255,17 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
     curriculum = PerturbationCurriculum(task.epsilon, cfg.curriculum,
                                         socket=None if circle is None else (circle.socket_range, circle.socket_speed))
     online_dir = cfg.out / "online_logs"
+    camera = CAMERA_NAME if featurizer.image else None
     t_online = time.perf_counter()
     episodes = successes = 0
     stop_reason = "online_episodes reached"
+    stop = StopReason.EPISODES if cfg.online_episodes > 0 else StopReason.OFFLINE_ONLY
     # The actor has no exploration noise, so online episodes are on-policy evaluations: keep the weights
     # of the best full rolling window and ship those if the last window is worse (DDPG can oscillate).
     best_rate, best_state, best_at = -1.0, None, None
     for i in range(cfg.online_episodes):
-        if time.perf_counter() - t_online > cfg.online_minutes * 60:
-            stop_reason = "online_minutes reached"
+        if time.perf_counter() - t_online > budget_s:
+            stop_reason, stop = "online_minutes reached", StopReason.TIME
             break
         path = online_dir / episode_log_name(i) if cfg.log_online else None
         if path is not None:
@@ -214,11 +276,9 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
                         policy_id=f"ddpgfd:{cfg.out.name}", keep=True, options=curriculum.options(),
                         extra_meta={"learner_steps": learner.steps, "phase": "online", "curriculum_level": level})
         learner.actor.train()
-        ep = r.episode
-        assert ep is not None
+        assert r.episode is not None
         if not r.sim_fault:  # a faulted episode is never used as data (it stays in its log, flagged)
-            rows = featurizer.rows(ep.state(), ep.images.get(CAMERA_NAME) if featurizer.image else None)
-            replay.add_episode(rows, ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
+            add_episodes(replay, featurizer, [from_episode(r.episode, camera)])
         m = learner.run(replay, rng, int(round(r.steps * cfg.updates_per_step)))
         episodes += 1
         successes += int(r.success)
@@ -227,24 +287,22 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
         if at_final:
             recent.append(r.success)
         rate = sum(recent) / len(recent) if recent else 0.0
-        log.write(json.dumps({"phase": "online", "episode": i, "success": r.success, "steps": r.steps,
-                              "curriculum_level": level, "epsilon": list(curriculum.options()["epsilon"]),
-                              "learner_steps": learner.steps, "recent_success": rate, "replay": len(replay),
-                              **m, "wall_s": time.perf_counter() - t0}) + "\n")
-        log.flush()
-        say(f"online ep {i}: {'ok ' if r.success else 'miss'} steps={r.steps:3d} level={level} recent={rate:.2f} "
-            f"replay={len(replay)} q={m.get('q_mean', 0):.3f}")
+        runlog.metrics({"phase": "online", "episode": i, "success": r.success, "steps": r.steps,
+                        "curriculum_level": level, "epsilon": list(curriculum.options()["epsilon"]),
+                        "learner_steps": learner.steps, "recent_success": rate, "replay": len(replay),
+                        **m, "wall_s": time.perf_counter() - t0}, flush=True)
+        tick("online", i + 1, rate, level, max(0.0, budget_s - (time.perf_counter() - t_online)))
         if promoted:
-            say(f"curriculum: level {curriculum.level} (epsilon {[round(e, 5) for e in curriculum.options()['epsilon']]})")
+            runlog.event(Note(f"seed {cfg.seed}: curriculum level {curriculum.level} (epsilon "
+                              f"{[round(e, 5) for e in curriculum.options()['epsilon']]})"))
         if len(recent) == cfg.window and rate > best_rate:
             best_rate, best_at = rate, i
             best_state = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
         if (i + 1) % cfg.checkpoint_every == 0:
             learner.save(cfg.out, extra)
         if len(recent) == cfg.window and rate >= cfg.target_success:
-            stop_reason = f"recent success {rate:.2f} >= {cfg.target_success}"
+            stop_reason, stop = f"recent success {rate:.2f} >= {cfg.target_success}", StopReason.TARGET
             break
-    log.close()
     final_rate = sum(recent) / len(recent) if recent else 0.0
     selected, selected_success = "last", final_rate
     if best_state is not None and best_rate > final_rate:
@@ -255,12 +313,13 @@ def train(cfg: TrainConfig, *, progress: Callable[[str], None] | None = None) ->
                "learner_steps": learner.steps, "replay_size": len(replay),
                "replay_source_counts": dict(zip([s.label for s in schema.ActionSource],
                                                 replay.source_counts.tolist())),
-               "stop_reason": stop_reason, "final_window_success": final_rate, "selected_actor": selected,
+               "stop_reason": stop_reason, "stop": stop.value, "seed": cfg.seed,
+               "final_window_success": final_rate, "selected_actor": selected,
                "selected_success": selected_success,
                "wall_s": time.perf_counter() - t0}
     extra["summary"] = summary
     learner.save(cfg.out, extra)
-    from shield_data.training.model_card import write_model_card
-
     write_model_card(cfg.out)
+    runlog.event(TrainFinished(seed=cfg.seed, stop_reason=stop, online_episodes=episodes,
+                               selected_success=selected_success))
     return summary

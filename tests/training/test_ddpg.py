@@ -244,6 +244,7 @@ def test_train_tiny_budget(train_run) -> None:
         "config.json",
         "critic.safetensors",
         "online_logs",
+        "progress.jsonl",  # the typed progress events
         "train_log.jsonl",
     ]
     cfg = json.loads((run / "config.json").read_text())
