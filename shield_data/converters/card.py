@@ -2,41 +2,28 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
 
 import numpy as np
 
 from shield_data import schema
+from shield_data.card_templates import card_template
+from shield_data.datasets.format import PROVENANCE_FILE, column, load_dataset, read_provenance, read_sidecar, table_of
 from shield_data.errors import DatasetError
 
-_CARDS = pathlib.Path(__file__).resolve().parents[2] / "cards"
-PROVENANCE_FILE = "meta/shield_provenance.json"
-
-
-def card_template(name: str) -> str:
-    """A card template of the repo's ``cards/`` (``dataset_card.md``, ``model_card.md``)."""
-    path = _CARDS / name
-    if path.is_file():
-        return path.read_text()
-    from importlib import resources
-
-    return resources.files("shield_data").joinpath(f"cards/{name}").read_text()
+__all__ = ["PROVENANCE_FILE", "card_fields", "card_template", "render_card", "write_card"]
 
 
 def card_fields(root: pathlib.Path, repo_id: str | None = None) -> dict:
     """The figures a card reports, computed from the dataset's columns and sidecar."""
-    from shield_data.converters.lerobot_writer import read_sidecar
-    from shield_data.datasets.replay import _column, load_dataset
-
     root = pathlib.Path(root)
     ds = load_dataset(repo_id or f"local/{root.name}", root)
-    table = ds.hf_dataset.data.table if hasattr(ds.hf_dataset.data, "table") else ds.hf_dataset.data
+    table = table_of(ds)
     side = read_sidecar(root)
     n_ep, n_frames, fps = ds.meta.total_episodes, ds.meta.total_frames, ds.meta.fps
-    src = _column(table, schema.ACTION_SOURCE, root).reshape(-1) if schema.ACTION_SOURCE in table.column_names \
+    src = column(table, schema.ACTION_SOURCE, root).reshape(-1) if schema.ACTION_SOURCE in table.column_names \
         else np.zeros(n_frames, np.int64)
-    ep_idx = _column(table, "episode_index", root).reshape(-1)
+    ep_idx = column(table, "episode_index", root).reshape(-1)
     counts = {s.label: int(np.sum(src == s.value)) for s in schema.ActionSource}
     with_corr = len(np.unique(ep_idx[src == schema.ActionSource.CORRECTION]))
     succ = [row.get("success") for row in side if row.get("success") is not None]
@@ -46,8 +33,7 @@ def card_fields(root: pathlib.Path, repo_id: str | None = None) -> dict:
     names = list(ds.meta.features[schema.OBS_STATE].get("names") or [])
     mods = [m for m, parts in schema.MODALITIES.items()
             if all(n in names for p in parts for n in schema.STATE_NAMES[schema.STATE_SLICES[p]])]
-    prov_path = root / PROVENANCE_FILE
-    prov = json.loads(prov_path.read_text()) if prov_path.is_file() else {}
+    prov = read_provenance(root)
     how = []
     for c in prov.get("collect", []):
         if c.get("command"):

@@ -1,7 +1,18 @@
-"""LeRobot datasets -> replay tensors, in bulk (columnar), for the trainers."""
+"""LeRobot datasets: the shield-data format (``format``), dataset -> Episode (``reader``), validation
+(``validate``) and bulk replay tensors for the trainers (``replay``, imported on first use: it needs torch)."""
 
 from __future__ import annotations
 
-from shield_data.datasets.replay import ReplayTensors, load_dataset, load_replay
+from shield_data.datasets.format import ConvertReport, column, dataset_features, load_dataset, read_sidecar, write_dataset
+from shield_data.datasets.reader import dataset_episode
 
-__all__ = ["ReplayTensors", "load_dataset", "load_replay"]
+__all__ = ["ConvertReport", "ReplayTensors", "column", "dataset_episode", "dataset_features", "load_dataset",
+           "load_replay", "read_sidecar", "write_dataset"]
+
+
+def __getattr__(name: str):
+    if name in ("ReplayTensors", "load_replay"):
+        from shield_data.datasets import replay
+
+        return getattr(replay, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

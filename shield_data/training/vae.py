@@ -157,13 +157,12 @@ def dataset_frames(root: pathlib.Path, camera: str, repo_id: str | None = None,
 
     Lossless image features are decoded from the Arrow column in bulk; video features through the
     dataset (pyav backend). Pass an already open ``LeRobotDataset`` as ``dataset`` to skip opening it."""
-    from shield_data import schema
-    from shield_data.datasets.replay import load_dataset
+    from shield_data.datasets.format import image_key, load_dataset, table_of
 
     ds = dataset if dataset is not None else load_dataset(repo_id or f"local/{pathlib.Path(root).name}", root)
-    key = f"{schema.OBS_IMAGES}.{camera}"
+    key = image_key(camera)
     if key not in ds.meta.features:
-        cams = [k for k in ds.meta.features if k.startswith(schema.OBS_IMAGES)]
+        cams = [k for k in ds.meta.features if k.startswith(image_key(""))]
         raise DatasetError(root, f"no camera {camera!r} (feature {key}); the dataset has {cams or 'no cameras'}")
     n = len(ds) if max_frames is None else min(len(ds), max_frames)
     idx = np.linspace(0, len(ds) - 1, n).astype(int) if max_frames else np.arange(n)
@@ -173,7 +172,7 @@ def dataset_frames(root: pathlib.Path, camera: str, repo_id: str | None = None,
 
         from PIL import Image
 
-        col = ds.hf_dataset.data.table.column(key).combine_chunks()
+        col = table_of(ds).column(key).combine_chunks()
         raw = col.field("bytes").to_pylist() if hasattr(col, "field") else None
         if raw is not None:
             for j, i in enumerate(idx):

@@ -11,8 +11,8 @@ import pytest
 
 from shield_data import schema
 from shield_data.converters import convert_logs, dataset_features
-from shield_data.converters.lerobot_reader import dataset_episode
-from shield_data.converters.lerobot_writer import file_sha256
+from shield_data.datasets.reader import dataset_episode
+from shield_data.converters.pipeline import file_sha256
 from shield_data.errors import DatasetError, LogError
 from shield_data.logs import read_episode
 from shield_data.schema import ActionSource
@@ -188,7 +188,7 @@ def test_incomplete_log_is_skipped_or_included(tmp_path, dataset) -> None:
 def test_a_faulted_episode_is_skipped_by_name_and_never_becomes_data(tmp_path, scripted_logs) -> None:
     """The collector flags a physics fault in the log; convert names the log, skips it, and every episode it
     does write carries ``sim_fault: false`` in the sidecar."""
-    from shield_data.converters.lerobot_writer import read_sidecar
+    from shield_data.datasets.format import read_sidecar
     from shield_data.sim_collect.collector import run_episode
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy

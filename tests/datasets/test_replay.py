@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from shield_data import schema
-from shield_data.converters import write_episodes
+from shield_data.datasets.format import write_dataset
 from shield_data.datasets import load_replay
 from shield_data.errors import DatasetError
 from shield_data.logs import read_episode
@@ -44,7 +44,7 @@ def mixed(tmp_path_factory, task):
     held = run_episode(short, Hold(), seed=2, keep=True).episode
     assert held.truncated[-1] and not held.terminated.any()
     root = tmp_path_factory.mktemp("mixed") / "mixed"
-    write_episodes(
+    write_dataset(
         [(spiral, {}), (held, {})],
         repo_id="local/mixed",
         root=root,
