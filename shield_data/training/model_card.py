@@ -10,7 +10,7 @@ import json
 import pathlib
 from typing import Any
 
-from shield_data.converters.card import card_template
+from shield_data.card_templates import card_template
 from shield_data.errors import PolicyError
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
 
