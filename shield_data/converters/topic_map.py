@@ -10,14 +10,17 @@ Whether the topics and field paths exist is checked against the bag itself (``co
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import pathlib
 import re
 import tomllib
+import types
+import typing
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-from shield_data.errors import ConfigError
+from shield_data.errors import ConfigError, one_line
 from shield_data.schema import ActionSource
 
 __all__ = [
@@ -54,6 +57,8 @@ VELOCITY_FRAMES = ("base", "tool", "reset")
 QUATERNION_ORDERS = ("xyzw", "wxyz")
 
 DEFAULT_FPS = 20
+MAX_FPS = 10_000.0
+"""The highest control rate a map (or ``--fps``) may ask for; the bag's own streams bound it further."""
 DEFAULT_METHOD = "hold"
 DEFAULT_STALENESS_S = 0.1
 DEFAULT_ON_STALE = "error"
@@ -146,6 +151,83 @@ def _path(section: str, key: str, value: object) -> str | None:
     except ValueError as exc:
         raise _fail(section, key, value, str(exc)) from None
     return str(value).strip()
+
+
+_ONE_OR_MANY: dict[str, tuple[tuple[type, ...], str]] = {
+    "fields": ((str,), "a list of field paths or one comma-separated string"),
+    "start": ((str, bool, int), "a string, boolean or integer, or a list of them"),
+    "stop": ((str, bool, int), "a string, boolean or integer, or a list of them"),
+}
+"""Keys that take one value or a list of them: the types of the one value, and what the key takes."""
+
+
+def _type_ok(value: object, hint: Any) -> bool:
+    """Whether a parsed TOML value has the type a field's annotation names (sections check themselves)."""
+    origin = typing.get_origin(hint)
+    if hint is Any:
+        return True
+    if origin is typing.Union or origin is types.UnionType:
+        return any(_type_ok(value, arg) for arg in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin is tuple:
+        (item, *_) = typing.get_args(hint) or (Any,)
+        return isinstance(value, (list, tuple)) and all(_type_ok(v, item) for v in value)
+    if origin is Mapping or origin is dict:
+        key, item = typing.get_args(hint) or (Any, Any)
+        return isinstance(value, Mapping) and all(
+            _type_ok(k, key) and _type_ok(v, item) for k, v in value.items()
+        )
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return isinstance(value, str)  # by name in a file (``demo``); the enum itself from code
+    return True
+
+
+def _describe(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        return " or ".join(_describe(a) for a in typing.get_args(hint) if a is not type(None))
+    if origin is tuple:
+        (item, *_) = typing.get_args(hint) or (Any,)
+        return "a list" + ("" if item is Any else f" of {_describe(item).removeprefix('a ')}s")
+    if origin is Mapping or origin is dict:
+        _, item = typing.get_args(hint) or (Any, Any)
+        return "a table" + ("" if item is Any else f" of {_describe(item).removeprefix('a ')}s")
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return "a string"
+    return {bool: "true or false", float: "a number", str: "a string"}.get(hint, str(hint))
+
+
+def _toml_kind(value: object) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    for kind, name in ((int, "an integer"), (float, "a float"), (str, "a string"), (Mapping, "a table")):
+        if isinstance(value, kind):
+            return name
+    return "an array" if isinstance(value, (list, tuple)) else type(value).__name__
+
+
+def _check_types(cls: type, section: str, table: Mapping[str, Any]) -> None:
+    """Every key of a parsed table has its field's type: a file's values are never trusted by type (an
+    integer ``default_source`` would otherwise pass as an ``ActionSource`` number)."""
+    hints = typing.get_type_hints(cls)
+    for key, value in table.items():
+        hint = hints.get(key)
+        if hint is None:
+            continue
+        one, want = _ONE_OR_MANY.get(key, ((), _describe(hint)))
+        if isinstance(value, one) or _type_ok(value, hint):
+            continue
+        if isinstance(value, (list, tuple, Mapping)):
+            kinds = sorted({_toml_kind(v) for v in (value.values() if isinstance(value, Mapping) else value)})
+            raise _fail(section, key, value, f"must be {want}; it holds {' and '.join(kinds) or 'nothing'}")
+        raise _fail(section, key, value, f"must be {want}, not {_toml_kind(value)}")
 
 
 # ------------------------------------------------------------------------------------------ sections
@@ -334,9 +416,9 @@ class SuccessSpec:
         if (
             isinstance(self.grace_s, bool)
             or not isinstance(self.grace_s, (int, float))
-            or not self.grace_s >= 0
+            or not 0 <= self.grace_s < math.inf
         ):
-            raise _fail(s, "grace_s", self.grace_s, "must be a number >= 0")
+            raise _fail(s, "grace_s", self.grace_s, "must be a finite number >= 0")
         _choice(s, "stamp", self.stamp, STAMP_SOURCES, optional=False)
 
 
@@ -420,9 +502,9 @@ class BoundarySpec:
         if (
             isinstance(self.min_duration_s, bool)
             or not isinstance(self.min_duration_s, (int, float))
-            or not self.min_duration_s >= 0
+            or not 0 <= self.min_duration_s < math.inf
         ):
-            raise _fail(s, "min_duration_s", self.min_duration_s, "must be a number >= 0")
+            raise _fail(s, "min_duration_s", self.min_duration_s, "must be a finite number >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -446,6 +528,8 @@ class AlignSpec:
     def __post_init__(self) -> None:
         s = self.section
         _positive(s, "fps", self.fps, optional=False, allow_inf=False)
+        if self.fps > MAX_FPS:
+            raise _fail(s, "fps", self.fps, f"must be at most {MAX_FPS:g} Hz (a control rate, not a sensor's)")
         _choice(s, "method", self.method, ALIGN_METHODS, optional=False)
         _positive(s, "staleness_s", self.staleness_s, optional=False)
         _choice(s, "on_stale", self.on_stale, ON_STALE, optional=False)
@@ -587,6 +671,7 @@ class TopicMap:
             if key not in allowed:
                 raise TopicMapError(key, data[key], f"unknown key; a topic map has {allowed}")
         kwargs: dict[str, Any] = {k: data[k] for k in scalars if k in data}
+        _check_types(cls, "", kwargs)
         for key, spec_cls in sections.items():
             if key in data:
                 kwargs[key] = _section(spec_cls, key, data[key])
@@ -621,6 +706,7 @@ def _section(cls: type, name: str, table: object) -> Any:
             )
     kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()}
     try:
+        _check_types(cls, name, kwargs)
         return cls(**kwargs)
     except TypeError as exc:  # a required key is missing
         missing = [
@@ -648,11 +734,18 @@ def load_topic_map(path: str | pathlib.Path) -> TopicMap:
     """
     path = pathlib.Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as exc:
         raise TopicMapError("path", str(path), f"cannot read the topic map: {exc.strerror or exc}") from None
     try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise TopicMapError(
+            "path", str(path), f"not valid TOML: not UTF-8 text (byte {raw[exc.start]:#04x} on line {line})"
+        ) from None
+    try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise TopicMapError("path", str(path), f"not valid TOML: {exc}") from None
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:  # any decoding problem names the file
+        raise TopicMapError("path", str(path), f"not valid TOML: {one_line(exc)}") from None
     return TopicMap.from_dict(data, path=path.resolve())
