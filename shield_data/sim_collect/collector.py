@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
+import os
 import pathlib
 import time
 from collections.abc import Callable, Iterator
@@ -14,7 +16,7 @@ import numpy as np
 from shield_data import schema
 from shield_data.episode import Episode
 from shield_data.errors import ConfigError, LogError, LogExistsError
-from shield_data.logs import EpisodeWriter
+from shield_data.logs import EpisodeBuffer, EpisodeSink, EpisodeWriter, FanOutSink
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME
 from shield_data.sim_collect.policies import Policy
@@ -59,26 +61,23 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
     meta.update(seed=seed, episode_index=index, policy=policy_id or policy.name, source="sim",
                 action_names=schema.ACTION_NAMES_XYZRZ, state_names=schema.STATE_NAMES,
                 log_format=schema.LOG_FORMAT_VERSION, **(extra_meta or {}))
-    rows: dict[str, list] = {k: [] for k in ("t", "pose_rel", "pose_abs", "vel", "wrench", "action",
-                                             "source", "reward", "term", "trunc", "image")}
-    writer = (EpisodeWriter(out_path, meta_start=meta, chunk_size=LOG_CHUNK_BYTES, start_time_ns=env.t_ns)
-              if out_path is not None else None)
+    # One road: every write goes to the episode's sinks, the MCAP log and/or the in-memory buffer, whose
+    # Episode is built by the same builder the log reader uses.
+    sinks: list[EpisodeSink] = []
+    if out_path is not None:
+        sinks.append(EpisodeWriter(out_path, meta_start=meta, chunk_size=LOG_CHUNK_BYTES, start_time_ns=env.t_ns))
+    buffer = EpisodeBuffer(meta_start=meta, where=out_path or f"episode {index} (seed {seed})") if keep else None
+    if buffer is not None:
+        sinks.append(buffer)
+    sink: EpisodeSink | None = sinks[0] if len(sinks) == 1 else FanOutSink(*sinks) if sinks else None
 
     def record_state(t_ns: int, info: dict[str, Any]) -> None:
+        if sink is None:
+            return
         state, image = info["state"], info.get("image")
-        pose_abs = env.tcp_pose_abs()
-        if writer is not None:
-            writer.write_state(t_ns, state[0:6], pose_abs, state[6:12], state[12:18])
-            if image is not None:
-                writer.write_image(t_ns, image, camera=CAMERA_NAME)
-        if keep:
-            rows["t"].append(t_ns)
-            rows["pose_rel"].append(state[0:6].copy())
-            rows["pose_abs"].append(pose_abs)
-            rows["vel"].append(state[6:12].copy())
-            rows["wrench"].append(state[12:18].copy())
-            if image is not None:
-                rows["image"].append(image)
+        sink.write_state(t_ns, state[0:6], env.tcp_pose_abs(), state[6:12], state[12:18])
+        if image is not None:
+            sink.write_image(t_ns, image, camera=CAMERA_NAME)
 
     term = trunc = False
     try:
@@ -87,21 +86,15 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
             action, source = policy.act(obs, info)
             t_ns = env.t_ns
             obs, reward, term, trunc, info = env.step(action)
-            if writer is not None:
-                writer.write_step(t_ns, action, schema.ACTION_NAMES_XYZRZ, env.last_cmd, source)
-                writer.write_label(env.t_ns, reward, term, trunc)
-            if keep:
-                rows["action"].append(np.asarray(action, np.float32))
-                rows["source"].append(int(source))
-                rows["reward"].append(reward)
-                rows["term"].append(term)
-                rows["trunc"].append(trunc)
+            if sink is not None:
+                sink.write_step(t_ns, action, schema.ACTION_NAMES_XYZRZ, env.last_cmd, source)
+                sink.write_label(env.t_ns, reward, term, trunc)
             record_state(env.t_ns, info)
             if term or trunc:
                 break
     except BaseException as exc:
-        if writer is not None:
-            writer.finish({"aborted": True, "error": repr(exc)})
+        if sink is not None:
+            sink.finish({"aborted": True, "error": repr(exc)})
         raise
     end = {"success": bool(info["success"]), "steps": info["step"], "terminated": term, "truncated": trunc,
            "sim_fault": bool(info["sim_fault"]), "workspace_exit": bool(info.get("workspace_exit")),
@@ -109,16 +102,9 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
            "insertion_time_s": info.get("insertion_time_s")}
     if info.get("sim_fault_reason"):
         end["sim_fault_reason"] = info["sim_fault_reason"]
-    if writer is not None:
-        writer.finish(end)
-    ep = None
-    if keep:
-        ep = Episode(meta={**meta, **end}, t_ns=np.array(rows["t"], np.int64), pose_rel=np.array(rows["pose_rel"]),
-                     pose_abs=np.array(rows["pose_abs"]), velocity=np.array(rows["vel"]),
-                     wrench=np.array(rows["wrench"]), action=np.array(rows["action"], np.float32).reshape(-1, 4),
-                     source=np.array(rows["source"], np.int8), reward=np.array(rows["reward"], np.float32),
-                     terminated=np.array(rows["term"], bool), truncated=np.array(rows["trunc"], bool),
-                     images={CAMERA_NAME: np.stack(rows["image"])} if rows["image"] else {})
+    if sink is not None:
+        sink.finish(end)
+    ep = buffer.episode if buffer is not None else None
     return EpisodeResult(index=index, seed=seed, success=end["success"], steps=end["steps"],
                          duration_s=end["duration_s"], terminated=term, truncated=trunc,
                          sim_fault=end["sim_fault"], path=out_path, episode=ep,
@@ -188,5 +174,26 @@ def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_
                "policy": policy_id or policy.name, "task": env.spec_task.name,
                "condition": getattr(env, "condition", "perturbation"), "written": time.time(), "command": command,
                "first_index": first_index}
-    (out_dir / f"collect_{first_index:06d}.json").write_text(json.dumps(summary, indent=1))
+    write_collect_record(out_dir, first_index, summary)
     return results
+
+
+def write_collect_record(out_dir: pathlib.Path, first_index: int, record: dict[str, Any]) -> pathlib.Path:
+    """Write ``record`` as a new ``collect_NNNNNN.json`` (``collect_NNNNNN-K.json`` when a run with the same
+    first index already wrote one, as a resumed run does); an existing record is never overwritten.
+
+    The JSON is written to a temporary file and hard-linked into place, so a record is whole or absent."""
+    out_dir = pathlib.Path(out_dir)
+    tmp = out_dir / f".collect_{first_index:06d}.json.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(record, indent=1))
+    try:
+        for k in itertools.count():
+            path = out_dir / (f"collect_{first_index:06d}.json" if k == 0 else f"collect_{first_index:06d}-{k}.json")
+            try:
+                os.link(tmp, path)  # fails if the name exists: exclusive and atomic
+            except FileExistsError:
+                continue
+            return path
+    finally:
+        tmp.unlink(missing_ok=True)
+    raise AssertionError("unreachable")  # itertools.count() never ends

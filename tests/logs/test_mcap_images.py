@@ -13,7 +13,7 @@ from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
 from shield_data.errors import LogError
-from shield_data.logs import EpisodeWriter, IncompleteLogError, mcap_log, read_episode
+from shield_data.logs import EpisodeReader, EpisodeWriter, IncompleteLogError, messages, read_episode
 from shield_data.schema import ACTION_NAMES_XYZRZ, ActionSource
 
 DT = 50_000_000
@@ -48,18 +48,18 @@ def test_round_trip_is_lossless(tmp_path: Path) -> None:
 
 def test_topic_schema_and_cdr_bytes_match_mcap_ros2(tmp_path: Path) -> None:
     path = write(tmp_path / "e.mcap", frames(3))
-    enc = serialize_dynamic(mcap_log.COMPRESSED_IMAGE, mcap_log.MSGDEFS[mcap_log.COMPRESSED_IMAGE])
+    enc = serialize_dynamic(messages.COMPRESSED_IMAGE, messages.MSGDEFS[messages.COMPRESSED_IMAGE])
     n = 0
     with open(path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for schema, _channel, message, decoded in reader.iter_decoded_messages(topics=[mcap_log.TOPIC_WRIST_IMAGE]):
+        for schema, _channel, message, decoded in reader.iter_decoded_messages(topics=[messages.TOPIC_WRIST_IMAGE]):
             assert schema.name == "sensor_msgs/msg/CompressedImage"
             assert decoded.format == "png" and decoded.header.frame_id == "wrist_camera"
             assert decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec == message.log_time
-            assert enc[mcap_log.COMPRESSED_IMAGE](decoded) == message.data
+            assert enc[messages.COMPRESSED_IMAGE](decoded) == message.data
             n += 1
     assert n == 3
-    assert mcap_log.TOPIC_WRIST_IMAGE == "/wrist_camera/image/compressed"
+    assert messages.TOPIC_WRIST_IMAGE == "/wrist_camera/image/compressed"
 
 
 def test_rerun_reads_the_frames_as_encoded_images(tmp_path: Path) -> None:
@@ -73,9 +73,9 @@ def test_rerun_reads_the_frames_as_encoded_images(tmp_path: Path) -> None:
     for chunk in rc.McapReader(str(path)).stream():
         rb = chunk.to_record_batch()
         columns[str(chunk.entity_path)].update(rb.schema.names)
-        if str(chunk.entity_path) == mcap_log.TOPIC_WRIST_IMAGE and "EncodedImage:blob" in rb.schema.names:
+        if str(chunk.entity_path) == messages.TOPIC_WRIST_IMAGE and "EncodedImage:blob" in rb.schema.names:
             blobs.extend(row[0] for row in rb.column("EncodedImage:blob").to_pylist() if row)
-    assert "EncodedImage:blob" in columns[mcap_log.TOPIC_WRIST_IMAGE]
+    assert "EncodedImage:blob" in columns[messages.TOPIC_WRIST_IMAGE]
     decoded = [np.asarray(Image.open(io.BytesIO(bytes(b))).convert("RGB")) for b in blobs]
     np.testing.assert_array_equal(np.stack(decoded), imgs)
 
@@ -84,9 +84,9 @@ def test_logs_without_frames_have_no_image_channel(tmp_path: Path) -> None:
     path = tmp_path / "e.mcap"
     with EpisodeWriter(path, meta_start={}) as log:
         log.write_state(0, np.zeros(6), [0, 0, 0, 1, 0, 0, 0], np.zeros(6), np.zeros(6))
-    reader = mcap_log.EpisodeReader(path)
+    reader = EpisodeReader(path)
     assert reader.read().images == {}
-    assert reader.topics == mcap_log.TOPIC_SCHEMAS  # no image channel, no image schema
+    assert reader.topics == messages.TOPIC_SCHEMAS  # no image channel, no image schema
 
 
 def test_writer_rejects_bad_frames(tmp_path: Path) -> None:
@@ -104,7 +104,7 @@ def test_writer_rejects_bad_frames(tmp_path: Path) -> None:
 
 def test_a_missing_frame_in_a_complete_log_is_an_error(tmp_path: Path) -> None:
     path = write(tmp_path / "e.mcap", frames(6), skip_image=3)
-    with pytest.raises(LogError, match=mcap_log.TOPIC_WRIST_IMAGE):
+    with pytest.raises(LogError, match=messages.TOPIC_WRIST_IMAGE):
         read_episode(path)
 
 

@@ -16,6 +16,7 @@ from mcap.writer import Writer as McapWriter
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
+from shield_data import geometry
 from shield_data import schema as S
 from shield_data.errors import LogError, LogExistsError
 from shield_data.logs import (
@@ -23,7 +24,7 @@ from shield_data.logs import (
     EpisodeWriter,
     IncompleteLogError,
     list_episode_logs,
-    mcap_log,
+    messages,
     read_episode,
 )
 from shield_data.schema import ActionSource
@@ -113,7 +114,7 @@ def test_round_trip(log_path: Path, data: dict[str, np.ndarray]) -> None:
         "success": True,
         "steps": 40,
     }
-    assert reader.topics == mcap_log.TOPIC_SCHEMAS
+    assert reader.topics == messages.TOPIC_SCHEMAS
 
 
 def test_zero_step_episode(tmp_path: Path) -> None:
@@ -130,23 +131,23 @@ def test_rotvec_quat_round_trip() -> None:
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     angles = np.r_[0.0, 1e-12, 1e-6, rng.uniform(0, 2 * np.pi - 1e-3, size=497)]
     rotvecs = axes * angles[:, None]
-    quats = np.array([mcap_log.rotvec_to_quat(r) for r in rotvecs])
+    quats = np.array([geometry.rotvec_to_quat(r) for r in rotvecs])
     np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-15)
-    np.testing.assert_allclose(mcap_log.quat_to_rotvec(quats), rotvecs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(geometry.quat_to_rotvec(quats), rotvecs, rtol=0, atol=1e-9)
 
 
 def test_cdr_bytes_match_mcap_ros2_encoder(tmp_path: Path) -> None:
     """The hand-packed CDR equals mcap_ros2's generic encoder for every topic."""
     d = make_data(3)
     path = write_episode(tmp_path / "e.mcap", d)
-    encoders = {name: serialize_dynamic(name, text)[name] for name, text in mcap_log.MSGDEFS.items()}
+    encoders = {name: serialize_dynamic(name, text)[name] for name, text in messages.MSGDEFS.items()}
     with open(path, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         seen = set()
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             assert encoders[schema.name](decoded) == message.data, channel.topic
             seen.add(channel.topic)
-    assert seen == set(mcap_log.TOPIC_SCHEMAS)
+    assert seen == set(messages.TOPIC_SCHEMAS)
 
 
 def test_write_200_steps_is_fast(tmp_path: Path) -> None:
