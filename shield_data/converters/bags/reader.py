@@ -188,10 +188,10 @@ class BagReader:
         from rosbags.typesys import Stores, get_typestore
 
         self.bag = bag
-        checked = reader_paths(paths)
-        ros1 = all(p.suffix == ".bag" for p in checked)
-        default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores(topic_map.types.store))
         try:
+            checked = reader_paths(paths)
+            ros1 = all(p.suffix == ".bag" for p in checked)
+            default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores(topic_map.types.store))
             self._reader = AnyReader(checked, default_typestore=default)
             self._reader.open()
             self.topics = {name: (info.msgtype or "") for name, info in self._reader.topics.items()}
