@@ -7,14 +7,9 @@ import at all (gymnasium imports ``shield_data`` itself). The env is built only 
 
 from __future__ import annotations
 
-ENV_IDS: dict[str, str] = {
-    "nist-usb": "shield_data/NistUsb-v0",
-    "nist-dsub": "shield_data/NistDsub-v0",
-    "nist-waterproof": "shield_data/NistWaterproof-v0",
-    "hdmi-moving": "shield_data/HdmiMoving-v0",
-    "key-lock": "shield_data/KeyLock-v0",
-}
-"""Gymnasium id of each task, by the task's CLI name (``tasks.TASKS`` takes its ``gym_id`` from here)."""
+from shield_data.sim_collect.gym_ids import ENV_IDS
+
+__all__ = ["ENTRY_POINT", "ENV_IDS", "register_envs"]
 
 ENTRY_POINT = "shield_data.sim_collect.env:InsertionEnv"
 """What gymnasium imports when an id is made: the env class, which takes the task name (and modality)."""

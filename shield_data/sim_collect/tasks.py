@@ -20,7 +20,7 @@ import mujoco
 
 from shield_data.errors import ConfigError, UnknownTaskError
 from shield_data.geometry import yaw_quat
-from shield_data.sim_collect.registration import ENV_IDS
+from shield_data.sim_collect.gym_ids import ENV_IDS
 from shield_data.sim_collect.sockets import (
     AnySocket,
     PolygonSocket,
