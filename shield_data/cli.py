@@ -1,26 +1,28 @@
-"""The ``shield-data`` command line: each verb parses into its dataclass config and calls the library."""
+"""The ``shield-data`` command line: each verb's options are derived (tyro) from its dataclass config."""
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import functools
+import importlib
 import json
 import os
 import pathlib
 import sys
-from collections.abc import Iterator, Sequence
+import types
+import typing
+from collections.abc import Callable, Sequence
+from typing import Annotated, Any, Literal
 
+import tyro
+
+from shield_data.demo import DemoConfig
 from shield_data.errors import ConfigError, ShieldDataError
+from shield_data.progress import Note, StageAdvanced, StageFinished, StageStarted
+from shield_data.progress_render import ProgressRenderer, iterator_progress
 
-
-def _progress(desc: str, total: int):
-    from tqdm import tqdm
-
-    def wrap(it: Iterator) -> Iterator:
-        return iter(tqdm(it, total=total, desc=desc, unit="ep", dynamic_ncols=True, file=sys.stderr,
-                         disable=None))
-
-    return wrap
+Align = Literal["hold", "nearest", "average"]
+Epsilon = tuple[float, float, float, float]  # x, y, z (m), rz (rad)
 
 
 def _command_line() -> str:
@@ -29,32 +31,39 @@ def _command_line() -> str:
     return shlex.join(["shield-data", *sys.argv[1:]])
 
 
+def _refuse_existing(flag: str, path: pathlib.Path | None, why: str = "exists already, not overwriting") -> None:
+    """Writers' outputs are checked before any input is read (a refusal costs nothing)."""
+    if path is not None and pathlib.Path(path).exists():
+        raise ConfigError(flag, str(path), why)
+
+
 # ------------------------------------------------------------------------------------------------ configs
+# The configs of verbs whose work is this module's own glue (policy resolution, env set-up, dispatch between
+# logs and bags) live here; ``TrainConfig`` / ``EvalConfig`` / ``DemoConfig`` live beside the function they
+# configure. A field's docstring is its ``--help`` text; its default is the only default.
 @dataclasses.dataclass
 class CollectConfig:
-    """``shield-data collect``: run a policy in sim and log each episode to MCAP.
-
-    Attributes:
-        task: task name.
-        policy: ``scripted`` | ``spiral`` | a training run directory.
-        episodes: number of episodes.
-        seed: base seed (episode i is seeded from (seed, i)).
-        out: log directory (one ``episode_NNNNNN.mcap`` per episode); existing logs are never overwritten.
-        epsilon: reset perturbation bound (x, y, z, rz) overriding the task's, or None.
-        modality: observation modality the env exposes (default: the task's; policies read the full state).
-        condition: test condition: perturbation | rot45 | moving.
-        camera: also render and log the wrist camera (always on for image modalities).
-    """
+    """``shield-data collect``: run a policy in sim and log each episode to MCAP."""
 
     task: str
+    """task name (nist-usb | nist-dsub | nist-waterproof | hdmi-moving | key-lock)."""
     policy: str
+    """scripted | spiral | a training run directory."""
     episodes: int
-    seed: int
+    """number of episodes."""
     out: pathlib.Path
-    epsilon: tuple[float, float, float, float] | None = None
+    """log directory (one episode_NNNNNN.mcap per episode); existing logs are never overwritten."""
+    seed: int = 0
+    """base seed (episode i is seeded from (seed, i))."""
+    epsilon: Epsilon | None = None
+    """reset perturbation bound 'x,y,z,rz' (m, m, m, rad) overriding the task's."""
     modality: str | None = None
+    """observation modality the env exposes: pose | pose-ft | pose-ft-vision | vision-ft (default: the
+    task's; policies read the full state)."""
     condition: str = "perturbation"
+    """test condition: perturbation | rot45 | moving."""
     camera: bool = False
+    """also render and log the wrist camera (always on for image modalities)."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -63,33 +72,30 @@ class CollectConfig:
 
 @dataclasses.dataclass
 class ConvertConfig:
-    """``shield-data convert``: MCAP episode logs -> a LeRobot v3 dataset.
+    """``shield-data convert``: MCAP episode logs (or a ROS bag with --topic-map) -> a LeRobot v3 dataset."""
 
-    Attributes:
-        log_dir: directory of ``*.mcap`` episode logs.
-        repo_id: dataset repo id, e.g. ``local/name``.
-        root: dataset directory to create (must not exist).
-        include_incomplete: include the readable part of logs that lack a footer (crashed collection).
-        append: add the logs' episodes to an existing dataset (duplicates by source hash are refused).
-        images: camera frames as ``video`` (AV1, pyav-decodable) or lossless ``image`` (PNG).
-        topic_map: with a ROS 1 ``.bag`` or ROS 2 bag directory as input, the TOML topic map.
-        fps: control clock the bag's streams are aligned onto (default: the map's, else 20).
-        align: alignment method: ``hold`` | ``nearest`` | ``average`` (default: the map's, else hold).
-        staleness_s: oldest sample a control tick may use (default: the map's, else 0.1 s).
-        task: task string of bag episodes (default: the map's).
-    """
-
-    log_dir: pathlib.Path
+    log_dir: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="LOG_DIR|BAG")]
+    """directory of *.mcap episode logs, or with --topic-map a ROS 1 .bag / ROS 2 bag directory."""
     repo_id: str
+    """dataset repo id, e.g. local/name."""
     root: pathlib.Path
+    """dataset directory to create (must not exist unless --append)."""
     include_incomplete: bool = False
+    """include the readable part of logs that lack a footer (crashed collection); default: skip them."""
     append: bool = False
-    images: str = "video"
+    """add the logs' episodes to an existing dataset (duplicates by source hash are refused)."""
+    images: Literal["video", "image"] = "video"
+    """camera frames as video (AV1, pyav-decodable) or lossless image (PNG)."""
     topic_map: pathlib.Path | None = None
+    """TOML topic map: the input is then a ROS 1 .bag or a ROS 2 bag directory."""
     fps: float | None = None
-    align: str | None = None
+    """bags: control clock the streams are aligned onto (default: the map's, else 20)."""
+    align: Align | None = None
+    """bags: alignment method (default: the map's, else hold)."""
     staleness_s: float | None = None
+    """bags: oldest sample a control tick may use (default: the map's, else 0.1 s)."""
     task: str | None = None
+    """bags: task string of the episodes (default: the map's)."""
 
     def __post_init__(self) -> None:
         if "/" not in self.repo_id:
@@ -98,21 +104,19 @@ class ConvertConfig:
 
 @dataclasses.dataclass
 class ViewConfig:
-    """``shield-data view``: write a rerun recording of a log or a dataset episode.
+    """``shield-data view``: write a rerun recording of a log, a dataset episode or a bag episode."""
 
-    Attributes:
-        input: an ``.mcap`` episode log or a LeRobot dataset directory.
-        episode: dataset episode index (datasets only).
-        save: ``.rrd`` path to write (must not exist).
-        spawn: open the rerun viewer instead of (or as well as) saving.
-        topic_map: with a bag as input, the TOML topic map that reads it.
-    """
-
-    input: pathlib.Path
+    input: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="LOG.mcap|DATASET_DIR|BAG")]
+    """an .mcap episode log, a LeRobot dataset directory, a bag (with --topic-map), or a cached dataset's
+    repo id (user/name)."""
     episode: int = 0
+    """dataset or bag episode index."""
     save: pathlib.Path | None = None
+    """.rrd path to write (must not exist)."""
     spawn: bool = False
+    """open the rerun viewer instead of (or as well as) saving."""
     topic_map: pathlib.Path | None = None
+    """with a bag as input, the TOML topic map that reads it."""
 
     def __post_init__(self) -> None:
         if self.save is None and not self.spawn:
@@ -120,28 +124,97 @@ class ViewConfig:
 
 
 @dataclasses.dataclass
-class DemoConfig:
-    """``shield-data demo``: the whole pipeline on the embedded default preset.
+class CheckConfig:
+    """``shield-data check``: schema, stamps, NaN/inf, flags, rates, success rate and action ranges."""
 
-    Attributes:
-        out: output directory (default: a new ``demo_out/<timestamp>``); must be empty or absent.
-        demos: scripted demonstrations to collect.
-        eval_episodes: evaluation episodes per policy.
-        seed: base seed of the whole run.
-        online_minutes: wall-clock budget of the online training phase.
-        offline_steps: offline gradient updates on the demonstrations.
-        train_seeds: training seeds run in parallel processes; the best by on-policy success is evaluated.
-        epsilon: the preset's reset perturbation bound (x, y, z m; rz rad) for demos, training and evaluation.
-    """
+    input: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="LOG|LOG_DIR|DATASET_DIR")]
+    """an .mcap log, a directory of logs, or a LeRobot dataset directory (a bag with --topic-map)."""
+    repo_id: str | None = None
+    """the dataset's repo id (default local/<dir name>)."""
+    topic_map: pathlib.Path | None = None
+    """check a ROS bag through this TOML topic map."""
 
-    out: pathlib.Path | None = None
-    demos: int = 25
-    eval_episodes: int = 200
-    seed: int = 0
-    online_minutes: float = 11.0
-    offline_steps: int = 2000
-    train_seeds: int = 2
-    epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
+
+@dataclasses.dataclass
+class CardConfig:
+    """``shield-data card``: fill the dataset card (DATASET_DIR) or model card (RUN_DIR) -> its README.md."""
+
+    dataset: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="DATASET_DIR|RUN_DIR")]
+    """the LeRobot dataset directory, or a training run directory."""
+    repo_id: str | None = None
+    """the dataset's repo id (default local/<dir name>)."""
+    stdout: bool = False
+    """print the card instead of writing it."""
+
+
+@dataclasses.dataclass
+class BuildConfig:
+    """``shield-data build``: rebuild a dataset exactly from a recipe TOML."""
+
+    recipe: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="RECIPE.toml")]
+    """the recipe TOML (task, policy, episodes, seeds, condition, converter options)."""
+
+
+@dataclasses.dataclass
+class PublishConfig:
+    """``shield-data publish``: check a dataset, then push it to the Hugging Face Hub."""
+
+    dataset: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="DATASET_DIR")]
+    """the LeRobot dataset directory."""
+    repo_id: str
+    """the Hub repo id (user/name)."""
+    private: bool = False
+    """create the repo private."""
+    token: str | None = None
+    """a Hugging Face token (default: HF_TOKEN or the saved login)."""
+    endpoint: str | None = None
+    """the Hub endpoint (default: HF_ENDPOINT or huggingface.co)."""
+
+
+@dataclasses.dataclass
+class ImportBagConfig:
+    """``shield-data import-bag``: a ROS 1/2 bag -> MCAP episode logs through a topic map."""
+
+    bag: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="BAG")]
+    """a ROS 1 .bag or a ROS 2 bag directory (sqlite3 or MCAP storage)."""
+    topic_map: pathlib.Path
+    """the TOML topic map (docs/topic-map.md)."""
+    out: pathlib.Path
+    """log directory to write <bag>_epNNN.mcap into (existing logs are never overwritten)."""
+    fps: float | None = None
+    """control clock (default: the map's, else 20)."""
+    align: Align | None = None
+    """alignment method (default: the map's, else hold)."""
+    staleness_s: float | None = None
+    """oldest sample a control tick may use (default: the map's, else 0.1 s)."""
+    task: str | None = None
+    """task string of the episodes (default: the map's)."""
+
+
+@functools.cache
+def pretrain_vae_config() -> type:
+    """``PretrainVAEConfig`` with its hyper-parameters flattened from ``training.vae.VAEConfig`` (loaded on use,
+    so the other verbs do not import torch to parse their options)."""
+    from shield_data.training.vae import VAEConfig
+
+    @dataclasses.dataclass
+    class PretrainVAEConfig:
+        """``shield-data pretrain-vae``: beta-VAE on a dataset camera; its frozen latent is the vision feature."""
+
+        dataset: pathlib.Path
+        """LeRobot dataset with a camera feature."""
+        camera: str
+        """camera name (feature observation.images.<camera>)."""
+        out: pathlib.Path
+        """output directory (vae.safetensors + vae.json); must not exist."""
+        max_frames: int | None = 20000
+        """subsample the dataset to at most this many frames (evenly spaced)."""
+        vae: Annotated[VAEConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=VAEConfig)
+        """beta-VAE hyper-parameters and budget."""
+
+    # the annotation as an object: the string form names VAEConfig, which is local to this function
+    PretrainVAEConfig.__annotations__["vae"] = Annotated[VAEConfig, tyro.conf.arg(name="")]
+    return PretrainVAEConfig
 
 
 # -------------------------------------------------------------------------------------------------- verbs
@@ -159,8 +232,9 @@ def cmd_collect(cfg: CollectConfig) -> int:
     if need is not None and cfg.modality is not None and cfg.modality != need:
         raise ConfigError("--modality", cfg.modality, f"the policy {cfg.policy} observes {need}")
     env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None)
-    results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
-                      progress=_progress("collect", cfg.episodes), command=_command_line())
+    with ProgressRenderer() as show:
+        results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
+                          progress=_sink_for(collect, show, "collect", cfg.episodes), command=_command_line())
     k = sum(r.success for r in results)
     print(f"collected {len(results)} episodes of {cfg.task} with {pid}: {k}/{len(results)} successful, "
           f"{sum(r.steps for r in results)} control steps")
@@ -173,9 +247,8 @@ def _print_alignment(report) -> None:
 
 
 def cmd_convert(cfg: ConvertConfig) -> int:
-    from shield_data.converters import convert_logs
-    from shield_data.logs import list_episode_logs
-
+    if not cfg.append:
+        _refuse_existing("--root", cfg.root, "exists already, not overwriting (use --append to add episodes)")
     if cfg.topic_map is not None:
         from shield_data.converters.bags import convert_bag
 
@@ -188,10 +261,15 @@ def cmd_convert(cfg: ConvertConfig) -> int:
         print(f"dataset: {pathlib.Path(cfg.root).resolve()}")
         return 0
 
+    from shield_data.converters import convert_logs
+    from shield_data.logs import list_episode_logs
+
     n = len(list_episode_logs(cfg.log_dir))
-    rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root, include_incomplete=cfg.include_incomplete,
-                       append=cfg.append, progress=_progress("read logs", n), command=_command_line(),
-                       image_mode=cfg.images)
+    with ProgressRenderer() as show:
+        rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root,
+                           include_incomplete=cfg.include_incomplete, append=cfg.append,
+                           progress=_sink_for(convert_logs, show, "read logs", n), command=_command_line(),
+                           image_mode=cfg.images)
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
     for path in rep.included_incomplete:
@@ -202,23 +280,15 @@ def cmd_convert(cfg: ConvertConfig) -> int:
 
 
 def cmd_train(cfg) -> int:
-    from tqdm import tqdm
-
     from shield_data.training.loop import train
 
-    bar = tqdm(total=cfg.online_episodes, desc="online", unit="ep", file=sys.stderr, disable=None)
-
-    def say(msg: str) -> None:
-        if msg.startswith("online ep"):
-            bar.update(1)
-            bar.set_postfix_str(msg.split(": ", 1)[1])
-        else:
-            tqdm.write(msg, file=sys.stderr)
-
-    summary = train(cfg, progress=say)
-    bar.close()
-    print(json.dumps(summary, indent=1))
-    print(f"run: {cfg.out.resolve()}")
+    out = pathlib.Path(cfg.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError("--out", str(out), "exists already and is not empty, not overwriting")
+    with ProgressRenderer() as show:
+        summary = train(cfg, progress=_text_tolerant(show))
+    print(json.dumps(summary, indent=1, default=str))
+    print(f"run: {out.resolve()}")
     return 0
 
 
@@ -228,8 +298,10 @@ def cmd_eval(cfg) -> int:
     from shield_data.training.actor_policy import policy_modality, resolve_policy
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
 
-    if cfg.out is not None and pathlib.Path(cfg.out).exists():
-        raise ConfigError("--out", str(cfg.out), "exists already, not overwriting")
+    _refuse_existing("--out", cfg.out)
+    if cfg.sweep and cfg.out is not None:
+        _refuse_existing("--out", pathlib.Path(cfg.out).with_suffix(".png"),
+                         "its sweep plot exists already, not overwriting")
     task = get_task(cfg.task)
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(cfg.epsilon))
@@ -237,8 +309,10 @@ def cmd_eval(cfg) -> int:
     if cfg.sweep:
         return _eval_sweep(cfg, task, policy, pid)
     env = InsertionEnv(task, policy_modality(policy), condition=cfg.condition)
-    res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed,
-                          policy_id=pid, log_dir=cfg.log_dir, progress=_progress(f"eval {cfg.policy}", cfg.episodes))
+    with ProgressRenderer() as show:
+        res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
+                              log_dir=cfg.log_dir,
+                              progress=_sink_for(evaluate_policy, show, f"eval {cfg.policy}", cfg.episodes))
     print(results_table([res]))
     if cfg.out is not None:
         write_results(res, cfg.out)
@@ -248,20 +322,22 @@ def cmd_eval(cfg) -> int:
 
 def _eval_sweep(cfg, task, policy, pid) -> int:
     """The second vendor's perturbation-grid protocol (paper Sec. V-B); JSON + PNG of success vs offset."""
-    from tqdm import tqdm
-
     from shield_data.sim_collect.sweep import plot_sweep, spiral_sweep
     from shield_data.training.evaluate import write_results
 
-    bar = tqdm(desc="sweep", unit="pt", file=sys.stderr, disable=None)
+    with ProgressRenderer() as show:
+        done = 0
+        show(StageStarted("sweep", unit="pt"))
 
-    def show(point: dict) -> None:
-        bar.update(1)
-        bar.set_postfix_str(f"offset {1e3 * point.get('radius_m', 0):.2f} mm: "
-                            f"{point.get('successes', '?')}/{point.get('attempts', '?')}")
+        def point(p: dict) -> None:  # the sweep reports each grid point's record as it finishes
+            nonlocal done
+            done += 1
+            show(Note(f"sweep offset {1e3 * p.get('radius_m', 0):.2f} mm: "
+                      f"{p.get('successes', '?')}/{p.get('attempts', '?')}"))
+            show(StageAdvanced("sweep", done=done))
 
-    res = spiral_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, progress=show)
-    bar.close()
+        res = spiral_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, progress=point)
+        show(StageFinished("sweep"))
     res["policy"] = pid
     print(f"{task.name} ({cfg.condition}), {pid}: largest perturbation solved "
           f"{1e3 * (res.get('largest_solved_m') or 0):.2f} mm over {len(res['points'])} grid points")
@@ -315,25 +391,12 @@ def _bag_episode(path: pathlib.Path, topic_map: pathlib.Path, index: int):
 def cmd_view(cfg: ViewConfig) -> int:
     from shield_data.viz import record_episode
 
+    _refuse_existing("--save", cfg.save)
     ep = _episode_for_view(cfg)
     out = record_episode(ep, cfg.save, spawn=cfg.spawn, recording_name="shield_data")
     if out is not None:
         print(f"recording: {pathlib.Path(out).resolve()} ({ep.num_steps} steps); open it with `rerun {out}`")
     return 0
-
-
-@dataclasses.dataclass
-class CheckConfig:
-    """``shield-data check``: schema, stamps, NaN/inf, flags, rates, success rate and action ranges.
-
-    Attributes:
-        input: an ``.mcap`` log, a directory of logs, or a LeRobot dataset directory.
-        repo_id: the dataset's repo id (default ``local/<dir name>``).
-    """
-
-    input: pathlib.Path
-    repo_id: str | None = None
-    topic_map: pathlib.Path | None = None
 
 
 def cmd_check(cfg: CheckConfig) -> int:
@@ -356,22 +419,6 @@ def cmd_check(cfg: CheckConfig) -> int:
     return 1 if report.errors else 0
 
 
-@dataclasses.dataclass
-class CardConfig:
-    """``shield-data card``: fill the dataset card (a dataset) or the model card (a training run directory)
-    template from its files and write it as its README.md.
-
-    Attributes:
-        dataset: the LeRobot dataset directory, or a training run directory.
-        repo_id: the dataset's repo id (default ``local/<dir name>``).
-        stdout: print the card instead of writing it.
-    """
-
-    dataset: pathlib.Path
-    repo_id: str | None = None
-    stdout: bool = False
-
-
 def cmd_card(cfg: CardConfig) -> int:
     from shield_data.converters.card import render_card, write_card
     from shield_data.training.model_card import is_run_dir, render_model_card, write_model_card
@@ -389,44 +436,16 @@ def cmd_card(cfg: CardConfig) -> int:
     return 0
 
 
-@dataclasses.dataclass
-class BuildConfig:
-    """``shield-data build``: rebuild a dataset exactly from a recipe file.
-
-    Attributes:
-        recipe: the recipe TOML (task, policy, episodes, seeds, condition, converter options).
-    """
-
-    recipe: pathlib.Path
-
-
 def cmd_build(cfg: BuildConfig) -> int:
     from shield_data.converters.recipe import build, load_recipe
 
     recipe = load_recipe(cfg.recipe)
-    rep = build(recipe, progress=lambda n: _progress("collect", n))
+    _refuse_existing("--recipe", recipe.root, "the recipe's dataset root exists already, not overwriting")
+    with ProgressRenderer() as show:
+        rep = build(recipe, progress=_sink_for(build, show, "collect", None))
     print(f"built {recipe.repo_id}: {rep.episodes} episodes, {rep.frames} frames ({rep.successes} successful)")
     print(f"dataset: {recipe.root.resolve()}")
     return 0
-
-
-@dataclasses.dataclass
-class PublishConfig:
-    """``shield-data publish``: check a dataset, then push it to the Hugging Face Hub.
-
-    Attributes:
-        dataset: the LeRobot dataset directory.
-        repo_id: the Hub repo id (``user/name``).
-        private: create the repo private.
-        token: a Hugging Face token (default: HF_TOKEN or the saved login).
-        endpoint: the Hub endpoint (default: HF_ENDPOINT or huggingface.co).
-    """
-
-    dataset: pathlib.Path
-    repo_id: str
-    private: bool = False
-    token: str | None = None
-    endpoint: str | None = None
 
 
 def cmd_publish(cfg: PublishConfig) -> int:
@@ -437,75 +456,31 @@ def cmd_publish(cfg: PublishConfig) -> int:
     return 0
 
 
-@dataclasses.dataclass
-class ImportBagConfig:
-    """``shield-data import-bag``: a ROS 1/2 bag -> our MCAP episode logs (then ``convert`` as for sim logs).
-
-    Attributes:
-        bag: a ROS 1 ``.bag`` or a ROS 2 bag directory (sqlite3 or MCAP storage).
-        topic_map: the TOML topic map.
-        out: log directory to write ``<bag>_epNNN.mcap`` into (existing logs are never overwritten).
-        fps: control clock; align: hold | nearest | average; staleness_s: tolerance; task: task string.
-    """
-
-    bag: pathlib.Path
-    topic_map: pathlib.Path
-    out: pathlib.Path
-    fps: float | None = None
-    align: str | None = None
-    staleness_s: float | None = None
-    task: str | None = None
-
-
 def cmd_import_bag(cfg: ImportBagConfig) -> int:
     from shield_data.converters.bags import bag_to_logs
 
+    if cfg.out.exists() and not cfg.out.is_dir():
+        raise ConfigError("--out", str(cfg.out), "is a file, not a log directory")
     paths = bag_to_logs(cfg.bag, cfg.topic_map, cfg.out, fps=cfg.fps, method=cfg.align,
                         staleness_s=cfg.staleness_s, task=cfg.task, on_report=_print_alignment)
     print(f"wrote {len(paths)} episode logs to {pathlib.Path(cfg.out).resolve()}")
     return 0
 
 
-@dataclasses.dataclass
-class PretrainVAEConfig:
-    """``shield-data pretrain-vae``: beta-VAE on a dataset camera; its frozen latent is the vision feature.
+def cmd_pretrain_vae(cfg) -> int:
+    from shield_data.training.vae import dataset_frames, save_vae, train_vae
 
-    Attributes:
-        dataset: LeRobot dataset with a camera feature.
-        camera: camera name (feature ``observation.images.<camera>``).
-        out: output directory (vae.safetensors + vae.json); must not exist.
-        latent: latent size; beta: KL weight; steps: gradient steps; seed: seed.
-        max_frames: subsample the dataset to at most this many frames (evenly spaced).
-    """
-
-    dataset: pathlib.Path
-    camera: str
-    out: pathlib.Path
-    latent: int = 32
-    beta: float = 4.0
-    steps: int = 2000
-    seed: int = 0
-    max_frames: int | None = 20000
-
-
-def cmd_pretrain_vae(cfg: PretrainVAEConfig) -> int:
-    from tqdm import tqdm
-
-    from shield_data.training.vae import VAEConfig, dataset_frames, save_vae, train_vae
-
-    if cfg.out.exists():
-        raise ConfigError("--out", str(cfg.out), "exists already, not overwriting")
+    _refuse_existing("--out", cfg.out)
     frames = dataset_frames(cfg.dataset, cfg.camera, max_frames=cfg.max_frames)
-    vcfg = VAEConfig(latent=cfg.latent, beta=cfg.beta, steps=cfg.steps, seed=cfg.seed)
-    bar = tqdm(total=cfg.steps, desc="beta-VAE", unit="step", file=sys.stderr, disable=None)
+    vcfg = cfg.vae
+    with ProgressRenderer() as show:
+        show(StageStarted("beta-VAE", total=vcfg.steps, unit="step"))
 
-    def show(m: dict) -> None:
-        bar.n = m["step"] + 1
-        bar.set_postfix_str(f"recon {m['recon']:.1f} kl {m['kl']:.2f}")
-        bar.refresh()
+        def step(m: dict) -> None:  # train_vae reports each step's losses
+            show(StageAdvanced("beta-VAE", done=m["step"] + 1, total=vcfg.steps))
 
-    model, hist = train_vae(frames, vcfg, progress=show)
-    bar.close()
+        model, hist = train_vae(frames, vcfg, progress=step)
+        show(StageFinished("beta-VAE"))
     save_vae(model, cfg.out, vcfg, {"dataset": str(cfg.dataset), "camera": cfg.camera, "frames": len(frames),
                                    "history": hist})
     print(f"beta-VAE on {len(frames)} frames of {cfg.camera}: final recon {hist[-1]['recon']:.1f}, "
@@ -520,202 +495,161 @@ def cmd_demo(cfg: DemoConfig) -> int:
     return run_demo(cfg)
 
 
+# ----------------------------------------------------------------------------------- progress adapters
+def _text_tolerant(show: ProgressRenderer) -> Callable[[Any], None]:
+    """A sink that also takes a plain text line (rendered as a :class:`Note`)."""
+    return lambda ev: show(Note(ev) if isinstance(ev, str) else ev)
+
+
+def _sink_for(fn: Callable[..., Any], show: ProgressRenderer, stage: str, total: int | None) -> Any:
+    """What ``fn``'s ``progress=`` takes: the renderer when it emits events, else an iterator wrapper
+    emitting them for it (library functions not yet switched to :mod:`shield_data.progress`)."""
+    import inspect
+
+    ann = str(inspect.signature(fn).parameters["progress"].annotation)
+    if "ProgressSink" in ann or "Event" in ann:
+        return show
+    if fn.__name__ == "build":  # the recipe builder asks for a wrapper per run: progress(total)
+        return lambda n: iterator_progress(show, stage, n)
+    return iterator_progress(show, stage, total)
+
+
 # ------------------------------------------------------------------------------------------------- parser
-def _floats4(text: str) -> tuple[float, float, float, float]:
-    parts = [p for p in text.replace(",", " ").split() if p]
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)") from None
-    if len(vals) != 4:
-        raise argparse.ArgumentTypeError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)")
-    return vals  # type: ignore[return-value]
+class _UsageError(Exception):
+    """A value the parser cannot read (not a ValueError, so tyro lets it through to :func:`main`)."""
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="shield-data", description=__doc__)
-    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+def _epsilon_spec(optional: bool) -> Any:
+    """``--epsilon 0.003,0.003,0.001,0`` (the README's form) or ``--epsilon 0.003 0.003 0.001 0``."""
 
-    c = sub.add_parser("collect", help="run a policy in sim and log episodes to MCAP")
-    c.add_argument("--task", required=True)
-    c.add_argument("--policy", required=True, help="scripted | spiral | RUN_DIR")
-    c.add_argument("--episodes", type=int, required=True)
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--out", type=pathlib.Path, required=True, help="log directory")
-    c.add_argument("--epsilon", type=_floats4, default=None, help="reset perturbation bound 'x,y,z,rz'")
-    c.add_argument("--modality", default=None, help="pose | pose-ft | pose-ft-vision | vision-ft (default: the task's)")
-    c.add_argument("--condition", default="perturbation", help="perturbation | rot45 | moving")
-    c.add_argument("--camera", action="store_true", help="render and log the wrist camera")
+    def parse(args: list[str]) -> Epsilon | None:
+        text = " ".join(args)
+        if optional and text == "None":
+            return None
+        parts = text.replace(",", " ").split()
+        try:
+            vals = tuple(float(p) for p in parts)
+        except ValueError:
+            vals = ()
+        if len(vals) != 4:
+            raise _UsageError(f"--epsilon {text!r}: expected 4 numbers 'x,y,z,rz' (m, m, m, rad)")
+        return vals  # type: ignore[return-value]
 
-    v = sub.add_parser("convert", help="convert MCAP episode logs into a LeRobot dataset")
-    v.add_argument("log_dir", type=pathlib.Path)
-    v.add_argument("--repo-id", required=True)
-    v.add_argument("--root", type=pathlib.Path, required=True)
-    v.add_argument("--include-incomplete", action="store_true",
-                   help="include the readable part of logs without a footer (default: skip them)")
-    v.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
-    v.add_argument("--images", choices=("video", "image"), default="video",
-                   help="camera frames as video (default) or lossless images")
-    v.add_argument("--topic-map", type=pathlib.Path, default=None,
-                   help="TOML topic map: the input is then a ROS 1 .bag or a ROS 2 bag directory")
-    v.add_argument("--fps", type=float, default=None, help="bags: control clock to align onto")
-    v.add_argument("--align", choices=("hold", "nearest", "average"), default=None, help="bags: alignment")
-    v.add_argument("--staleness-s", type=float, default=None, help="bags: staleness tolerance")
-    v.add_argument("--task", default=None, help="bags: task string")
+    def is_instance(x: object) -> bool:
+        return (optional and x is None) or (isinstance(x, tuple) and len(x) == 4)
 
-    t = sub.add_parser("train", help="DDPGfD: offline on a dataset, then online in sim")
-    t.add_argument("--dataset", type=pathlib.Path, required=True)
-    t.add_argument("--repo-id", default=None)
-    t.add_argument("--task", default="nist-usb")
-    t.add_argument("--modality", default=None,
-                   help="pose | pose-ft | pose-ft-vision | vision-ft (default: the task's)")
-    t.add_argument("--condition", default="perturbation", help="online condition: perturbation | rot45 | moving")
-    t.add_argument("--vae", type=pathlib.Path, default=None,
-                   help="pretrained beta-VAE dir (pretrain-vae) for the image modalities' frozen features")
-    t.add_argument("--camera", default="wrist", help="dataset camera the VAE features are computed from")
-    t.add_argument("--out", type=pathlib.Path, required=True)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--offline-steps", type=int, default=2000)
-    t.add_argument("--online-episodes", type=int, default=600)
-    t.add_argument("--online-minutes", type=float, default=8.0)
-    t.add_argument("--updates-per-step", type=float, default=1.0)
-    t.add_argument("--target-success", type=float, default=0.99)
-    t.add_argument("--window", type=int, default=100, help="episodes in the rolling success window")
-    t.add_argument("--no-log-online", action="store_true", help="do not log online episodes to MCAP")
-    t.add_argument("--epsilon", type=_floats4, default=None, help="online reset perturbation bound 'x,y,z,rz'")
-
-    e = sub.add_parser("eval", help="evaluate a policy over N episodes")
-    e.add_argument("--policy", required=True, help="scripted | spiral | RUN_DIR")
-    e.add_argument("--task", default="nist-usb")
-    e.add_argument("--episodes", type=int, default=200)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--out", type=pathlib.Path, default=None, help="RESULTS.json")
-    e.add_argument("--log-dir", type=pathlib.Path, default=None, help="also log evaluation episodes to MCAP")
-    e.add_argument("--epsilon", type=_floats4, default=None, help="reset perturbation bound 'x,y,z,rz'")
-    e.add_argument("--condition", default="perturbation", help="perturbation | rot45 | moving")
-    e.add_argument("--sweep", action="store_true",
-                   help="run the vendor's perturbation-grid protocol instead; saves a PNG next to --out")
-
-    w = sub.add_parser("view", help="write a rerun recording of a log or a dataset episode")
-    w.add_argument("input", type=pathlib.Path, help="LOG.mcap, DATASET_DIR, a bag (with --topic-map), or a "
-                                                    "cached dataset's repo id (user/name)")
-    w.add_argument("--episode", type=int, default=0)
-    w.add_argument("--save", type=pathlib.Path, default=None)
-    w.add_argument("--spawn", action="store_true")
-    w.add_argument("--topic-map", type=pathlib.Path, default=None, help="read a ROS bag through this topic map")
-
-    k = sub.add_parser("check", help="check a log, a log directory or a dataset; non-zero exit on errors")
-    k.add_argument("input", type=pathlib.Path)
-    k.add_argument("--repo-id", default=None)
-    k.add_argument("--topic-map", type=pathlib.Path, default=None, help="check a ROS bag through this topic map")
-
-    cd = sub.add_parser("card", help="fill the dataset card (DATASET_DIR) or model card (RUN_DIR) -> README.md")
-    cd.add_argument("dataset", type=pathlib.Path, metavar="DATASET_DIR|RUN_DIR")
-    cd.add_argument("--repo-id", default=None)
-    cd.add_argument("--stdout", action="store_true")
-
-    pb = sub.add_parser("publish", help="check a dataset and push it to the Hugging Face Hub")
-    pb.add_argument("dataset", type=pathlib.Path)
-    pb.add_argument("--repo-id", required=True)
-    pb.add_argument("--private", action="store_true")
-    pb.add_argument("--token", default=None)
-    pb.add_argument("--endpoint", default=None)
-
-    ib = sub.add_parser("import-bag", help="a ROS 1/2 bag -> MCAP episode logs through a topic map")
-    ib.add_argument("bag", type=pathlib.Path)
-    ib.add_argument("--topic-map", type=pathlib.Path, required=True)
-    ib.add_argument("--out", type=pathlib.Path, required=True)
-    ib.add_argument("--fps", type=float, default=None)
-    ib.add_argument("--align", choices=("hold", "nearest", "average"), default=None)
-    ib.add_argument("--staleness-s", type=float, default=None)
-    ib.add_argument("--task", default=None)
-
-    pv = sub.add_parser("pretrain-vae", help="beta-VAE pretraining on a dataset camera (frozen vision features)")
-    pv.add_argument("--dataset", type=pathlib.Path, required=True)
-    pv.add_argument("--camera", required=True)
-    pv.add_argument("--out", type=pathlib.Path, required=True)
-    pv.add_argument("--latent", type=int, default=32)
-    pv.add_argument("--beta", type=float, default=4.0)
-    pv.add_argument("--steps", type=int, default=2000)
-    pv.add_argument("--seed", type=int, default=0)
-    pv.add_argument("--max-frames", type=int, default=20000)
-
-    b = sub.add_parser("build", help="rebuild a dataset exactly from a recipe TOML")
-    b.add_argument("recipe", type=pathlib.Path)
-
-    d = sub.add_parser("demo", help="the whole pipeline on the embedded default preset")
-    d.add_argument("--out", type=pathlib.Path, default=None)
-    d.add_argument("--demos", type=int, default=25)
-    d.add_argument("--eval-episodes", type=int, default=200)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--online-minutes", type=float, default=11.0)
-    d.add_argument("--train-seeds", type=int, default=2,
-                   help="seeds trained in parallel processes; the best is kept (worth it with >= 2 free cores)")
-    d.add_argument("--epsilon", type=_floats4, default=(0.0015, 0.0015, 0.001, 0.0),
-                   help="reset perturbation bound 'x,y,z,rz' (m, rad) of the preset")
-    return p
+    return tyro.constructors.PrimitiveConstructorSpec(
+        nargs="*", metavar="X,Y,Z,RZ", instance_from_str=parse, is_instance=is_instance,
+        str_from_instance=lambda v: ["None"] if v is None else [",".join(repr(float(x)) for x in v)])
 
 
-def _config(args: argparse.Namespace):
-    if args.verb == "collect":
-        return CollectConfig(task=args.task, policy=args.policy, episodes=args.episodes, seed=args.seed,
-                             out=args.out, epsilon=args.epsilon, modality=args.modality, condition=args.condition,
-                             camera=args.camera), cmd_collect
-    if args.verb == "convert":
-        return ConvertConfig(log_dir=args.log_dir, repo_id=args.repo_id, root=args.root,
-                             include_incomplete=args.include_incomplete, append=args.append,
-                             images=args.images, topic_map=args.topic_map, fps=args.fps, align=args.align,
-                             staleness_s=args.staleness_s, task=args.task), cmd_convert
-    if args.verb == "train":
-        from shield_data.training.loop import TrainConfig
+_REGISTRY = tyro.constructors.ConstructorRegistry()
 
-        return TrainConfig(dataset=args.dataset, out=args.out, repo_id=args.repo_id, task=args.task,
-                           modality=args.modality, seed=args.seed, offline_steps=args.offline_steps,
-                           online_episodes=args.online_episodes, online_minutes=args.online_minutes,
-                           updates_per_step=args.updates_per_step, target_success=args.target_success, window=args.window,
-                           log_online=not args.no_log_online, epsilon=args.epsilon, condition=args.condition,
-                           vae=args.vae, camera=args.camera), cmd_train
-    if args.verb == "eval":
-        from shield_data.training.evaluate import EvalConfig
 
-        return EvalConfig(policy=args.policy, task=args.task, episodes=args.episodes, seed=args.seed,
-                          out=args.out, log_dir=args.log_dir, epsilon=args.epsilon, condition=args.condition,
-                          sweep=args.sweep), cmd_eval
-    if args.verb == "view":
-        return ViewConfig(input=args.input, episode=args.episode, save=args.save, spawn=args.spawn,
-                          topic_map=args.topic_map), cmd_view
-    if args.verb == "pretrain-vae":
-        return PretrainVAEConfig(dataset=args.dataset, camera=args.camera, out=args.out, latent=args.latent,
-                                 beta=args.beta, steps=args.steps, seed=args.seed,
-                                 max_frames=args.max_frames), cmd_pretrain_vae
-    if args.verb == "import-bag":
-        return ImportBagConfig(bag=args.bag, topic_map=args.topic_map, out=args.out, fps=args.fps, align=args.align,
-                               staleness_s=args.staleness_s, task=args.task), cmd_import_bag
-    if args.verb == "publish":
-        return PublishConfig(dataset=args.dataset, repo_id=args.repo_id, private=args.private, token=args.token,
-                             endpoint=args.endpoint), cmd_publish
-    if args.verb == "build":
-        return BuildConfig(recipe=args.recipe), cmd_build
-    if args.verb == "card":
-        return CardConfig(dataset=args.dataset, repo_id=args.repo_id, stdout=args.stdout), cmd_card
-    if args.verb == "check":
-        return CheckConfig(input=args.input, repo_id=args.repo_id, topic_map=args.topic_map), cmd_check
-    return DemoConfig(out=args.out, demos=args.demos, eval_episodes=args.eval_episodes, seed=args.seed,
-                      online_minutes=args.online_minutes, train_seeds=args.train_seeds,
-                      epsilon=args.epsilon), cmd_demo
+def _is_epsilon(typ: Any) -> bool:
+    return typing.get_origin(typ) is tuple and typing.get_args(typ) == (float,) * 4
+
+
+@_REGISTRY.primitive_rule
+def _epsilon_rule(info: tyro.constructors.PrimitiveTypeInfo) -> Any:
+    """Every ``epsilon: tuple[float, float, float, float] (| None)`` field of every config takes both forms."""
+    typ = info.type
+    if _is_epsilon(typ):
+        return _epsilon_spec(optional=False)
+    args = typing.get_args(typ)
+    if (typing.get_origin(typ) in (typing.Union, types.UnionType) and len(args) == 2 and type(None) in args
+            and any(_is_epsilon(a) for a in args)):
+        return _epsilon_spec(optional=True)
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Verb:
+    """A verb: where its config class comes from (loaded on use) and the function that runs it."""
+
+    config: Callable[[], type]
+    run: Callable[[Any], int]
+
+
+def _from(module: str, name: str) -> Callable[[], type]:
+    return lambda: getattr(importlib.import_module(module), name)
+
+
+VERBS: dict[str, Verb] = {
+    "collect": Verb(lambda: CollectConfig, cmd_collect),
+    "convert": Verb(lambda: ConvertConfig, cmd_convert),
+    "train": Verb(_from("shield_data.training.loop", "TrainConfig"), cmd_train),
+    "eval": Verb(_from("shield_data.training.evaluate", "EvalConfig"), cmd_eval),
+    "view": Verb(lambda: ViewConfig, cmd_view),
+    "demo": Verb(lambda: DemoConfig, cmd_demo),
+    "check": Verb(lambda: CheckConfig, cmd_check),
+    "card": Verb(lambda: CardConfig, cmd_card),
+    "publish": Verb(lambda: PublishConfig, cmd_publish),
+    "build": Verb(lambda: BuildConfig, cmd_build),
+    "import-bag": Verb(lambda: ImportBagConfig, cmd_import_bag),
+    "pretrain-vae": Verb(pretrain_vae_config, cmd_pretrain_vae),
+}
+
+
+def _summary(cls: type) -> str:
+    """The first line of a config's docstring, without its ``shield-data VERB`` prefix."""
+    first = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+    return first.split("``: ", 1)[1] if "``: " in first else first
+
+
+def _entry(cls: type) -> Callable[..., Any]:
+    """A function taking the config as its one argument, with the config's fields at the top level.
+
+    tyro renders a ValueError raised while it builds a *class* as its own error box; built as a function's
+    argument, the config's ``__post_init__`` errors reach :func:`main`, which prints them on one line."""
+
+    def parse(cfg: Any) -> Any:
+        return cfg
+
+    parse.__annotations__ = {"cfg": Annotated[cls, tyro.conf.arg(name="")], "return": cls}
+    parse.__doc__ = _summary(cls)
+    parse.__name__ = parse.__qualname__ = cls.__name__
+    return parse
+
+
+def parse_args(argv: Sequence[str]) -> tuple[str, Any]:
+    """``argv`` (without the program name) -> (verb, its config); ``--help`` and usage errors exit (status 0/2).
+
+    Only the named verb's config is loaded, so parsing ``check`` does not import torch. A config field's
+    ``__post_init__`` error is raised (a ShieldDataError); a value the parser cannot read raises SystemExit(2)."""
+    args = list(argv)
+    verb = args[0] if args and args[0] in VERBS else None
+    if verb is None:  # --help, no verb, an unknown verb: tyro's top level reports it
+        cfg = tyro.extras.subcommand_cli_from_dict(
+            {v: _entry(spec.config()) for v, spec in VERBS.items()}, prog="shield-data",
+            description=__doc__, args=args, registry=_REGISTRY)
+        verb = next(v for v, spec in VERBS.items() if isinstance(cfg, spec.config()))
+        return verb, cfg
+    cls = VERBS[verb].config()
+    return verb, tyro.cli(_entry(cls), prog=f"shield-data {verb}", description=(cls.__doc__ or "").strip().splitlines()[0].replace("``", ""),
+                          args=args[1:], registry=_REGISTRY)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    args = build_parser().parse_args(argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    verb = args[0] if args and args[0] in VERBS else "?"
     try:
-        cfg, fn = _config(args)
-        return fn(cfg)
+        verb, cfg = parse_args(args)
+    except _UsageError as exc:
+        print(f"usage: shield-data {verb} [-h] [OPTIONS]; see shield-data {verb} --help", file=sys.stderr)
+        print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     except ShieldDataError as exc:
-        print(f"shield-data {args.verb}: error: {exc}", file=sys.stderr)
+        print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return VERBS[verb].run(cfg)
+    except ShieldDataError as exc:
+        print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"shield-data {args.verb}: interrupted", file=sys.stderr)
+        print(f"shield-data {verb}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 import pathlib
@@ -9,17 +10,38 @@ import sys
 import time
 
 from shield_data.errors import ConfigError
+from shield_data.progress_render import ProgressRenderer, iterator_progress
+
+
+@dataclasses.dataclass
+class DemoConfig:
+    """``shield-data demo``: the whole pipeline on the embedded default preset (these defaults are the preset)."""
+
+    out: pathlib.Path | None = None
+    """output directory (default: a new demo_out/<timestamp>); must be empty or absent."""
+    demos: int = 25
+    """scripted demonstrations to collect."""
+    eval_episodes: int = 200
+    """evaluation episodes per policy."""
+    seed: int = 0
+    """base seed of the whole run."""
+    online_minutes: float = 11.0
+    """wall-clock budget of the online training phase."""
+    offline_steps: int = 2000
+    """offline gradient updates on the demonstrations."""
+    train_seeds: int = 2
+    """training seeds run in parallel processes; the best by on-policy success is evaluated (worth it with
+    >= 2 free cores)."""
+    epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
+    """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
 
 
 def _stage(name: str, t0: float) -> None:
     print(f"[{time.perf_counter() - t0:6.1f}s] {name}", file=sys.stderr, flush=True)
 
 
-def run_demo(cfg) -> int:
+def run_demo(cfg: DemoConfig) -> int:
     """Run the whole SHIELD pipeline on NIST USB with pose + F/T; print the results table and paths."""
-    from tqdm import tqdm
-
-    from shield_data.cli import _progress
     from shield_data.converters import convert_logs
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
@@ -46,8 +68,9 @@ def run_demo(cfg) -> int:
     _stage(f"collect {cfg.demos} scripted demonstrations -> MCAP", t0)
     logs = out / "demo_logs"
     demo = make_scripted_policy("scripted", task)
-    res = collect(env, demo, episodes=cfg.demos, seed=cfg.seed, out_dir=logs, policy_id="scripted",
-                  progress=_progress("collect", cfg.demos))
+    with ProgressRenderer() as show:
+        res = collect(env, demo, episodes=cfg.demos, seed=cfg.seed, out_dir=logs, policy_id="scripted",
+                      progress=iterator_progress(show, "collect", cfg.demos))
     print(f"  {sum(r.success for r in res)}/{len(res)} demonstrations successful", file=sys.stderr)
 
     _stage("convert MCAP -> LeRobot dataset", t0)
@@ -59,24 +82,13 @@ def run_demo(cfg) -> int:
     seeds = [cfg.seed + i for i in range(cfg.train_seeds)]
     _stage(f"train DDPGfD ({len(seeds)} seeds in parallel): {cfg.offline_steps} offline updates, then online "
            f"for up to {cfg.online_minutes} min", t0)
-    bar = tqdm(desc="online", unit="ep", file=sys.stderr, disable=None)
-
-    def show(logs: dict) -> None:
-        eps = [d.get("episode", -1) + 1 if d and d.get("phase") == "online" else 0 for d in logs.values()]
-        bar.n = sum(eps)
-        bar.set_postfix_str(" | ".join(
-            f"seed {s}: " + (f"ep {d['episode']} lvl {d.get('curriculum_level', '-')} ok {d['recent_success']:.2f}"
-                             if d and d.get("phase") == "online" else "offline")
-            for s, d in logs.items()))
-        bar.refresh()
-
     run_root = out / "run"
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
                        seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes,
                        epsilon=tuple(cfg.epsilon))
-    run, summaries = train_population(base, seeds, progress=show)
-    bar.close()
-    summary = summaries[int(run.name.split("_")[1])]
+    with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
+        run, summaries = train_population(base, seeds, progress=show)
+    summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own
     for s, summ in summaries.items():
         if summ:
             print(f"  seed {s}: {summ['online_episodes']} online episodes ({summ['online_successes']} successful), "
@@ -84,16 +96,16 @@ def run_demo(cfg) -> int:
                   f"stopped: {summ['stop_reason']}", file=sys.stderr)
         else:
             print(f"  seed {s}: stopped early (another seed reached the target)", file=sys.stderr)
-    print(f"  selected {run}", file=sys.stderr)
+    print(f"  selected seed {summary['seed']}: {run}", file=sys.stderr)
 
     results = []
     eval_seed = cfg.seed + 100_000
     for spec in (str(run), "scripted", "spiral"):
         _stage(f"evaluate {spec if spec != str(run) else 'trained policy'}: {cfg.eval_episodes} episodes", t0)
         policy, pid = resolve_policy(spec, task)
-        r = evaluate_policy(env, policy, episodes=cfg.eval_episodes, seed=eval_seed,
-                            policy_id=pid if spec != str(run) else "ddpgfd (trained)",
-                            progress=_progress(f"eval {spec if spec != str(run) else 'ddpgfd'}", cfg.eval_episodes))
+        with ProgressRenderer() as show:
+            r = evaluate_policy(env, policy, episodes=cfg.eval_episodes, seed=eval_seed,
+                                policy_id=pid if spec != str(run) else "ddpgfd (trained)", progress=show)
         name = "ddpgfd" if spec == str(run) else spec
         write_results(r, out / f"results_{name}.json")
         results.append(r)

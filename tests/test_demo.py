@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import json
 
-from shield_data.cli import DemoConfig
-from shield_data.demo import run_demo
+from shield_data.demo import DemoConfig, run_demo
 
 
 def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
