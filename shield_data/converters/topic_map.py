@@ -529,7 +529,9 @@ class AlignSpec:
         s = self.section
         _positive(s, "fps", self.fps, optional=False, allow_inf=False)
         if self.fps > MAX_FPS:
-            raise _fail(s, "fps", self.fps, f"must be at most {MAX_FPS:g} Hz (a control rate, not a sensor's)")
+            raise _fail(
+                s, "fps", self.fps, f"must be at most {MAX_FPS:g} Hz (a control rate, not a sensor's)"
+            )
         _choice(s, "method", self.method, ALIGN_METHODS, optional=False)
         _positive(s, "staleness_s", self.staleness_s, optional=False)
         _choice(s, "on_stale", self.on_stale, ON_STALE, optional=False)
@@ -746,6 +748,10 @@ def load_topic_map(path: str | pathlib.Path) -> TopicMap:
         ) from None
     try:
         data = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:  # any decoding problem names the file
+    except (
+        tomllib.TOMLDecodeError,
+        ValueError,
+        RecursionError,
+    ) as exc:  # any decoding problem names the file
         raise TopicMapError("path", str(path), f"not valid TOML: {one_line(exc)}") from None
     return TopicMap.from_dict(data, path=path.resolve())

@@ -40,8 +40,13 @@ def light(tmp_path_factory) -> dict[str, pathlib.Path]:
     """Short light bags (pose 100 Hz, F/T 500 Hz, commands 20 Hz, markers) of each storage kind."""
     tmp = tmp_path_factory.mktemp("light")
     return {
-        kind: bf.write_bag(kind, bf.bag_path(tmp, kind, f"light_{kind}"), light=True, duration_s=2.0,
-                           episodes_s=((0.2, 1.8),)).path
+        kind: bf.write_bag(
+            kind,
+            bf.bag_path(tmp, kind, f"light_{kind}"),
+            light=True,
+            duration_s=2.0,
+            episodes_s=((0.2, 1.8),),
+        ).path
         for kind in ("ros1", "sqlite3", "mcap")
     }
 
@@ -75,7 +80,13 @@ def test_a_topic_map_that_is_not_utf8_names_the_file(tmp_path):
 
 @pytest.mark.parametrize(
     "text",
-    [BASE + "[pose]\n", "pose = [\n", BASE + "x = 1979-05-27T07:32:00+25:00\n", "\ufeff" + BASE, "a = " + "[" * 2000],
+    [
+        BASE + "[pose]\n",
+        "pose = [\n",
+        BASE + "x = 1979-05-27T07:32:00+25:00\n",
+        "\ufeff" + BASE,
+        "a = " + "[" * 2000,
+    ],
 )
 def test_any_toml_decoding_problem_names_the_file(tmp_path, text):
     p = _write(tmp_path, text)
@@ -98,15 +109,25 @@ def test_any_toml_decoding_problem_names_the_file(tmp_path, text):
         ("[wrench]\ntopic = '/w'\nfields = 3\n", "wrench.fields=3", "list of field paths"),
         ("[wrench]\ntopic = '/w'\nfields = ['a', 1]\n", "wrench.fields=", "it holds a string and an integer"),
         ("[wrench]\ntopic = '/w'\nstamp = 0\n", "wrench.stamp=0", "must be a string"),
-        ("[boundary]\nmode = 'topic'\ntopic = '/e'\nstart = 1.5\n", "boundary.start=1.5", "a string, boolean"),
+        (
+            "[boundary]\nmode = 'topic'\ntopic = '/e'\nstart = 1.5\n",
+            "boundary.start=1.5",
+            "a string, boolean",
+        ),
         ("[success]\ntopic = '/s'\ngrace_s = inf\n", "success.grace_s=inf", "finite"),
         ("[boundary]\nmin_duration_s = inf\n", "boundary.min_duration_s=inf", "finite"),
-        ("[[images]]\nname = 'w'\ntopic = '/i'\nstaleness_s = 'x'\n", "images[0].staleness_s='x'", "a number"),
+        (
+            "[[images]]\nname = 'w'\ntopic = '/i'\nstaleness_s = 'x'\n",
+            "images[0].staleness_s='x'",
+            "a number",
+        ),
     ],
 )
 def test_every_topic_map_key_has_its_type_checked(tmp_path, extra, field, why):
     # the map's own fields are never trusted by type: default_source = 1 used to pass as ActionSource(1)
-    p = _write(tmp_path, BASE.replace("[pose]", extra + "[pose]", 1) if not extra.startswith("[") else BASE + extra)
+    p = _write(
+        tmp_path, BASE.replace("[pose]", extra + "[pose]", 1) if not extra.startswith("[") else BASE + extra
+    )
     with pytest.raises(TopicMapError) as err:
         load_topic_map(p)
     msg = _one_line(err.value, p, field)
@@ -116,12 +137,17 @@ def test_every_topic_map_key_has_its_type_checked(tmp_path, extra, field, why):
 def test_the_types_check_keeps_what_maps_and_code_may_say(tmp_path, example):
     from shield_data.schema import ActionSource
 
-    p = _write(tmp_path, BASE.replace("[pose]", 'default_source = "agent"\n[pose]', 1)
-               + "fields = 'twist.linear, twist.angular'\n[boundary]\nmode = 'topic'\ntopic = '/e'\nstart = 'go'\n")
+    p = _write(
+        tmp_path,
+        BASE.replace("[pose]", 'default_source = "agent"\n[pose]', 1)
+        + "fields = 'twist.linear, twist.angular'\n[boundary]\nmode = 'topic'\ntopic = '/e'\nstart = 'go'\n",
+    )
     tm = load_topic_map(p)
     assert tm.default_source == ActionSource.AGENT and tm.action.fields == ("twist.linear", "twist.angular")
     assert tm.boundary.start == ("go",)
-    assert dataclasses.replace(example, default_source=ActionSource.AGENT).default_source == ActionSource.AGENT
+    assert (
+        dataclasses.replace(example, default_source=ActionSource.AGENT).default_source == ActionSource.AGENT
+    )
 
 
 # ------------------------------------------------------------------------------------- control rates
@@ -171,15 +197,23 @@ def test_a_missing_topic_is_one_line_with_the_first_topics_and_a_count(light, ex
     assert "geometry_msgs/msg/PoseStamped" in msg
     many = {f"/topic_{i:02d}": "std_msgs/msg/Bool" for i in range(LISTED_TOPICS + 14)}
     listed = list_topics(many, {t: 7 for t in many})
-    assert "\n" not in listed and listed.endswith("and 14 more") and "/topic_00 (std_msgs/msg/Bool, 7 msgs)" in listed
+    assert (
+        "\n" not in listed
+        and listed.endswith("and 14 more")
+        and "/topic_00 (std_msgs/msg/Bool, 7 msgs)" in listed
+    )
     assert f"/topic_{LISTED_TOPICS:02d}" not in listed
 
 
 def _bad_bags(tmp: pathlib.Path, good: dict[str, pathlib.Path]) -> dict[str, pathlib.Path]:
     out: dict[str, pathlib.Path] = {}
     ros1 = good["ros1"].read_bytes()
-    for name, data in {"truncated.bag": ros1[: len(ros1) // 2], "header_only.bag": ros1[:13],
-                       "empty.bag": b"", "garbage.bag": os.urandom(2048)}.items():
+    for name, data in {
+        "truncated.bag": ros1[: len(ros1) // 2],
+        "header_only.bag": ros1[:13],
+        "empty.bag": b"",
+        "garbage.bag": os.urandom(2048),
+    }.items():
         (tmp / name).write_bytes(data)
         out[name] = tmp / name
     (tmp / "empty_dir").mkdir()
@@ -195,7 +229,9 @@ def _bad_bags(tmp: pathlib.Path, good: dict[str, pathlib.Path]) -> dict[str, pat
         f.unlink()
     for f in copy("mcap", "missing_mcap").glob("*.mcap"):
         f.unlink()
-    (copy("sqlite3", "bad_yaml") / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: [\n  x: 1\n")
+    (copy("sqlite3", "bad_yaml") / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: [\n  x: 1\n"
+    )
     (copy("sqlite3", "wrong_yaml") / "metadata.yaml").write_text("foo: 1\n")
     (copy("sqlite3", "binary_yaml") / "metadata.yaml").write_bytes(b"\xff\xfe\x00garbage")
     (copy("sqlite3", "empty_yaml") / "metadata.yaml").write_bytes(b"")
@@ -213,9 +249,22 @@ def bad_bags(tmp_path_factory, light) -> dict[str, pathlib.Path]:
     return _bad_bags(tmp_path_factory.mktemp("bad_bags"), light)
 
 
-BAD_BAGS = ["truncated.bag", "header_only.bag", "empty.bag", "garbage.bag", "empty_dir", "missing_db3",
-            "missing_mcap", "bad_yaml", "wrong_yaml", "binary_yaml", "empty_yaml", "truncated_db3",
-            "truncated_mcap", "garbage.db3"]
+BAD_BAGS = [
+    "truncated.bag",
+    "header_only.bag",
+    "empty.bag",
+    "garbage.bag",
+    "empty_dir",
+    "missing_db3",
+    "missing_mcap",
+    "bad_yaml",
+    "wrong_yaml",
+    "binary_yaml",
+    "empty_yaml",
+    "truncated_db3",
+    "truncated_mcap",
+    "garbage.db3",
+]
 
 
 @pytest.mark.parametrize("name", BAD_BAGS)

@@ -169,7 +169,9 @@ def check_rate(bag: str, fps: float, streams: Mapping[str, Stream]) -> None:
 class Sampler:
     """Samples the mapped streams of one bag at an episode's ticks, with each role's method and limit."""
 
-    def __init__(self, bag: str, topic_map: TopicMap, opts: Options, streams: Mapping[str, Stream], t_bag: int):
+    def __init__(
+        self, bag: str, topic_map: TopicMap, opts: Options, streams: Mapping[str, Stream], t_bag: int
+    ):
         self.bag, self.map, self.opts, self.streams, self.t_bag = bag, topic_map, opts, streams, t_bag
 
     def spec(self, role: str) -> Any:
@@ -196,9 +198,8 @@ class Sampler:
 
     def window(self, seg: Segment) -> str:
         """``episode i (a s to b s)``, times from the bag's start."""
-        return (
-            f"episode {seg.index} ({(seg.start - self.t_bag) / NS:.3f} s to {(seg.stop - self.t_bag) / NS:.3f} s)"
-        )
+        a, b = (seg.start - self.t_bag) / NS, (seg.stop - self.t_bag) / NS
+        return f"episode {seg.index} ({a:.3f} s to {b:.3f} s)"
 
     def at(
         self,
@@ -251,4 +252,3 @@ class Sampler:
             "stale": int(stale.sum()),
         }
         return values, age
-

@@ -69,7 +69,6 @@ def read_bag_episodes(
     return read_bag(path, tm, opts, task, progress)
 
 
-
 def _log_stem(path: PathLike | Sequence[PathLike]) -> str:
     p = bag_paths(path)[0]
     name = p.name[: -len(p.suffix)] if p.suffix else p.name

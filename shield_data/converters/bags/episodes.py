@@ -93,9 +93,13 @@ def _prepare_pose(bag: str, topic_map: TopicMap, pose: Stream) -> None:
     bad = np.flatnonzero(~np.isfinite(norm) | (norm < 1e-6))
     if bad.size:
         raise FieldPathError(
-            bag, "pose", pose.topic, pose.msgtype,
+            bag,
+            "pose",
+            pose.topic,
+            pose.msgtype,
             ", ".join(pose.names),
-            f"message {bad[0]} has orientation {pose.v[bad[0], 3:7].tolist()}, not a quaternion (order {order})",
+            f"message {bad[0]} has orientation {pose.v[bad[0], 3:7].tolist()}, not a quaternion "
+            f"(order {order})",
         )
     pose.v = np.concatenate([pose.v[:, :3], continuous(q / norm[:, None])], axis=1)
 
@@ -112,7 +116,9 @@ def read_bag(
     src = BagSource.of(path)
     bag = src.bag
     with BagReader(src.paths, bag, topic_map) as reader:
-        reader.complete_types(topic_map, [s.topic for s in mapped_specs(topic_map) if s.topic in reader.topics])
+        reader.complete_types(
+            topic_map, [s.topic for s in mapped_specs(topic_map) if s.topic in reader.topics]
+        )
         resolver = Resolver(bag, reader.typestore, reader.topics, reader.counts)
         streams, extractors = plan_streams(bag, resolver, topic_map)
         t_bag = reader.start_time
@@ -128,7 +134,13 @@ def read_bag(
     report = AlignmentReport(bag=bag, storage=storage_kind(src.paths), fps=opts.fps)
     for role, st in streams.items():
         report.streams[role] = StreamReport(
-            role, st.topic, st.msgtype, sampler.method(role), st.stamp, int(st.t.size), st.rate_hz,
+            role,
+            st.topic,
+            st.msgtype,
+            sampler.method(role),
+            st.stamp,
+            int(st.t.size),
+            st.rate_hz,
             staleness_limit_s=sampler.limit(role),
         )
     src.digests, src.digest = bag_digest(bag, src.paths)
@@ -250,7 +262,10 @@ class EpisodeBuilder:
         lo = np.searchsorted(pose.t, seg.start, side="left")
         hi = np.searchsorted(pose.t, seg.stop, side="right")
         if hi <= lo:
-            msg = f"pose topic {pose.topic!r} has no messages in {self.sampler.window(seg)}; {pose.span(self.sampler.t_bag)}"
+            msg = (
+                f"pose topic {pose.topic!r} has no messages in {self.sampler.window(seg)}; "
+                f"{pose.span(self.sampler.t_bag)}"
+            )
             if self.sampler.on_stale("pose") == "drop_episode":
                 raise Drop(msg)
             raise NoMessagesError(self.bag, msg)
@@ -260,7 +275,11 @@ class EpisodeBuilder:
         except ValueError as exc:
             raise BagError(self.bag, f"episode {seg.index}: fps={fps:g}: {exc}") from None
         T = tk.size - 1
-        summary.start_s, summary.duration_s, summary.steps = (t0 - self.sampler.t_bag) / NS, (t_end - t0) / NS, T
+        summary.start_s, summary.duration_s, summary.steps = (
+            (t0 - self.sampler.t_bag) / NS,
+            (t_end - t0) / NS,
+            T,
+        )
         min_s = self.map.boundary.min_duration_s
         if T < 1 or (t_end - t0) / NS < min_s:
             raise Drop(
@@ -311,13 +330,21 @@ class EpisodeBuilder:
         names = list(spec.names) if spec.names is not None else self.extractors["action"].names(width)
         if len(names) != width:
             raise FieldPathError(
-                self.bag, "action", st.topic, st.msgtype, ", ".join(st.names),
+                self.bag,
+                "action",
+                st.topic,
+                st.msgtype,
+                ", ".join(st.names),
                 f"these fields hold {width} values but action.names has {len(names)}: {names}",
             )
         scale = list(spec.scale) if isinstance(spec.scale, tuple) else [float(spec.scale)] * width
         if len(scale) != width:
             raise FieldPathError(
-                self.bag, "action", st.topic, st.msgtype, ", ".join(st.names),
+                self.bag,
+                "action",
+                st.topic,
+                st.msgtype,
+                ", ".join(st.names),
                 f"these fields hold {width} values but action.scale has {len(scale)}: {scale}",
             )
         a = raw / np.asarray(scale)
@@ -407,7 +434,9 @@ class EpisodeBuilder:
             "control_hz": opts.fps,
             "alignment_method": opts.method,
             "stream_methods": {
-                role: self.sampler.method(role) for role in self.streams if role not in ("success", "boundary")
+                role: self.sampler.method(role)
+                for role in self.streams
+                if role not in ("success", "boundary")
             },
             "staleness_s": opts.staleness_s,
             "on_stale": opts.on_stale,

@@ -170,7 +170,11 @@ class Resolver:
             if isinstance(step, str):
                 if kind != 2:
                     raise FieldPathError(
-                        self.bag, role, topic, msgtype, path,
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
                         f"{steps_name(done)!r} is {node_name(node)}, which has no field {step!r}"
                         + ("; index it first, e.g. [0]" if kind in (3, 4) else ""),
                     )
@@ -178,21 +182,33 @@ class Resolver:
                 if step not in fields:
                     where = f"{steps_name(done)!r} ({arg})" if done else arg
                     raise FieldPathError(
-                        self.bag, role, topic, msgtype, path,
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
                         f"{where} has no field {step!r}; its fields are: {self.fields_of(arg)}",
                     )
                 node = fields[step]
             else:
                 if kind not in (3, 4):
                     raise FieldPathError(
-                        self.bag, role, topic, msgtype, path,
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
                         f"{steps_name(done)!r} is {node_name(node)}, not an array; it cannot "
                         f"be indexed with [{step}]",
                     )
                 sub, n = arg
                 if kind == 3 and step >= n:
                     raise FieldPathError(
-                        self.bag, role, topic, msgtype, path,
+                        self.bag,
+                        role,
+                        topic,
+                        msgtype,
+                        path,
                         f"index [{step}] is out of range: {steps_name(done)!r} has {n} elements",
                     )
                 node = sub
@@ -219,7 +235,11 @@ class Resolver:
                 out.extend(self._expand(role, topic, msgtype, path, (*steps, i), sub))
             return out
         raise FieldPathError(
-            self.bag, role, topic, msgtype, path,
+            self.bag,
+            role,
+            topic,
+            msgtype,
+            path,
             f"{steps_name(steps)!r} is a sequence of {node_name(sub)} messages of varying "
             f"length; pick one element, e.g. {steps_name(steps)}[0]",
         )
@@ -233,7 +253,11 @@ class Resolver:
             bad = [leaf for leaf in got if leaf.base not in NUMERIC and (numeric or leaf.vector)]
             if bad:
                 raise FieldPathError(
-                    self.bag, role, topic, msgtype, path,
+                    self.bag,
+                    role,
+                    topic,
+                    msgtype,
+                    path,
                     f"{bad[0].name!r} is {bad[0].base}{'[]' if bad[0].vector else ''}, not a "
                     f"number{'' if numeric else ' or a string'}; the fields of {msgtype} are: "
                     f"{self.fields_of(msgtype)}",
@@ -249,4 +273,3 @@ class Resolver:
 
 def steps_name(steps: Sequence[str | int]) -> str:
     return Leaf(tuple(steps), "", False, 1).name or "<message>"
-

@@ -100,4 +100,3 @@ def decode_image(bag: str, topic: str, index: int, payload: tuple) -> np.ndarray
         return np.repeat(img, 3, axis=2)
     img = img[..., :3]
     return np.ascontiguousarray(img[..., ::-1] if bgr else img)
-

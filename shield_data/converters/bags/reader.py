@@ -109,7 +109,9 @@ def bag_digest(bag: str, paths: list[pathlib.Path]) -> tuple[dict[str, str], str
     try:
         for p in paths:
             if p.is_dir():
-                files.extend((f.relative_to(p.parent).as_posix(), f) for f in sorted(p.rglob("*")) if f.is_file())
+                files.extend(
+                    (f.relative_to(p.parent).as_posix(), f) for f in sorted(p.rglob("*")) if f.is_file()
+                )
             else:
                 files.append((p.name, p))
         digests = {name: _sha256(f) for name, f in files}
@@ -122,9 +124,7 @@ def bag_digest(bag: str, paths: list[pathlib.Path]) -> tuple[dict[str, str], str
 
 
 # ------------------------------------------------------------------------------------------- types
-def type_closure(
-    name: str, sources: Mapping[str, Any], have: Mapping[str, Any], out: dict[str, Any]
-) -> None:
+def type_closure(name: str, sources: Mapping[str, Any], have: Mapping[str, Any], out: dict[str, Any]) -> None:
     if name in out or name in have or name not in sources:
         return
     out[name] = sources[name]
@@ -161,7 +161,7 @@ def complete_types(reader: Any, topic_map: TopicMap, topics: Sequence[str]) -> N
                 f"cannot read: {exc.strerror or exc}",
                 path=topic_map.path,
             ) from None
-        except Exception as exc:  # noqa: BLE001 -- rosbags' parsers raise their own errors for a bad definition
+        except Exception as exc:  # noqa: BLE001 -- rosbags' parsers raise their own errors
             raise TopicMapError(
                 f"types.definitions.{name}", str(p), f"not a valid definition: {exc}", path=topic_map.path
             ) from None
@@ -199,7 +199,7 @@ class BagReader:
             self.start_time = int(self._reader.start_time) if self.topics else 0
         except ShieldDataError:
             raise
-        except Exception as exc:  # noqa: BLE001 -- rosbags raises reader, typesys, sqlite, yaml, struct errors
+        except Exception as exc:  # noqa: BLE001 -- reader, typesys, sqlite, yaml, struct errors
             self.close()
             raise BagReadError(bag, f"cannot read the bag: {_foreign(exc)}") from None
 
@@ -222,7 +222,7 @@ class BagReader:
         return self._reader.typestore
 
     def complete_types(self, topic_map: TopicMap, topics: Sequence[str]) -> None:
-        """Register the message types of ``topics`` that the bag does not define (see :func:`complete_types`)."""
+        """Register the types of ``topics`` that the bag does not define (see :func:`complete_types`)."""
         complete_types(self._reader, topic_map, topics)
 
     def read(self, streams: Mapping[str, Any], progress: ProgressFn | None = None) -> None:
@@ -249,13 +249,16 @@ class BagReader:
                     self.bag, f"cannot read messages (after log time {t_log} ns): {_foreign(exc)}"
                 ) from None
             raise FieldPathError(
-                self.bag, current.role, current.topic, current.msgtype,
+                self.bag,
+                current.role,
+                current.topic,
+                current.msgtype,
                 ", ".join(current.names),
                 f"message at log time {t_log} ns: {type(exc).__name__}: {exc}",
             ) from None
         except ShieldDataError:
             raise
-        except Exception as exc:  # noqa: BLE001 -- corrupt chunks fail as reader, serde, struct or codec errors
+        except Exception as exc:  # noqa: BLE001 -- corrupt chunks: reader, serde, struct, codec errors
             raise BagReadError(
                 self.bag, f"cannot read messages (after log time {t_log} ns): {_foreign(exc)}"
             ) from None

@@ -82,7 +82,10 @@ class Stream:
                 first = len(raw[0])
                 k = next(i for i, r in enumerate(raw) if len(r) != first)
                 raise FieldPathError(
-                    bag, self.role, self.topic, self.msgtype,
+                    bag,
+                    self.role,
+                    self.topic,
+                    self.msgtype,
                     ",".join(self.names) or "fields",
                     f"message {k} has {len(raw[k])} values, message 0 has {first}",
                 )
@@ -145,7 +148,11 @@ def plan_streams(bag: str, res: Resolver, m: TopicMap) -> tuple[dict[str, Stream
         stamp = getattr(spec, "stamp", "auto")
         if stamp == "header" and not header:
             raise FieldPathError(
-                bag, role, spec.topic, msgtype, "header.stamp",
+                bag,
+                role,
+                spec.topic,
+                msgtype,
+                "header.stamp",
                 f"stamp = 'header' but {msgtype} has no header; its fields are: {res.fields_of(msgtype)}",
             )
         st = Stream(
@@ -194,7 +201,10 @@ def _numeric_extractor(bag: str, res: Resolver, role: str, spec: Any, msgtype: s
     want = WIDTH.get(role)
     if want is not None and ex.width is not None and ex.width != want:
         raise FieldPathError(
-            bag, role, spec.topic, msgtype,
+            bag,
+            role,
+            spec.topic,
+            msgtype,
             ", ".join(paths),
             f"these fields hold {ex.width} values ({', '.join(ex.names(ex.width))}); "
             f"{role} needs {want}"
@@ -221,7 +231,11 @@ def _label_extractor(bag: str, res: Resolver, role: str, spec: Any, msgtype: str
     ex = res.extractor(role, spec.topic, msgtype, [field], numeric=role != "boundary")
     if ex.width != 1:
         raise FieldPathError(
-            bag, role, spec.topic, msgtype, field,
+            bag,
+            role,
+            spec.topic,
+            msgtype,
+            field,
             f"must name one value, it holds {ex.width or 'a sequence of'} values",
         )
     return ex
