@@ -39,6 +39,10 @@ class CurriculumConfig:
             raise ConfigError("curriculum.start_fraction", self.start_fraction, "must be in (0, 1]")
         if self.levels < 1:
             raise ConfigError("curriculum.levels", self.levels, "must be >= 1")
+        if not 0 <= self.promote_at <= 1:
+            raise ConfigError("curriculum.promote_at", self.promote_at, "must be in [0, 1]")
+        if self.window < 1:
+            raise ConfigError("curriculum.window", self.window, "must be >= 1")
         if not 0 < self.action_scale_start <= 1:
             raise ConfigError("curriculum.action_scale_start", self.action_scale_start, "must be in (0, 1]")
 

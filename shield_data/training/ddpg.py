@@ -56,13 +56,20 @@ class DDPGConfig:
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
+        if not self.hidden or min(self.hidden) < 1:
+            raise ConfigError("ddpg.hidden", self.hidden, "needs at least one layer, each of >= 1 units")
         for f in ("gamma", "tau"):
             if not 0 < getattr(self, f) <= 1:
-                raise ConfigError(f, getattr(self, f), "must be in (0, 1]")
-        if self.n_step < 1:
-            raise ConfigError("n_step", self.n_step, "must be >= 1")
-        if self.batch_size < 1:
-            raise ConfigError("batch_size", self.batch_size, "must be >= 1")
+                raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be in (0, 1]")
+        for f in ("n_step", "batch_size"):
+            if getattr(self, f) < 1:
+                raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be >= 1")
+        for f in ("actor_lr", "critic_lr"):
+            if not getattr(self, f) > 0:
+                raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be > 0")
+        for f in ("n_step_weight", "weight_decay", "exploration_noise"):
+            if not getattr(self, f) >= 0:
+                raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be >= 0")
 
 
 class DDPGLearner:

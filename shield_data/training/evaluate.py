@@ -6,12 +6,12 @@ import dataclasses
 import json
 import math
 import pathlib
-from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
 
 from shield_data.errors import ConfigError
+from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.collector import episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import Policy
@@ -60,16 +60,18 @@ class EvalConfig:
 
 
 def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, policy_id: str,
-                    log_dir: pathlib.Path | None = None,
-                    progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> dict[str, Any]:
-    """Run the episodes and summarise them (the RESULTS.json schema)."""
+                    log_dir: pathlib.Path | None = None, progress: ProgressSink | None = None,
+                    stage: str | None = None) -> dict[str, Any]:
+    """Run the episodes and summarise them (the RESULTS.json schema).
+
+    ``progress`` gets ``StageStarted`` / ``StageAdvanced`` (per episode) / ``StageFinished`` events of the
+    stage ``stage`` (default ``eval <policy_id>``)."""
     from shield_data.sim_collect.collector import episode_log_name
 
-    it: Iterator[int] = iter(range(episodes))
-    if progress is not None:
-        it = progress(it)
+    stage = stage or f"eval {policy_id}"
+    emit(progress, StageStarted(stage, total=episodes, unit="ep"))
     succ_times, outcomes = [], []
-    for i in it:
+    for i in range(episodes):
         path = None if log_dir is None else pathlib.Path(log_dir) / episode_log_name(i)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -78,6 +80,8 @@ def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: i
                          "sim_fault": r.sim_fault})
         if r.success:
             succ_times.append(r.duration_s)
+        emit(progress, StageAdvanced(stage, done=i + 1, total=episodes))
+    emit(progress, StageFinished(stage))
     k = sum(o["success"] for o in outcomes)
     lo, hi = wilson_interval(k, episodes)
     return {

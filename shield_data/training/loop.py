@@ -11,6 +11,7 @@ import collections
 import contextlib
 import dataclasses
 import json
+import math
 import pathlib
 import shutil
 import time
@@ -112,8 +113,18 @@ class TrainConfig:
         for f in ("offline_steps", "online_episodes"):
             if getattr(self, f) < 0:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")
-        if self.updates_per_step < 0:
-            raise ConfigError("updates_per_step", self.updates_per_step, "must be >= 0")
+        for f in ("online_minutes", "updates_per_step"):
+            if not getattr(self, f) >= 0:
+                raise ConfigError(f, getattr(self, f), "must be >= 0")
+        if not 0 <= self.target_success <= 1:
+            raise ConfigError("target_success", self.target_success, "must be in [0, 1]")
+        for f in ("window", "checkpoint_every", "torch_threads"):
+            if getattr(self, f) < 1:
+                raise ConfigError(f, getattr(self, f), "must be >= 1")
+        if self.epsilon is not None:
+            eps = tuple(float(e) for e in self.epsilon)
+            if len(eps) != 4 or not all(math.isfinite(e) and e >= 0 for e in eps):
+                raise ConfigError("epsilon", self.epsilon, "needs 4 finite bounds >= 0 (x, y, z m; rz rad)")
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -293,7 +304,7 @@ def _train_run(cfg: TrainConfig, task, featurizer: Featurizer, learner: DDPGLear
                         **m, "wall_s": time.perf_counter() - t0}, flush=True)
         tick("online", i + 1, rate, level, max(0.0, budget_s - (time.perf_counter() - t_online)))
         if promoted:
-            runlog.event(Note(f"seed {cfg.seed}: curriculum level {curriculum.level} (epsilon "
+            runlog.event(Note(f"curriculum: level {curriculum.level} (epsilon "
                               f"{[round(e, 5) for e in curriculum.options()['epsilon']]})"))
         if len(recent) == cfg.window and rate > best_rate:
             best_rate, best_at = rate, i

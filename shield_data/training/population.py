@@ -15,9 +15,10 @@ import pathlib
 import signal
 import sys
 import time
-from collections.abc import Callable
 
-from shield_data.training.loop import TrainConfig, train
+from shield_data.errors import ShieldDataError
+from shield_data.progress import Note, ProgressSink, StopReason, emit, from_dict
+from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
 
 
 def _child(cfg: TrainConfig) -> None:
@@ -35,38 +36,67 @@ def _summary(run: pathlib.Path) -> dict | None:
     return cfg.get("summary")
 
 
-def _last_log(run: pathlib.Path) -> dict | None:
-    try:
-        with open(run / "train_log.jsonl", "rb") as fh:
-            fh.seek(0, 2)
-            fh.seek(max(0, fh.tell() - 4096))
-            lines = fh.read().decode(errors="replace").strip().splitlines()
-        return json.loads(lines[-1]) if lines else None
-    except (OSError, ValueError):
-        return None
+def reached_target(summary: dict | None) -> bool:
+    """Whether a run's summary says its online phase stopped at the target success (``StopReason.TARGET``)."""
+    return bool(summary) and summary.get("stop") == StopReason.TARGET.value
 
 
-def train_population(base: TrainConfig, seeds: list[int], *,
-                     progress: Callable[[dict[int, dict | None]], None] | None = None,
+class _EventTail:
+    """Follows a child's ``progress.jsonl``: each call returns the events of the complete lines added since."""
+
+    def __init__(self, path: pathlib.Path) -> None:
+        self.path, self.offset = path, 0
+
+    def read(self) -> list:
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                data = fh.read()
+        except OSError:  # not created yet
+            return []
+        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
+        self.offset += end
+        events = []
+        for line in data[:end].splitlines():
+            try:
+                events.append(from_dict(json.loads(line)))
+            except (ValueError, KeyError, TypeError):  # not an event line: skip, never stop the parent
+                continue
+        return events
+
+
+def train_population(base: TrainConfig, seeds: list[int], *, progress: ProgressSink | None = None,
                      poll_s: float = 1.0) -> tuple[pathlib.Path, dict[int, dict | None]]:
-    """Train ``base`` once per seed under ``base.out/seed_<s>``; return (best run dir, summaries by seed)."""
+    """Train ``base`` once per seed under ``base.out/seed_<s>``; return (best run dir, summaries by seed).
+
+    ``progress`` gets every seed's typed events as its run emits them (``TrainProgress`` and
+    ``TrainFinished`` carry the seed; each ``Note`` of a parallel seed gets a ``seed S:`` prefix), read back from
+    the children's ``progress.jsonl``. A summary carries its ``seed`` and typed ``stop``.
+    """
     if len(seeds) == 1:
         cfg = dataclasses.replace(base, seed=seeds[0], out=base.out / f"seed_{seeds[0]}")
-        return cfg.out, {seeds[0]: train(cfg)}
+        return cfg.out, {seeds[0]: train(cfg, progress=progress)}
     ctx = multiprocessing.get_context("spawn")
     runs = {s: base.out / f"seed_{s}" for s in seeds}
+    tails = {s: _EventTail(r / PROGRESS_LOG) for s, r in runs.items()}
     procs = {s: ctx.Process(target=_child, args=(dataclasses.replace(base, seed=s, out=runs[s]),), daemon=True)
              for s in seeds}
+
+    def forward() -> None:
+        for s, tail in tails.items():
+            for event in tail.read():
+                if isinstance(event, Note):
+                    event = Note(f"seed {s}: {event.text}")
+                emit(progress, event)
+
     for p in procs.values():
         p.start()
     winner: int | None = None
     try:
         while any(p.is_alive() for p in procs.values()):
-            if progress is not None:
-                progress({s: _last_log(r) for s, r in runs.items()})
+            forward()
             for s, p in procs.items():
-                summ = _summary(runs[s]) if not p.is_alive() else None
-                if summ and summ.get("stop_reason", "").startswith("recent success"):
+                if not p.is_alive() and reached_target(_summary(runs[s])):
                     winner = s
             if winner is not None:
                 break
@@ -76,13 +106,12 @@ def train_population(base: TrainConfig, seeds: list[int], *,
             if p.is_alive():
                 p.terminate()
             p.join()
+    forward()  # the last events of the seeds that finished
     summaries = {s: _summary(r) for s, r in runs.items()}
     done = {s: v for s, v in summaries.items() if v}
     if not done:
-        from shield_data.errors import ShieldDataError
-
         codes = {s: p.exitcode for s, p in procs.items()}
         raise ShieldDataError(f"every training seed failed (exit codes by seed {codes}); "
-                              f"see {base.out}/seed_*/train_log.jsonl")
+                              f"see {base.out}/seed_*/{TRAIN_LOG}")
     best = winner if winner is not None else max(done, key=lambda s: done[s].get("selected_success", 0.0))
     return runs[best], summaries

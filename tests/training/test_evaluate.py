@@ -148,3 +148,15 @@ def test_eval_config_validation() -> None:
     with pytest.raises(ConfigError, match="episodes"):
         EvalConfig(policy="scripted", episodes=0)
     assert math.isclose(EvalConfig(policy="scripted").episodes, 200)
+
+
+def test_evaluate_policy_emits_stage_events(make_env, task) -> None:
+    from shield_data.progress import StageAdvanced, StageFinished, StageStarted
+
+    got: list = []
+    policy, pid = resolve_policy("scripted", task)
+    evaluate_policy(make_env(task.replace(episode_s=0.3)), policy, episodes=2, seed=0, policy_id=pid,
+                    progress=got.append)
+    stage = f"eval {pid}"
+    assert got == [StageStarted(stage, total=2, unit="ep"), StageAdvanced(stage, done=1, total=2),
+                   StageAdvanced(stage, done=2, total=2), StageFinished(stage)]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -39,3 +40,47 @@ def test_a_terminated_seed_exits_cleanly(tmp_path, dataset) -> None:
     assert "exitcode 143" in r.stdout, (r.stdout, r.stderr)  # SystemExit from the SIGTERM handler, not -15
     assert "leaked semaphore" not in r.stderr
     assert '"online"' in (tmp_path / "run" / "train_log.jsonl").read_text()
+
+
+def test_event_tail_reads_only_complete_lines(tmp_path) -> None:
+    from shield_data.progress import Note, to_dict
+    from shield_data.training.population import _EventTail
+
+    path = tmp_path / "progress.jsonl"
+    tail = _EventTail(path)
+    assert tail.read() == []  # not created yet
+    line = json.dumps(to_dict(Note("a"))) + "\n"
+    path.write_text(line + line[:10])
+    assert tail.read() == [Note("a")]
+    with open(path, "a") as fh:
+        fh.write(line[10:] + "not json\n")
+    assert tail.read() == [Note("a")] and tail.read() == []
+
+
+def test_reached_target_is_the_typed_stop() -> None:
+    from shield_data.training.population import reached_target
+
+    assert reached_target({"stop": "target", "stop_reason": "recent success 1.00 >= 0.99"})
+    assert not reached_target({"stop": "time", "stop_reason": "recent success"})  # no prefix matching
+    assert not reached_target(None) and not reached_target({})
+
+
+def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dataset) -> None:
+    from shield_data.progress import Note, StopReason, TrainFinished, TrainProgress
+    from shield_data.training.curriculum import CurriculumConfig
+    from shield_data.training.loop import TrainConfig
+    from shield_data.training.population import train_population
+
+    got: list = []
+    base = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "runs", offline_steps=2,
+                       online_episodes=3, window=1, target_success=0.0, log_online=False,
+                       curriculum=CurriculumConfig(start_fraction=1.0))
+    run, summaries = train_population(base, [5, 6], progress=got.append, poll_s=0.2)
+    seed = next(s for s in (5, 6) if run == base.out / f"seed_{s}")
+    assert summaries[seed]["seed"] == seed and summaries[seed]["stop"] == StopReason.TARGET.value
+    finished = [e for e in got if isinstance(e, TrainFinished)]
+    assert seed in {e.seed for e in finished} and all(e.stop_reason is StopReason.TARGET for e in finished)
+    ticks = [e for e in got if isinstance(e, TrainProgress)]
+    assert {e.seed for e in ticks} <= {5, 6} and seed in {e.seed for e in ticks}
+    notes = [e.text for e in got if isinstance(e, Note)]
+    assert notes and all(t.startswith(("seed 5: ", "seed 6: ")) for t in notes)

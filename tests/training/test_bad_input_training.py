@@ -1,0 +1,67 @@
+"""Bad input to ``train``: each root cause gets a typed one-line error before any work, never a traceback."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+
+import pyarrow.parquet as pq
+import pytest
+
+from shield_data.errors import ConfigError, DatasetError
+from shield_data.training.loop import TrainConfig, train
+
+
+def _cfg(dataset, out: pathlib.Path, root: pathlib.Path | None = None) -> TrainConfig:
+    return TrainConfig(dataset=root or dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=1,
+                       online_episodes=0)
+
+
+def _without_action(dataset, tmp_path: pathlib.Path, *, in_info: bool) -> pathlib.Path:
+    """A copy of the fixture dataset whose data files lack the ``action`` column (and, unless ``in_info``,
+    whose ``meta/info.json`` no longer declares it)."""
+    root = tmp_path / "no-action"
+    shutil.copytree(dataset.root, root)
+    files = sorted((root / "data").rglob("*.parquet"))
+    assert files
+    for p in files:
+        pq.write_table(pq.read_table(p).drop(["action"]), p)
+    if not in_info:
+        info = json.loads((root / "meta" / "info.json").read_text())
+        del info["features"]["action"]
+        (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    return root
+
+
+def test_out_pointing_at_a_file_is_a_config_error(dataset, tmp_path) -> None:
+    out = tmp_path / "run"
+    out.write_text("keep me")
+    with pytest.raises(ConfigError, match="out=.*is a file") as exc:
+        train(_cfg(dataset, out))
+    assert "\n" not in str(exc.value) and str(out) in str(exc.value)
+    assert out.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("in_info", [True, False], ids=["declared-but-absent", "undeclared"])
+def test_dataset_without_action_is_a_dataset_error(dataset, tmp_path, in_info) -> None:
+    root = _without_action(dataset, tmp_path, in_info=in_info)
+    out = tmp_path / "run"
+    with pytest.raises(DatasetError, match="action") as exc:
+        train(_cfg(dataset, out, root))
+    assert "\n" not in str(exc.value) and str(root) in str(exc.value)
+    assert not out.exists()  # refused before any work: no run directory
+
+
+def test_cli_train_bad_inputs_exit_2_with_one_line(dataset, tmp_path, capsys) -> None:
+    from shield_data.cli import main
+
+    out_file = tmp_path / "run.txt"
+    out_file.write_text("x")
+    root = _without_action(dataset, tmp_path, in_info=True)
+    for args, what in (([str(dataset.root), str(out_file)], "out"), ([str(root), str(tmp_path / "r2")], "action")):
+        rc = main(["train", "--dataset", args[0], "--repo-id", dataset.repo_id, "--out", args[1],
+                   "--offline-steps", "1", "--online-episodes", "0"])
+        err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("shield-data")]
+        assert rc == 2 and len(err) == 1 and what in err[0], err
+        assert "Traceback" not in err[0]

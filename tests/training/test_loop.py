@@ -1,0 +1,78 @@
+"""The training loop's typed progress events, its run logs (closed however a run ends) and its summary."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from shield_data.progress import Note, StopReason, TrainFinished, TrainProgress, from_dict
+from shield_data.training.curriculum import CurriculumConfig
+from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
+
+
+def _events(run) -> list:
+    return [from_dict(json.loads(line)) for line in (run / PROGRESS_LOG).read_text().splitlines()]
+
+
+def test_progress_log_of_a_run(train_run) -> None:
+    events, s = _events(train_run.dir), train_run.summary
+    assert isinstance(events[0], Note) and events[0].text.startswith("offline: ")
+    ticks = [e for e in events if isinstance(e, TrainProgress)]
+    assert [(t.phase, t.episode) for t in ticks] == [("offline", 0), ("online", 1), ("online", 2)]
+    assert all(t.seed == 0 for t in ticks) and ticks[-1].learner_steps == s["learner_steps"]
+    assert ticks[0].budget_left_s is None and all(0 <= t.budget_left_s <= 8 * 60 for t in ticks[1:])
+    assert ticks[-1].replay == s["replay_size"] and ticks[1].elapsed_s <= ticks[2].elapsed_s
+    assert events[-1] == TrainFinished(seed=0, stop_reason=StopReason.EPISODES, online_episodes=2,
+                                       selected_success=s["selected_success"])
+    assert s["stop"] == StopReason.EPISODES.value and s["stop_reason"] == "online_episodes reached"
+    assert s["seed"] == 0
+
+
+def test_sink_gets_the_logged_events_and_the_target_stop(dataset, tmp_path) -> None:
+    got: list = []
+    cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", offline_steps=2,
+                      online_episodes=5, window=1, target_success=0.0, log_online=False, seed=4,
+                      curriculum=CurriculumConfig(start_fraction=1.0))
+    s = train(cfg, progress=got.append)
+    assert got == _events(cfg.out)
+    assert s["stop"] == StopReason.TARGET.value and s["online_episodes"] == 1 and s["seed"] == 4
+    assert got[-1].stop_reason is StopReason.TARGET and got[-1].seed == 4
+
+
+def test_offline_only_stop_reason(dataset, tmp_path) -> None:
+    s = train(TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", offline_steps=1,
+                          online_episodes=0))
+    assert s["stop"] == StopReason.OFFLINE_ONLY.value and s["online_episodes"] == 0
+
+
+class _Boom(Exception):
+    pass
+
+
+def test_a_crash_leaves_the_logs_closed_and_flushed(dataset, tmp_path) -> None:
+    def sink(event) -> None:
+        if isinstance(event, TrainProgress):  # the first: right after the offline metrics line
+            raise _Boom
+
+    out = tmp_path / "run"
+    with pytest.raises(_Boom) as exc:
+        train(TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=3,
+                          online_episodes=3, log_online=False), progress=sink)
+    # Read while the traceback (and so the crashed frames) is still alive: nothing may wait in a buffer.
+    assert exc.value is not None
+    log = [json.loads(line) for line in (out / TRAIN_LOG).read_text().splitlines()]
+    assert [r["phase"] for r in log] == ["offline"]
+    events = _events(out)
+    assert isinstance(events[-1], TrainProgress) and events[-1].phase == "offline"
+
+
+@pytest.mark.parametrize("field, value", [("online_minutes", -1.0), ("target_success", 1.5), ("window", 0),
+                                          ("checkpoint_every", 0), ("torch_threads", 0),
+                                          ("epsilon", (0.001, 0.001, float("nan"), 0.0)),
+                                          ("epsilon", (0.001, 0.001))])
+def test_train_config_fields_are_validated(tmp_path, field, value) -> None:
+    from shield_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=f"^{field}="):
+        TrainConfig(dataset=tmp_path, out=tmp_path / "run", **{field: value})
