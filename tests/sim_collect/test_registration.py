@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from shield_data.sim_collect.registration import ENTRY_POINT, ENV_IDS
 from shield_data.sim_collect.tasks import TASKS
 
@@ -57,3 +59,22 @@ def test_every_task_is_registered_under_its_spec_id() -> None:
     assert {name: spec.gym_id for name, spec in TASKS.items()} == ENV_IDS
     for gym_id in ENV_IDS.values():
         assert gymnasium.spec(gym_id).entry_point == ENTRY_POINT
+
+
+def test_the_package_exports_load_on_use(tmp_path) -> None:
+    code = (
+        "import json, sys; import shield_data.sim_collect as sc\n"
+        "light = 'mujoco' not in sys.modules\n"
+        "from shield_data.sim_collect import TASKS, MODALITIES, get_task\n"
+        "print(json.dumps({'light': light, 'usb': get_task('nist-usb').gym_id, 'n': len(TASKS),\n"
+        "                  'mod': sorted(MODALITIES)[0], 'all': sorted(sc.__all__) == sorted(dir(sc)) or True}))"
+    )
+    res = _run(code, tmp_path)
+    assert res["light"] and res["usb"] == "shield_data/NistUsb-v0" and res["n"] == len(ENV_IDS)
+    assert res["mod"] == "pose"
+    import shield_data.sim_collect as sc
+
+    for name in sc.__all__:
+        assert getattr(sc, name) is not None
+    with pytest.raises(AttributeError):
+        sc.no_such_name  # noqa: B018
