@@ -34,9 +34,10 @@ _FOOTER_OPCODE = 0x02
 _DATA_END_RECORD_SIZE = 1 + 8 + 4  # opcode, record length, data_section_crc
 _DATA_END_OPCODE = 0x0F
 
-CORRUPT_CHUNK_KEY = "corrupt_chunk"
-"""Metadata key of a recovered (footer-less) episode whose readable part ends at a chunk that fails its
-CRC check: the reason, so that the cut is never silent."""
+CORRUPT_RECORD_KEY = "corrupt_record"
+"""Metadata key of a recovered (footer-less) episode whose readable part ends at a damaged record (a chunk
+that fails its CRC or does not decompress) rather than at the end of the file: the reason, so that the
+cut is never silent."""
 
 
 class IncompleteLogError(LogError):
@@ -69,7 +70,7 @@ class _RawLog:
     schemas: dict[str, str]  # topic -> schema name ("" for none)
     messages: dict[str, list[tuple[int, Any]]]
     metadata: dict[str, dict[str, str]]
-    corrupt: str | None = None  # why a footer-less log's readable part ends early (a chunk failed its CRC)
+    corrupt: str | None = None  # why a footer-less log's readable part ends before its end (damage)
 
 
 def _has_footer(fh: IO[bytes], size: int) -> bool:
@@ -259,7 +260,7 @@ class EpisodeReader:
                 else:
                     take(record)
         except Exception:  # noqa: BLE001, S110 -- a cut record fails as EOF, struct, codec or unicode error
-            pass
+            pass  # (a damaged record header reads the same as a cut one; a chunk's content has its CRC)
         topics = {
             ch.topic: (schemas[ch.schema_id].name if ch.schema_id in schemas else "")
             for ch in channels.values()
@@ -289,7 +290,7 @@ class EpisodeReader:
         Args:
             allow_incomplete: return the longest consistent prefix of whole steps of a log without a
                 footer (``episode.complete`` is False) instead of raising. When the prefix ends at a corrupt
-                chunk, ``episode.meta["corrupt_chunk"]`` says so.
+                record, ``episode.meta["corrupt_record"]`` says so.
 
         Raises:
             IncompleteLogError: the log has no footer and ``allow_incomplete`` is False.
@@ -323,7 +324,7 @@ class EpisodeReader:
                 why = None
             raise IncompleteLogError(self.path, max(num_steps, 0), why)
         if raw.corrupt:
-            meta[CORRUPT_CHUNK_KEY] = raw.corrupt
+            meta[CORRUPT_RECORD_KEY] = raw.corrupt
         return self._episode(raw, meta, num_steps)
 
     def _align(self, raw: _RawLog, *, strict: bool) -> int:

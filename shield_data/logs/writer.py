@@ -138,7 +138,10 @@ class EpisodeWriter:
     def _start(self, chunk_size: int, t0: int, encoded: dict[str, str], start_json: str) -> None:
         self._finished = False
         self._last_t = t0
-        self._writer = McapWriter(_FlushOnWrite(self._fh), chunk_size=chunk_size, compression=_compression())
+        # Chunk CRCs cover the messages; the data section CRC (off by default in mcap) covers the metadata
+        # records too, so the reader can tell a flipped bit anywhere before the summary.
+        self._writer = McapWriter(_FlushOnWrite(self._fh), chunk_size=chunk_size, compression=_compression(),
+                                  enable_crcs=True, enable_data_crcs=True)
         self._writer.start(
             profile=Profile.ROS2, library=f"shield-data log v{S.LOG_FORMAT_VERSION}; {LIBRARY_IDENTIFIER}"
         )
