@@ -73,7 +73,8 @@ def check_episode(ep: Episode, where: str, report: CheckReport, *, action_limit:
     for k, v in ep.source_counts().items():
         report.source_counts[k] = report.source_counts.get(k, 0) + v
     if not ep.complete:
-        report.add("warning", where, "incomplete", f"log has no footer; {ep.num_steps} steps readable")
+        damage = f"; they end at {ep.meta['corrupt_record']}" if "corrupt_record" in ep.meta else ""
+        report.add("warning", where, "incomplete", f"log has no footer; {ep.num_steps} steps readable{damage}")
     if ep.num_steps == 0:
         report.add("error", where, "empty", "episode has no control steps")
         return
@@ -155,12 +156,26 @@ def check_logs(paths: list[pathlib.Path], target: str) -> CheckReport:
     return report
 
 
-def check_dataset(root: pathlib.Path, repo_id: str | None = None) -> CheckReport:
-    from shield_data.converters.lerobot_reader import dataset_episode
-    from shield_data.datasets.replay import load_dataset
+def check_dataset(root: pathlib.Path, repo_id: str | None = None, *, decode_videos: bool = True) -> CheckReport:
+    """Check a dataset as it is on disk (``datasets.validate``: info.json, columns, indices, stamps, episodes
+    meta, sidecar, videos), then each episode's values as :func:`check_episode` does for logs. Every
+    problem is a finding; nothing the checker has not read is vouched for."""
+    from shield_data.datasets.format import load_dataset
+    from shield_data.datasets.reader import dataset_episode
+    from shield_data.datasets.validate import validate_dataset
 
+    root = pathlib.Path(root)
     report = CheckReport(target=str(root))
-    ds = load_dataset(repo_id or f"local/{pathlib.Path(root).name}", root)
+    problems = validate_dataset(root, decode_videos=decode_videos)
+    for p in problems:
+        report.add(p.level, p.where, p.check, p.message)
+    if any(p.blocking for p in problems):
+        return report
+    try:
+        ds = load_dataset(repo_id or f"local/{root.name}", root)
+    except ShieldDataError as exc:
+        report.add("error", root, "load", str(exc).removeprefix(f"{root}: "))
+        return report
     feats = ds.meta.features
     need = [schema.OBS_STATE, schema.ACTION, schema.REWARD, schema.DONE, schema.TRUNCATED, schema.IS_INTERVENTION,
             schema.ACTION_SOURCE]
@@ -172,7 +187,13 @@ def check_dataset(root: pathlib.Path, repo_id: str | None = None) -> CheckReport
     if names and list(names) != schema.STATE_NAMES:
         report.add("warning", root, "features", f"observation.state names {names} differ from {schema.STATE_NAMES}")
     for i in range(ds.meta.total_episodes):
-        check_episode(dataset_episode(pathlib.Path(root), i, repo_id, ds=ds), f"{root}#episode{i}", report)
+        where = f"{root}#episode{i}"
+        try:
+            ep = dataset_episode(root, i, repo_id, ds=ds)
+        except ShieldDataError as exc:
+            report.add("error", where, "readable", str(exc))
+            break  # the same cause would repeat for every later episode
+        check_episode(ep, where, report)
     return report
 
 
