@@ -54,8 +54,7 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
     so ``progress`` shows the reading) and checked by the pipeline: logs with errors (a physics fault,
     NaN, broken flags) and, unless ``include_incomplete``, logs without a footer are skipped and reported.
     Logs whose hash the dataset already holds are skipped as duplicates."""
-    from shield_data.logs import list_episode_logs, read_episode
-    from shield_data.logs.mcap_log import IncompleteLogError
+    from shield_data.logs import IncompleteLogError, list_episode_logs, read_episode
 
     log_dir, root = pathlib.Path(log_dir), pathlib.Path(root)
     check_target(root, append=append)

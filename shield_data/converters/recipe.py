@@ -27,7 +27,8 @@ import shutil
 import tomllib
 from typing import Any
 
-from shield_data.errors import ConfigError
+from shield_data.errors import ConfigError, DatasetError
+from shield_data.sim_collect.policies import SCRIPTED_POLICIES
 
 CONDITIONS = ("perturbation",)
 
@@ -44,6 +45,8 @@ class CollectStep:
     epsilon: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.policy not in SCRIPTED_POLICIES:  # a recipe rebuilds exactly: only shipped, seeded policies
+            raise ConfigError("collect.policy", self.policy, f"a recipe collects with {list(SCRIPTED_POLICIES)}")
         if self.condition not in CONDITIONS:
             raise ConfigError("collect.condition", self.condition, f"known conditions: {list(CONDITIONS)}")
         if self.episodes < 1:
@@ -110,33 +113,46 @@ def load_recipe(path: pathlib.Path) -> Recipe:
                   keep_logs=bool(ds.get("keep_logs", True)), source=text)
 
 
+def logs_dir(recipe: Recipe) -> pathlib.Path:
+    """Where ``build`` keeps the recipe's MCAP logs (``<root>.logs``, beside the dataset)."""
+    return recipe.root.with_name(recipe.root.name + ".logs")
+
+
 def build(recipe: Recipe, *, progress=None) -> Any:
-    """Collect every run of the recipe into fresh logs and convert them into ``recipe.root``."""
+    """Collect every run of the recipe into fresh logs and convert them into ``recipe.root``.
+
+    Nothing that exists is touched: an existing dataset root or logs directory (``<root>.logs``) is
+    refused before anything runs. The logs directory this build creates is removed again if the build
+    fails, or when the recipe does not keep its logs."""
     from shield_data.converters.lerobot_writer import convert_logs
-    from shield_data.errors import DatasetError
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.policies import make_scripted_policy
     from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.actor_policy import resolve_policy
 
     if recipe.root.exists():
         raise DatasetError(recipe.root, "exists already, not overwriting")
-    logs = recipe.root.with_name(recipe.root.name + ".logs")
+    logs = logs_dir(recipe)
     if logs.exists():
-        shutil.rmtree(logs)  # logs are a by-product of the recipe; rebuilt from scratch
-    index = 0
-    for st in recipe.collect:
-        task = get_task(st.task)
-        if st.epsilon is not None:
-            task = task.replace(epsilon=st.epsilon)
-        policy, pid = resolve_policy(st.policy, task)
-        collect(InsertionEnv(task), policy, episodes=st.episodes, seed=st.seed, out_dir=logs, policy_id=pid,
-                first_index=index, command=f"recipe collect[{recipe.collect.index(st)}]: {dataclasses.asdict(st)}",
-                progress=progress(st.episodes) if progress else None)
-        index += st.episodes
-    report = convert_logs(logs, repo_id=recipe.repo_id, root=recipe.root,
-                          include_incomplete=recipe.include_incomplete, command="shield-data build (recipe)")
-    (recipe.root / "meta" / "shield_recipe.toml").write_text(recipe.source)
+        raise DatasetError(logs, "exists already, not overwriting (the logs of an earlier build: move them away)")
+    try:
+        index = 0
+        for i, st in enumerate(recipe.collect):
+            task = get_task(st.task)
+            if st.epsilon is not None:
+                task = task.replace(epsilon=st.epsilon)
+            collect(InsertionEnv(task), make_scripted_policy(st.policy, task), episodes=st.episodes, seed=st.seed,
+                    out_dir=logs, policy_id=st.policy, first_index=index,
+                    command=f"recipe collect[{i}]: {dataclasses.asdict(st)}",
+                    progress=progress(st.episodes) if progress else None)
+            index += st.episodes
+        report = convert_logs(logs, repo_id=recipe.repo_id, root=recipe.root,
+                              include_incomplete=recipe.include_incomplete, command="shield-data build (recipe)")
+        with open(recipe.root / "meta" / "shield_recipe.toml", "x") as fh:
+            fh.write(recipe.source)
+    except BaseException:
+        shutil.rmtree(logs, ignore_errors=True)  # created by this build (refused above if it existed)
+        raise
     if not recipe.keep_logs:
         shutil.rmtree(logs)
     return report

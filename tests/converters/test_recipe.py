@@ -59,3 +59,38 @@ def test_bad_recipes(tmp_path, text, field):
     path.write_text(text)
     with pytest.raises(ConfigError, match=field):
         load_recipe(path)
+
+
+def test_existing_logs_are_refused_and_kept(tmp_path):
+    """The logs directory beside the dataset may hold someone's data: build refuses it, deletes nothing."""
+    path = tmp_path / "r.toml"
+    path.write_text(RECIPE.format(root=tmp_path / "ds"))
+    logs = tmp_path / "ds.logs"
+    logs.mkdir()
+    (logs / "episode_000000.mcap").write_bytes(b"precious")
+    with pytest.raises(DatasetError, match="ds.logs: exists already"):
+        build(load_recipe(path))
+    assert (logs / "episode_000000.mcap").read_bytes() == b"precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds.logs", "r.toml"]
+
+
+def test_logs_not_kept_and_failed_builds_leave_nothing(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_text(RECIPE.format(root=tmp_path / "ds").replace("[dataset]\n", "[dataset]\nkeep_logs = false\n")
+                    .replace("episodes = 2", "episodes = 1"))
+    rep = build(load_recipe(path))
+    assert rep.episodes == 2 and sorted(p.name for p in tmp_path.iterdir()) == ["ds", "r.toml"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text(RECIPE.format(root=tmp_path / "bad").replace("episodes = 2", "episodes = 1"))
+    recipe = load_recipe(bad)
+    recipe.collect[1].episodes = 0  # the second run fails after the first has written its logs
+    with pytest.raises(ConfigError, match="episodes"):
+        build(recipe)
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.logs").exists()
+
+
+def test_recipe_policies_are_the_shipped_ones(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_text(RECIPE.format(root=tmp_path / "ds").replace('policy = "spiral"', 'policy = "runs/best"'))
+    with pytest.raises(ConfigError, match="collect.policy='runs/best'"):
+        load_recipe(path)

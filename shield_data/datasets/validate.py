@@ -1,0 +1,377 @@
+"""Validation of a dataset as it is on disk: info.json, data columns, indices, stamps, episodes meta, sidecar, videos.
+
+Reads the files directly (pyarrow, PyAV), never through ``LeRobotDataset``, so a corrupted dataset gives
+findings instead of a loader's traceback. ``shield-data check DATASET_DIR`` reports them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from shield_data import schema
+from shield_data.datasets.format import INFO_FILE, read_info, read_sidecar
+from shield_data.errors import DatasetError, one_line
+
+TIMESTAMP_TOLERANCE_S = 1e-4
+"""How far a frame's ``timestamp`` may be from ``frame_index / fps`` (LeRobot's own ``tolerance_s``)."""
+INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index")
+
+_ARROW = {"float32": pa.float32(), "float64": pa.float64(), "int64": pa.int64(), "int32": pa.int32(),
+          "int16": pa.int16(), "int8": pa.int8(), "uint8": pa.uint8(), "bool": pa.bool_(), "string": pa.string()}
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """One finding of the validation.
+
+    Attributes:
+        level: "error" or "warning".
+        where: the file (or dataset) it is about.
+        check: short name of the check.
+        message: what is wrong, with the offending value.
+        blocking: the data cannot be read episode by episode (per-episode checks are skipped).
+    """
+
+    level: str
+    where: str
+    check: str
+    message: str
+    blocking: bool = False
+
+
+class _Found(Exception):
+    """Stops the validation at a blocking problem (already recorded)."""
+
+
+class _Problems(list):
+    def error(self, where: object, check: str, message: str, *, blocking: bool = False) -> None:
+        self.append(Problem("error", str(where), check, message, blocking))
+
+    def warning(self, where: object, check: str, message: str) -> None:
+        self.append(Problem("warning", str(where), check, message))
+
+    def stop(self, where: object, check: str, message: str) -> None:
+        self.error(where, check, message, blocking=True)
+        raise _Found
+
+
+def validate_dataset(root: pathlib.Path, *, decode_videos: bool = True) -> list[Problem]:
+    """Every problem found in the dataset at ``root`` (empty: the files agree with each other)."""
+    root = pathlib.Path(root)
+    out = _Problems()
+    try:
+        _validate(root, out, decode_videos)
+    except _Found:
+        pass
+    return list(out)
+
+
+def _read_parquet_dir(directory: pathlib.Path, out: _Problems, what: str) -> pa.Table:
+    import pyarrow.parquet as pq
+
+    files = sorted(directory.rglob("*.parquet"))
+    if not files:
+        out.stop(directory, what, f"no parquet files under {directory.name}/")
+    tables = []
+    for f in files:
+        try:
+            tables.append(pq.read_table(f))
+        except (pa.ArrowException, OSError) as exc:
+            out.stop(f, what, f"unreadable parquet file: {one_line(exc, 200)}")
+    try:
+        return pa.concat_tables(tables) if len(tables) > 1 else tables[0]
+    except pa.ArrowException as exc:
+        out.stop(directory, what, f"parquet files disagree in schema: {one_line(exc, 200)}")
+        raise  # unreachable
+
+
+def _value_type(t: pa.DataType) -> tuple[pa.DataType, int | None]:
+    """(element type, fixed width or None for variable lists / 1 for scalars)."""
+    if pa.types.is_fixed_size_list(t):
+        return t.value_type, t.list_size
+    if pa.types.is_list(t) or pa.types.is_large_list(t):
+        return t.value_type, None
+    return t, 1
+
+
+def _check_features(info: dict, table: pa.Table, data_dir: pathlib.Path, out: _Problems) -> None:
+    info_path = data_dir.parent / INFO_FILE
+    feats = info["features"]
+    for key, ft in feats.items():
+        dtype = ft["dtype"]
+        if dtype == "video":
+            continue
+        if key not in table.column_names:
+            out.error(data_dir, "features", f"{key!r} is in info.json but not in the data", blocking=True)
+            continue
+        col_type = table.schema.field(key).type
+        if dtype == "image":
+            if not pa.types.is_struct(col_type):
+                out.error(data_dir, "features", f"{key!r} is an image feature but the column is {col_type}",
+                          blocking=True)
+            continue
+        want = _ARROW.get(dtype)
+        elem, width = _value_type(col_type)
+        size = math.prod(ft["shape"])
+        if want is not None and elem != want:
+            out.error(data_dir, "features", f"{key!r} is {elem} in the data, {dtype} in info.json", blocking=True)
+            continue
+        if width is None:
+            lengths = pc.list_value_length(table.column(key)).to_numpy(zero_copy_only=False)
+            bad = np.flatnonzero(lengths != size)
+            if len(bad):
+                out.error(data_dir, "features", f"{key!r} row {int(bad[0])} has {int(lengths[bad[0]])} values, "
+                                                f"info.json shape {tuple(ft['shape'])}", blocking=True)
+        elif width != size:
+            out.error(data_dir, "features", f"{key!r} has {width} values per row in the data, info.json shape "
+                                            f"{tuple(ft['shape'])}", blocking=True)
+    extra = sorted(set(table.column_names) - set(feats))
+    if extra:
+        out.warning(info_path, "features", f"data columns {extra} are not in info.json")
+    for key in INDEX_COLUMNS:
+        if key not in table.column_names and key not in feats:
+            out.error(data_dir, "features", f"missing column {key!r}", blocking=True)
+    if any(p.blocking for p in out):
+        raise _Found
+
+
+def _flat(table: pa.Table, key: str) -> np.ndarray:
+    col = table.column(key).combine_chunks()
+    if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) or pa.types.is_large_list(col.type):
+        col = col.flatten()
+    return col.to_numpy(zero_copy_only=False)
+
+
+def _episode_blocks(ep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(episode value, first row, row count) of each run of equal ``episode_index`` values."""
+    if not len(ep):
+        return ep, ep, ep
+    starts = np.flatnonzero(np.concatenate([[True], ep[1:] != ep[:-1]]))
+    counts = np.diff(np.concatenate([starts, [len(ep)]]))
+    return ep[starts], starts, counts
+
+
+def _check_indices(info: dict, table: pa.Table, data_dir: pathlib.Path, out: _Problems) -> dict[int, tuple[int, int]]:
+    """Index and stamp columns; returns episode -> (first row, rows) of the data."""
+    n = table.num_rows
+    n_ep = int(info.get("total_episodes") or 0)
+    total = info.get("total_frames")
+    info_path = data_dir.parent / INFO_FILE
+    if n_ep == 0 or n == 0:
+        out.stop(info_path, "empty", f"the dataset has no episodes ({n_ep} in info.json, {n} data rows)")
+    if total is not None and total != n:
+        out.error(info_path, "rows", f"total_frames={total} but the data has {n} rows (rows deleted or added)")
+    ep = _flat(table, "episode_index").astype(np.int64)
+    values, starts, counts = _episode_blocks(ep)
+    blocking = False
+    uniq, seen = np.unique(values, return_counts=True)
+    if len(uniq) != len(values):
+        v = int(uniq[np.flatnonzero(seen > 1)[0]])
+        out.error(data_dir, "episode_index", f"episode {v}'s rows are not contiguous (episode_index corrupted)")
+        blocking = True
+    elif not np.array_equal(values, np.arange(len(values))):
+        out.error(data_dir, "episode_index", f"episodes in the data are {values[:8].tolist()}"
+                                             f"{'…' if len(values) > 8 else ''}, expected 0..{len(values) - 1} "
+                                             f"in order")
+        blocking = True
+    if len(values) != n_ep:
+        out.error(info_path, "episodes", f"total_episodes={n_ep} but the data holds {len(values)} episodes")
+    index = _flat(table, "index").astype(np.int64)
+    if not np.array_equal(index, np.arange(n)):
+        k = int(np.flatnonzero(index != np.arange(n))[0])
+        out.error(data_dir, "index", f"index is {int(index[k])} at row {k}, expected {k} (rows dropped, "
+                                     f"reordered or the column corrupted)")
+    frame = _flat(table, "frame_index").astype(np.int64)
+    expect = np.arange(n) - np.repeat(starts, counts)
+    if not np.array_equal(frame, expect):
+        k = int(np.flatnonzero(frame != expect)[0])
+        out.error(data_dir, "frame_index", f"frame_index is {int(frame[k])} at row {k} (episode {int(ep[k])}), "
+                                           f"expected {int(expect[k])} (rows dropped or the column corrupted)")
+    fps = float(info["fps"])
+    ts = _flat(table, "timestamp").astype(np.float64)
+    bad = ~np.isfinite(ts)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        out.error(data_dir, "timestamp", f"{int(bad.sum())} non-finite timestamps (first at row {k}: {ts[k]})")
+    else:
+        same_ep = ep[1:] == ep[:-1]
+        dt = np.diff(ts)
+        back = np.flatnonzero(same_ep & (dt < 0))
+        flat = np.flatnonzero(same_ep & (dt == 0))
+        if len(back):
+            k = int(back[0])
+            out.error(data_dir, "timestamp", f"timestamps go backwards at row {k + 1} (episode {int(ep[k])}: "
+                                             f"{ts[k]:.6f} s -> {ts[k + 1]:.6f} s)")
+        elif len(flat):
+            k = int(flat[0])
+            out.error(data_dir, "timestamp", f"timestamps stand still at row {k + 1} (episode {int(ep[k])}: "
+                                             f"{ts[k]:.6f} s twice)")
+        else:
+            off = np.abs(ts - expect / fps)
+            k = int(np.argmax(off))
+            if off[k] > TIMESTAMP_TOLERANCE_S:
+                out.error(data_dir, "timestamp", f"timestamp {ts[k]:.6f} s at row {k} (frame {int(expect[k])} of "
+                                                 f"episode {int(ep[k])}) disagrees with fps={info['fps']}: "
+                                                 f"expected {expect[k] / fps:.6f} s")
+    if blocking:
+        raise _Found
+    return {int(v): (int(s), int(c)) for v, s, c in zip(values, starts, counts)}
+
+
+def _check_episodes_meta(root: pathlib.Path, info: dict, blocks: dict[int, tuple[int, int]],
+                         out: _Problems) -> pa.Table | None:
+    meta_dir = root / "meta" / "episodes"
+    try:
+        table = _read_parquet_dir(meta_dir, out, "episodes meta")
+    except _Found:
+        return None
+    need = ("episode_index", "length", "dataset_from_index", "dataset_to_index")
+    missing = [k for k in need if k not in table.column_names]
+    if missing:
+        out.error(meta_dir, "episodes meta", f"missing columns {missing}")
+        return None
+    idx = _flat(table, "episode_index").astype(np.int64)
+    if not np.array_equal(idx, np.arange(len(idx))):
+        out.error(meta_dir, "episodes meta", f"episode_index is {idx[:8].tolist()}{'…' if len(idx) > 8 else ''}, "
+                                             f"expected 0..{len(idx) - 1}")
+        return None
+    if len(idx) != len(blocks):
+        out.error(meta_dir, "episodes meta", f"{len(idx)} episodes listed, the data holds {len(blocks)}")
+    length = _flat(table, "length").astype(np.int64)
+    lo = _flat(table, "dataset_from_index").astype(np.int64)
+    hi = _flat(table, "dataset_to_index").astype(np.int64)
+    for i in range(min(len(idx), len(blocks))):
+        start, count = blocks.get(i, (-1, 0))
+        if length[i] != count:
+            out.error(meta_dir, "episodes meta", f"episode {i}: length {int(length[i])}, the data has {count} rows")
+        elif (lo[i], hi[i]) != (start, start + count):
+            out.error(meta_dir, "episodes meta", f"episode {i}: rows {int(lo[i])}..{int(hi[i])}, the data has "
+                                                 f"{start}..{start + count}")
+    return table
+
+
+def _check_sidecar(root: pathlib.Path, blocks: dict[int, tuple[int, int]], out: _Problems) -> None:
+    path = root / schema.SHIELD_EPISODES_FILE
+    if not path.is_file():
+        out.error(path, "sidecar", "missing: a shield-data dataset records each episode's provenance here")
+        return
+    try:
+        rows = read_sidecar(root)
+    except DatasetError as exc:
+        out.error(path, "sidecar", str(exc).removeprefix(f"{path}: "), blocking=True)
+        return
+    seen: dict[int, int] = {}
+    for line, row in enumerate(rows, 1):
+        k = row.get("episode_index")
+        if isinstance(k, bool) or not isinstance(k, int):
+            out.error(path, "sidecar", f"row {line}: episode_index={k!r}, not an integer", blocking=True)
+            return
+        if k in seen:
+            out.error(path, "sidecar", f"episode {k} appears twice (rows {seen[k]} and {line})", blocking=True)
+            return
+        seen[k] = line
+        if k not in blocks:
+            out.error(path, "sidecar", f"row {line}: episode {k} is not in the data (episodes 0..{len(blocks) - 1})")
+            continue
+        steps = row.get("steps")
+        if steps is not None and steps != blocks[k][1]:
+            out.error(path, "sidecar", f"episode {k}: steps={steps!r}, the data has {blocks[k][1]} rows")
+        success = row.get("success")
+        if success is not None and not isinstance(success, bool):
+            out.error(path, "sidecar", f"episode {k}: success={success!r}, not a boolean")
+        final = row.get("final_state")
+        if final is not None and (not isinstance(final, list) or len(final) != len(schema.STATE_NAMES)
+                                  or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in final)):
+            out.error(path, "sidecar", f"episode {k}: final_state is not {len(schema.STATE_NAMES)} numbers",
+                      blocking=True)
+        meta = row.get("meta")
+        if meta is not None and not isinstance(meta, dict):
+            out.error(path, "sidecar", f"episode {k}: meta is {type(meta).__name__}, not an object", blocking=True)
+    absent = sorted(set(blocks) - set(seen))
+    if absent:
+        out.error(path, "sidecar", f"no row for episodes {absent[:8]}{'…' if len(absent) > 8 else ''}")
+
+
+def _decoded_times(path: pathlib.Path, shape: tuple[int, ...]) -> list[float]:
+    """Presentation times (s) of every frame of a video file that decodes; raises DatasetError."""
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise DatasetError(path, "has no video stream")
+            stream = container.streams.video[0]
+            times = []
+            for frame in container.decode(stream):
+                if (frame.height, frame.width) != tuple(shape[:2]):
+                    raise DatasetError(path, f"frames are {frame.height}x{frame.width}, info.json says "
+                                             f"{shape[0]}x{shape[1]}")
+                times.append(float(frame.time) if frame.time is not None else math.nan)
+            return times
+    except av.FFmpegError as exc:
+        raise DatasetError(path, f"cannot decode: {one_line(exc, 200)}") from None
+    except OSError as exc:
+        raise DatasetError(path, f"cannot open: {one_line(exc, 200)}") from None
+
+
+def _check_videos(root: pathlib.Path, info: dict, episodes: pa.Table, out: _Problems) -> None:
+    videos = {k: ft for k, ft in info["features"].items() if ft["dtype"] == "video"}
+    if not videos:
+        return
+    template = info.get("video_path")
+    if not isinstance(template, str):
+        out.error(root / INFO_FILE, "video", f"video features {sorted(videos)} but video_path={template!r}")
+        return
+    fps = float(info["fps"])
+    length = _flat(episodes, "length").astype(np.int64)
+    for key, ft in videos.items():
+        cols = [f"videos/{key}/{c}" for c in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")]
+        missing = [c for c in cols if c not in episodes.column_names]
+        if missing:
+            out.error(root / "meta" / "episodes", "video", f"{key}: missing columns {missing}")
+            continue
+        chunk, file, t0, t1 = (_flat(episodes, c) for c in cols)
+        by_file: dict[pathlib.Path, list[int]] = {}
+        for i in range(len(length)):
+            try:
+                rel = template.format(video_key=key, chunk_index=int(chunk[i]), file_index=int(file[i]))
+            except (KeyError, IndexError, ValueError) as exc:
+                out.error(root / INFO_FILE, "video", f"video_path={template!r} cannot be filled: {exc}")
+                return
+            by_file.setdefault(root / rel, []).append(i)
+        for path, eps in by_file.items():
+            if not path.is_file():
+                out.error(path, "video", f"{key}: missing video file of episodes {eps[:8]}")
+                continue
+            try:
+                times = np.asarray(_decoded_times(path, tuple(ft["shape"])))
+            except DatasetError as exc:
+                out.error(path, "video", f"{key}: {str(exc).removeprefix(f'{path}: ')}")
+                continue
+            half = 0.5 / fps
+            for i in eps:
+                have = int(np.sum((times >= float(t0[i]) - half) & (times < float(t1[i]) - half)))
+                if have < length[i]:
+                    out.error(path, "video", f"{key}: episode {i} has {have} of its {int(length[i])} frames "
+                                             f"({float(t0[i]):.3f}..{float(t1[i]):.3f} s; file truncated?)")
+
+
+def _validate(root: pathlib.Path, out: _Problems, decode_videos: bool) -> None:
+    try:
+        info = read_info(root)
+    except DatasetError as exc:
+        out.stop(root / INFO_FILE, "info", str(exc).removeprefix(f"{root / INFO_FILE}: "))
+    data_dir = root / "data"
+    table = _read_parquet_dir(data_dir, out, "data")
+    _check_features(info, table, data_dir, out)
+    blocks = _check_indices(info, table, data_dir, out)
+    episodes = _check_episodes_meta(root, info, blocks, out)
+    _check_sidecar(root, blocks, out)
+    if decode_videos and episodes is not None:
+        _check_videos(root, info, episodes, out)
