@@ -1,6 +1,10 @@
 """Data-path speed: MCAP write/read, MCAP -> LeRobot conversion against lerobot's writer alone, bag import,
 and bulk replay loading against lerobot's own ReplayBuffer.from_lerobot_dataset.
 
+``mcap_write_mcap_ros2_encoder_msgs_per_s`` writes the same messages through mcap-ros2-support's own writer
+and generic CDR encoder (``mcap_ros2.writer.Writer``), the alternative to our precompiled packer
+(``shield_data/logs/cdr.py``): the packer stays only while it is measurably faster.
+
 Every ratio compares two runs in this process on the same data. Prints ``name: value`` lines and ends
 with the headline ``ratio: R`` (bulk replay loading speed-up over lerobot's ReplayBuffer; target >= 100).
 """
@@ -61,6 +65,8 @@ def main() -> None:
     print(f"control_steps: {sum(r.steps for r in res)}")
     print(f"mcap_messages: {n_msgs}")
     print(f"mcap_write_msgs_per_s: {n_msgs / t_write:.0f}")
+    n_generic, t_generic = _mcap_ros2_write(eps, tmp / "generic")
+    print(f"mcap_write_mcap_ros2_encoder_msgs_per_s: {n_generic / t_generic:.0f}")
     print(f"mcap_read_msgs_per_s: {n_msgs / t_read:.0f}")
 
     # conversion vs lerobot's writer alone on pre-decoded arrays
@@ -109,6 +115,72 @@ def main() -> None:
     print(f"bulk_replay_transitions_per_s: {len(rt) / t_bulk:.0f}")
     print(f"lerobot_replaybuffer_transitions_per_s: {len(rt) / t_lerobot:.0f}")
     print(f"ratio: {t_lerobot / t_bulk:.1f}")
+
+
+def _mcap_ros2_write(eps: list, out: pathlib.Path) -> tuple[int, float]:
+    """Messages written and seconds taken to write ``eps`` with mcap_ros2's writer and generic encoder:
+    the same topics, schemas, chunking, compression and messages as :class:`EpisodeWriter` writes."""
+    import json
+
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    from shield_data import schema as S
+    from shield_data.geometry import rotvec_to_quat
+    from shield_data.logs.messages import MSGDEFS, TOPIC_SCHEMAS
+
+    out.mkdir()
+    names = ",".join(S.ACTION_NAMES_XYZRZ)
+
+    def header(t: int, frame: str) -> dict:
+        return {"stamp": {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000}, "frame_id": frame}
+
+    def xyz(v) -> dict:
+        return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+    n = 0
+    t0 = time.perf_counter()
+    for i, ep in enumerate(eps):
+        with open(out / f"g{i}.mcap", "wb") as fh:
+            w = Ros2Writer(fh, chunk_size=256 * 1024)
+            sch = {name: w.register_msgdef(name, text) for name, text in MSGDEFS.items()}
+            ch = {topic: sch[name] for topic, name in TOPIC_SCHEMAS.items()}
+            w.add_metadata(S.METADATA_START, {k: json.dumps(v) for k, v in ep.meta.items()})
+
+            def put(topic: str, t: int, msg: dict, _w=w, _ch=ch) -> None:
+                _w.write_message(topic, _ch[topic], msg, log_time=t, publish_time=t)
+
+            put(S.TOPIC_EPISODE, int(ep.t_ns[0]), {"data": json.dumps({"event": "start"})})
+            for k in range(ep.num_steps + 1):
+                t = int(ep.t_ns[k])
+                rel, ab = ep.pose_rel[k], ep.pose_abs[k]
+                qw, qx, qy, qz = rotvec_to_quat(rel[3:])
+                put(S.TOPIC_POSE_REL, t, {"header": header(t, S.FRAME_RESET), "pose": {
+                    "position": xyz(rel), "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}})
+                put(S.TOPIC_POSE, t, {"header": header(t, S.FRAME_BASE), "pose": {
+                    "position": xyz(ab), "orientation": {"x": ab[4], "y": ab[5], "z": ab[6], "w": ab[3]}}})
+                v, f = ep.velocity[k], ep.wrench[k]
+                put(S.TOPIC_TWIST, t, {"header": header(t, S.FRAME_RESET),
+                                       "twist": {"linear": xyz(v[:3]), "angular": xyz(v[3:])}})
+                put(S.TOPIC_WRENCH, t, {"header": header(t, S.FRAME_FT),
+                                        "wrench": {"force": xyz(f[:3]), "torque": xyz(f[3:])}})
+                n += 4
+                if k < ep.num_steps:
+                    a = ep.action[k].tolist()
+                    put(S.TOPIC_ACTION, t, {"layout": {"dim": [{"label": names, "size": len(a), "stride": len(a)}],
+                                                       "data_offset": 0}, "data": a})
+                    put(S.TOPIC_CMD_TWIST, t, {"header": header(t, S.FRAME_RESET),
+                                               "twist": {"linear": xyz((0, 0, 0)), "angular": xyz((0, 0, 0))}})
+                    put(S.TOPIC_SOURCE, t, {"data": S.ActionSource(int(ep.source[k])).label})
+                    t1 = int(ep.t_ns[k + 1])
+                    put(S.TOPIC_REWARD, t1, {"data": float(ep.reward[k])})
+                    put(S.TOPIC_TERMINATED, t1, {"data": bool(ep.terminated[k])})
+                    put(S.TOPIC_TRUNCATED, t1, {"data": bool(ep.truncated[k])})
+                    n += 6
+            put(S.TOPIC_EPISODE, int(ep.t_ns[-1]), {"data": json.dumps({"event": "end"})})
+            w.add_metadata(S.METADATA_END, {"success": json.dumps(ep.success)})
+            n += 2
+            w.finish()
+    return n, time.perf_counter() - t0
 
 
 def _bag_import(tmp: pathlib.Path) -> float:
