@@ -48,6 +48,13 @@ def test_make_with_the_module_prefix_and_no_import(tmp_path) -> None:
     assert _run(code, tmp_path) == {"before": False, "task": "key-lock"}
 
 
+def test_the_gl_default_comes_before_any_mujoco_import(tmp_path) -> None:
+    # geometry imports mujoco at its top: the package's __init__ must have chosen MUJOCO_GL by then
+    code = ("import json, os, sys; import shield_data.geometry; "
+            "print(json.dumps([os.environ.get('MUJOCO_GL'), 'mujoco' in sys.modules]))")
+    assert _run(code, tmp_path) == ["egl", True]
+
+
 def test_a_users_gl_backend_is_kept(tmp_path) -> None:
     code = "import json, os; import shield_data; print(json.dumps(os.environ['MUJOCO_GL']))"
     assert _run(code, tmp_path, MUJOCO_GL="osmesa") == "osmesa"
