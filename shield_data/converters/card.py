@@ -8,7 +8,14 @@ import numpy as np
 
 from shield_data import schema
 from shield_data.card_templates import card_template
-from shield_data.datasets.format import PROVENANCE_FILE, column, load_dataset, read_provenance, read_sidecar, table_of
+from shield_data.datasets.format import (
+    PROVENANCE_FILE,
+    column,
+    load_dataset,
+    read_provenance,
+    read_sidecar,
+    table_of,
+)
 from shield_data.errors import DatasetError
 
 __all__ = ["PROVENANCE_FILE", "card_fields", "card_template", "render_card", "write_card"]

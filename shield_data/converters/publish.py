@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import pathlib
 from collections.abc import Iterator
 
+from shield_data.datasets.format import JOURNAL as _JOURNAL
+from shield_data.datasets.format import read_info
 from shield_data.errors import ConfigError, ShieldDataError
 
 IGNORE_PATTERNS = ("images/", ".*", "*/.*")
@@ -24,7 +25,6 @@ IGNORE_PATTERNS = ("images/", ".*", "*/.*")
 CONNECT_TIMEOUT_S = 10.0
 READ_TIMEOUT_S = 60.0
 _TOKEN_HINT = "run `hf auth login` or pass --token / set HF_TOKEN"
-_JOURNAL = ".shield-append-journal"  # lerobot_writer's journal of an append in progress
 
 
 class PublishError(ShieldDataError):
@@ -151,7 +151,10 @@ def _check(root: pathlib.Path) -> tuple[str, int, int, int]:
     if (root / _JOURNAL).exists():
         raise PublishError(f"{root}: an append to this dataset was interrupted ({_JOURNAL} exists); rerun "
                            "`shield-data convert --append` to finish or roll it back before publishing")
-    info = json.loads(info_path.read_text())
+    try:
+        info = read_info(root)
+    except ShieldDataError as exc:
+        raise PublishError(f"not publishing: {exc}") from exc
     if info.get("codebase_version") != CODEBASE_VERSION:
         raise PublishError(f"{root}: dataset format {info.get('codebase_version')!r} differs from lerobot's "
                            f"{CODEBASE_VERSION!r}, the tag loaders fetch; convert the dataset again")

@@ -3,7 +3,14 @@
 
 from __future__ import annotations
 
-from shield_data.datasets.format import ConvertReport, column, dataset_features, load_dataset, read_sidecar, write_dataset
+from shield_data.datasets.format import (
+    ConvertReport,
+    column,
+    dataset_features,
+    load_dataset,
+    read_sidecar,
+    write_dataset,
+)
 from shield_data.datasets.reader import dataset_episode
 
 __all__ = ["ConvertReport", "ReplayTensors", "column", "dataset_episode", "dataset_features", "load_dataset",

@@ -11,8 +11,8 @@ import pytest
 
 from shield_data import schema
 from shield_data.converters import convert_logs, dataset_features
-from shield_data.datasets.reader import dataset_episode
 from shield_data.converters.pipeline import file_sha256
+from shield_data.datasets.reader import dataset_episode
 from shield_data.errors import DatasetError, LogError
 from shield_data.logs import read_episode
 from shield_data.schema import ActionSource

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from shield_data import schema
-from shield_data.datasets.format import write_dataset
 from shield_data.datasets import load_replay
+from shield_data.datasets.format import write_dataset
 from shield_data.errors import DatasetError
 from shield_data.logs import read_episode
 from shield_data.schema import ActionSource
