@@ -34,12 +34,13 @@ def train_stage(seed: int) -> str:
 
 
 def describe_train(ev: TrainProgress) -> str:
-    """One training progress event as text: episodes, recent success, curriculum level, elapsed, budget left."""
+    """A training progress event as text (its episode count is the stage's count): recent success, curriculum
+    level, updates, elapsed time and the time budget left."""
     if ev.phase != "online":
         return f"offline, {ev.learner_steps} updates, {_clock(ev.elapsed_s)} elapsed"
     left = "" if ev.budget_left_s is None else f", {_clock(ev.budget_left_s)} left"
-    return (f"ep {ev.episode}, recent success {ev.recent_success:.2f}, level {ev.curriculum_level}, "
-            f"{ev.learner_steps} updates, {_clock(ev.elapsed_s)} elapsed{left}")
+    return (f"recent success {ev.recent_success:.2f}, level {ev.curriculum_level}, {ev.learner_steps} updates, "
+            f"{_clock(ev.elapsed_s)} elapsed{left}")
 
 
 class _Stage:
@@ -161,8 +162,10 @@ class ProgressRenderer:
                 self._line(f"{stage}: {summary}")
             return
         if (st.done and st.printed_done != st.done) or summary:
-            elapsed = self.clock() - st.t0
-            self._line(f"{stage}: {self._count(st)} in {_clock(elapsed)}" + (f"; {summary}" if summary else ""))
+            text = f"{stage}: {self._count(st)} in {_clock(self.clock() - st.t0)}"
+            if st.postfix and st.printed_done != st.done:
+                text += f": {st.postfix}"
+            self._line(text + (f"; {summary}" if summary else ""))
 
     # ---------------------------------------------------------------------------------------- text
     def _count(self, st: _Stage) -> str:
