@@ -12,7 +12,8 @@ def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
     rc = run_demo(DemoConfig(out=out, demos=2, eval_episodes=2, online_minutes=0.02, offline_steps=10,
                              train_seeds=1))
     assert rc == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert "ddpgfd (trained)" in printed and "scripted" in printed and "spiral" in printed
     run = out / "run" / "seed_0"
     for p in (out / "demo_logs", out / "dataset" / "meta" / "info.json", run / "actor.safetensors",
@@ -25,3 +26,7 @@ def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
     assert f"| ddpgfd (trained) | nist-usb | perturbation | {k}/2 |" in card
     summary = json.loads((out / "summary.json").read_text())
     assert [r["policy"] for r in summary["results"]][1:] == ["scripted", "spiral"]
+    # off a terminal (as in `make demo > log`) the training phase still shows each seed's progress in lines
+    train_lines = [ln for ln in captured.err.splitlines() if ln.startswith("train seed 0: ")]
+    assert train_lines and "stopped (" in train_lines[-1] and "elapsed" in train_lines[-1], captured.err
+    assert summary["train"]["seed"] == 0 and "selected seed 0" in captured.err
