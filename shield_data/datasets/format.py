@@ -7,6 +7,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import shutil
 from collections.abc import Iterable
 
@@ -118,7 +119,20 @@ def load_dataset(repo_id: str, root: str | pathlib.Path | None = None):
         raise
     except Exception as exc:  # lerobot raises many kinds (multi-line ones too); name the dataset, keep the gist
         raise DatasetError(root or repo_id, f"cannot load with LeRobotDataset: {type(exc).__name__}: "
-                                            f"{one_line(exc)}") from exc
+                                            f"{_gist(exc)}") from exc
+
+
+_COMMAND = re.compile(r"python -m [\w.]+(?: --[\w-]+=\S+)*")
+
+
+def _gist(exc: BaseException) -> str:
+    """A library's (multi-line) message on one line: its first two sentences and any command it suggests."""
+    parts = [p for p in one_line(exc, limit=1 << 30).split("; ") if p.strip(" `")]
+    head = "; ".join(parts[:2])
+    cmd = _COMMAND.search(str(exc))
+    if cmd and cmd.group(0) not in head:
+        head += f"; suggested: {cmd.group(0)}"
+    return one_line(head, limit=400)
 
 
 def table_of(ds) -> pa.Table:

@@ -247,8 +247,9 @@ def test_old_codebase_version_is_one_line(copy) -> None:
     _edit_info(copy, codebase_version="v2.1")
     with pytest.raises(DatasetError, match="cannot load with LeRobotDataset") as err:
         load_replay("local/usb-demos", copy)
-    assert "\n" not in str(err.value)
-    _assert_found(copy, "load: ")
+    msg = str(err.value)  # lerobot's BackwardCompatibilityError spans many lines; its gist is kept
+    assert "\n" not in msg and "2.1 format" in msg and "suggested: python -m lerobot" in msg, msg
+    _assert_found(copy, "load: ", "2.1 format")
 
 
 def test_malformed_info_json(copy) -> None:
