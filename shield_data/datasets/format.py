@@ -113,6 +113,12 @@ def load_dataset(repo_id: str, root: str | pathlib.Path | None = None):
         if not root.is_dir():
             raise DatasetError(root, "no such dataset directory")
         read_info(root)
+    else:  # a dataset in the cache: validate what is already there before lerobot reads it
+        from lerobot.utils.constants import HF_LEROBOT_HOME
+
+        cached = pathlib.Path(HF_LEROBOT_HOME) / repo_id
+        if (cached / INFO_FILE).is_file():
+            read_info(cached)
     try:
         return LeRobotDataset(repo_id, root=root, video_backend="pyav")
     except DatasetError:
