@@ -87,7 +87,7 @@ class _FlushOnWrite:
 
 
 class EpisodeWriter:
-    """Writes one episode to one new MCAP file.
+    """Writes one episode to one new MCAP file: the MCAP :class:`~shield_data.logs.sinks.EpisodeSink`.
 
     Usage::
 
