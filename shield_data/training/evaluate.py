@@ -12,7 +12,7 @@ import numpy as np
 
 from shield_data.errors import ConfigError
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
-from shield_data.sim_collect.collector import episode_seed, run_episode
+from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import Policy
 
@@ -66,8 +66,6 @@ def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: i
 
     ``progress`` gets ``StageStarted`` / ``StageAdvanced`` (per episode) / ``StageFinished`` events of the
     stage ``stage`` (default ``eval <policy_id>``)."""
-    from shield_data.sim_collect.collector import episode_log_name
-
     stage = stage or f"eval {policy_id}"
     emit(progress, StageStarted(stage, total=episodes, unit="ep"))
     succ_times, outcomes = [], []

@@ -2,7 +2,7 @@
 
 Composition: ``DDPGLearner`` (learning) + ``UniformReplay`` seeded with the dataset's demonstrations as
 the agent's own data + an online actor with no exploration noise whose every episode is logged to MCAP
-and appended to the replay.
+and appended to the replay. Both kinds of episode take one road (``training.episodes``).
 """
 
 from __future__ import annotations
@@ -51,7 +51,8 @@ class TrainConfig:
 
     Attributes:
         dataset: root directory of the LeRobot dataset with the demonstrations.
-        out: run directory (checkpoints, config, online MCAP logs, training log); must not exist.
+        out: run directory (checkpoints, config, online MCAP logs, training log, progress events); must not
+            exist (or be an empty directory).
         repo_id: the dataset's repo id (default ``local/<dataset dir name>``).
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.

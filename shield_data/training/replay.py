@@ -1,7 +1,9 @@
 """A uniform replay buffer that never evicts, with 1-step and n-step targets precomputed per episode.
 
-Demonstrations, corrections and the agent's own episodes all enter through ``add_episode``: the SHIELD
-variant treats demonstrations as the agent's own data (no separate demo buffer, no priorities).
+Demonstrations, corrections and the agent's own episodes all enter through ``add_episode`` (fed by
+``training.episodes.add_episodes``, the one road from a dataset or a rollout): the SHIELD variant treats
+demonstrations as the agent's own data (no separate demo buffer, no priorities). Each transition's next
+state (1-step and n-step) is taken from the episode's T+1 state rows here, and nowhere else.
 """
 
 from __future__ import annotations
