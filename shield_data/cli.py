@@ -19,7 +19,7 @@ import tyro
 from shield_data.demo import DemoConfig
 from shield_data.errors import ConfigError, ShieldDataError
 from shield_data.progress import Note, StageAdvanced, StageFinished, StageStarted
-from shield_data.progress_render import ProgressRenderer, iterator_progress
+from shield_data.progress_render import ProgressRenderer, iterator_progress, progress_arg, takes_events
 
 Align = Literal["hold", "nearest", "average"]
 Epsilon = tuple[float, float, float, float]  # x, y, z (m), rz (rad)
@@ -234,7 +234,7 @@ def cmd_collect(cfg: CollectConfig) -> int:
     env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None)
     with ProgressRenderer() as show:
         results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
-                          progress=_sink_for(collect, show, "collect", cfg.episodes), command=_command_line())
+                          progress=progress_arg(collect, show, "collect", cfg.episodes), command=_command_line())
     k = sum(r.success for r in results)
     print(f"collected {len(results)} episodes of {cfg.task} with {pid}: {k}/{len(results)} successful, "
           f"{sum(r.steps for r in results)} control steps")
@@ -268,7 +268,7 @@ def cmd_convert(cfg: ConvertConfig) -> int:
     with ProgressRenderer() as show:
         rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root,
                            include_incomplete=cfg.include_incomplete, append=cfg.append,
-                           progress=_sink_for(convert_logs, show, "read logs", n), command=_command_line(),
+                           progress=progress_arg(convert_logs, show, "read logs", n), command=_command_line(),
                            image_mode=cfg.images)
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
@@ -286,7 +286,7 @@ def cmd_train(cfg) -> int:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError("--out", str(out), "exists already and is not empty, not overwriting")
     with ProgressRenderer() as show:
-        summary = train(cfg, progress=_text_tolerant(show))
+        summary = train(cfg, progress=show)
     print(json.dumps(summary, indent=1, default=str))
     print(f"run: {out.resolve()}")
     return 0
@@ -312,7 +312,7 @@ def cmd_eval(cfg) -> int:
     with ProgressRenderer() as show:
         res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
                               log_dir=cfg.log_dir,
-                              progress=_sink_for(evaluate_policy, show, f"eval {cfg.policy}", cfg.episodes))
+                              progress=progress_arg(evaluate_policy, show, f"eval {cfg.policy}", cfg.episodes))
     print(results_table([res]))
     if cfg.out is not None:
         write_results(res, cfg.out)
@@ -360,12 +360,12 @@ def _episode_for_view(cfg: ViewConfig):
     if p.suffix == ".bag":
         raise ConfigError("--topic-map", None, f"{p} is a ROS 1 bag: give --topic-map MAP.toml to read it")
     if p.is_dir():
-        from shield_data.converters.lerobot_reader import dataset_episode
+        from shield_data.datasets.reader import dataset_episode
 
         return dataset_episode(p, cfg.episode)
     if not p.exists() and p.suffix == "" and len(p.parts) == 2:
         # a repo id: a dataset in the Hugging Face / LeRobot cache (HF_LEROBOT_HOME)
-        from shield_data.converters.lerobot_reader import dataset_episode
+        from shield_data.datasets.reader import dataset_episode
 
         return dataset_episode(None, cfg.episode, repo_id=str(p))
     if not p.exists():
@@ -442,7 +442,7 @@ def cmd_build(cfg: BuildConfig) -> int:
     recipe = load_recipe(cfg.recipe)
     _refuse_existing("--recipe", recipe.root, "the recipe's dataset root exists already, not overwriting")
     with ProgressRenderer() as show:
-        rep = build(recipe, progress=_sink_for(build, show, "collect", None))
+        rep = build(recipe, progress=_build_progress(build, show))
     print(f"built {recipe.repo_id}: {rep.episodes} episodes, {rep.frames} frames ({rep.successes} successful)")
     print(f"dataset: {recipe.root.resolve()}")
     return 0
@@ -496,22 +496,10 @@ def cmd_demo(cfg: DemoConfig) -> int:
 
 
 # ----------------------------------------------------------------------------------- progress adapters
-def _text_tolerant(show: ProgressRenderer) -> Callable[[Any], None]:
-    """A sink that also takes a plain text line (rendered as a :class:`Note`)."""
-    return lambda ev: show(Note(ev) if isinstance(ev, str) else ev)
-
-
-def _sink_for(fn: Callable[..., Any], show: ProgressRenderer, stage: str, total: int | None) -> Any:
-    """What ``fn``'s ``progress=`` takes: the renderer when it emits events, else an iterator wrapper
-    emitting them for it (library functions not yet switched to :mod:`shield_data.progress`)."""
-    import inspect
-
-    ann = str(inspect.signature(fn).parameters["progress"].annotation)
-    if "ProgressSink" in ann or "Event" in ann:
-        return show
-    if fn.__name__ == "build":  # the recipe builder asks for a wrapper per run: progress(total)
-        return lambda n: iterator_progress(show, stage, n)
-    return iterator_progress(show, stage, total)
+def _build_progress(build: Callable[..., Any], show: ProgressRenderer) -> Any:
+    """The recipe builder's ``progress=``: the renderer, or (not yet switched to events) a factory of
+    iterator wrappers, one per collection run: ``progress(episodes)``."""
+    return show if takes_events(build) else (lambda n: iterator_progress(show, "collect", n))
 
 
 # ------------------------------------------------------------------------------------------------- parser

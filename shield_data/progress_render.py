@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -213,3 +214,16 @@ def iterator_progress[T](sink: ProgressSink | None, stage: str, total: int | Non
                       unit: str = "ep") -> Callable[[Iterator[T]], Iterator[T]]:
     """An adapter for library functions that still take ``progress=`` as an iterator wrapper."""
     return lambda it: tracked(it, sink, stage, total, unit)
+
+
+def takes_events(fn: Callable[..., Any]) -> bool:
+    """Whether ``fn``'s ``progress=`` parameter is a :class:`~shield_data.progress.ProgressSink`."""
+    ann = str(inspect.signature(fn).parameters["progress"].annotation)
+    return "ProgressSink" in ann or "Event" in ann
+
+
+def progress_arg(fn: Callable[..., Any], sink: ProgressSink, stage: str, total: int | None,
+                 unit: str = "ep") -> Any:
+    """What to pass as ``fn``'s ``progress=``: ``sink`` itself, or for a library function that still takes
+    an iterator wrapper, one that emits ``stage``'s events to ``sink`` (a transition adapter)."""
+    return sink if takes_events(fn) else iterator_progress(sink, stage, total, unit)
