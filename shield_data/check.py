@@ -161,7 +161,7 @@ def check_dataset(root: pathlib.Path, repo_id: str | None = None, *, decode_vide
     meta, sidecar, videos), then each episode's values as :func:`check_episode` does for logs. Every
     problem is a finding; nothing the checker has not read is vouched for."""
     from shield_data.datasets.format import load_dataset
-    from shield_data.datasets.reader import dataset_episode
+    from shield_data.datasets.reader import dataset_episode, read_episode_rows
     from shield_data.datasets.validate import validate_dataset
 
     root = pathlib.Path(root)
@@ -186,10 +186,15 @@ def check_dataset(root: pathlib.Path, repo_id: str | None = None, *, decode_vide
     names = feats[schema.OBS_STATE].get("names")
     if names and list(names) != schema.STATE_NAMES:
         report.add("warning", root, "features", f"observation.state names {names} differ from {schema.STATE_NAMES}")
+    try:
+        sidecar = read_episode_rows(root)
+    except ShieldDataError as exc:
+        report.add("error", root, "sidecar", str(exc))
+        return report
     for i in range(ds.meta.total_episodes):
         where = f"{root}#episode{i}"
         try:
-            ep = dataset_episode(root, i, repo_id, ds=ds)
+            ep = dataset_episode(root, i, repo_id, ds=ds, sidecar=sidecar)
         except ShieldDataError as exc:
             report.add("error", where, "readable", str(exc))
             break  # the same cause would repeat for every later episode

@@ -22,12 +22,18 @@ def _reset_pose(reset: object, where: object, index: int) -> list[float] | None:
     return [float(v) for v in reset]
 
 
-def dataset_episode(root: pathlib.Path | None, index: int, repo_id: str | None = None, *, ds=None) -> Episode:
+def read_episode_rows(root: pathlib.Path) -> dict[int, dict]:
+    """The dataset's sidecar rows keyed by episode index."""
+    return sidecar_by_episode(read_sidecar(root), pathlib.Path(root) / schema.SHIELD_EPISODES_FILE)
+
+
+def dataset_episode(root: pathlib.Path | None, index: int, repo_id: str | None = None, *, ds=None,
+                    sidecar: dict[int, dict] | None = None) -> Episode:
     """Episode ``index`` of a shield-data LeRobot dataset, with its sidecar metadata.
 
     The absolute TCP path is rebuilt from the relative pose and the logged reset pose (rows whose
-    rotation is not finite stay NaN). Pass an already open ``LeRobotDataset`` as ``ds`` to read many
-    episodes with one load."""
+    rotation is not finite stay NaN). To read many episodes, pass an already open ``LeRobotDataset`` as
+    ``ds`` and the sidecar rows by episode (:func:`read_episode_rows`) as ``sidecar``."""
     if ds is None:
         ds = load_dataset(repo_id or f"local/{pathlib.Path(root).name}", root)
     root = pathlib.Path(ds.root)  # a cached Hub dataset (root=None) lives under HF_LEROBOT_HOME
@@ -47,7 +53,7 @@ def dataset_episode(root: pathlib.Path | None, index: int, repo_id: str | None =
     meta: dict = {"task": None}
     side_path = root / schema.SHIELD_EPISODES_FILE
     final = state[-1]
-    row = sidecar_by_episode(read_sidecar(root), side_path).get(index)
+    row = (sidecar if sidecar is not None else read_episode_rows(root)).get(index)
     if row is not None:
         row_meta = row.get("meta", {})
         if not isinstance(row_meta, dict):

@@ -267,3 +267,13 @@ def test_nothing_is_written_by_check(copy) -> None:
     _errors(copy)
     assert {p: p.stat().st_mtime_ns for p in copy.rglob("*")} == before
     assert os.listdir(copy.parent) == [copy.name]
+
+
+def test_check_cli_exits_1_with_findings(copy, capsys) -> None:
+    from shield_data.cli import main
+
+    _edit_parquet(copy / DATA, _map_column("frame_index", lambda v: [v[0] + 7] + v[1:]))
+    (copy / schema.SHIELD_EPISODES_FILE).write_bytes(b'{"episode_index": 0, "ste')
+    assert main(["check", str(copy)]) == 1
+    out = capsys.readouterr()
+    assert "frame_index is 7" in out.out and "Traceback" not in out.out + out.err
