@@ -18,6 +18,7 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
+from shield_data import schema
 from shield_data.datasets import ReplayTensors
 from shield_data.episode import Episode
 from shield_data.errors import DatasetError
@@ -54,15 +55,23 @@ class EpisodeData:
         return int(len(self.actions))
 
 
-def check_replay_tensors(rt: ReplayTensors, where: object) -> None:
-    """Refuse replay tensors training cannot use, before any work: a typed one-line ``DatasetError``."""
+def check_replay_tensors(rt: ReplayTensors, where: object, *,
+                         action_names: list[str] = schema.ACTION_NAMES_XYZRZ) -> None:
+    """Refuse replay tensors training cannot use, before any work: a typed one-line ``DatasetError``.
+
+    ``action_names``: the action layout of the sim the policy will act in (the actor's output)."""
     if len(rt) == 0:
         raise DatasetError(where, "has no transitions (zero episodes or zero steps)")
-    if rt.obs.ndim != 2 or rt.obs.shape[1] == 0:
-        raise DatasetError(where, f"observation.state has shape {tuple(rt.obs.shape)}, expected (N, 18)")
+    n_state = len(schema.STATE_NAMES)
+    if rt.obs.ndim != 2 or rt.obs.shape[1] != n_state:
+        raise DatasetError(where, f"observation.state has shape {tuple(rt.obs.shape)}, expected (N, {n_state}) "
+                                  "(schema.STATE_NAMES)")
     if rt.action.ndim != 2 or rt.action.shape[1] == 0:
         raise DatasetError(where, f"action has shape {tuple(rt.action.shape)}: no action column with "
                                   "values (feature 'action' is missing or empty)")
+    if rt.action.shape[1] != len(action_names):
+        raise DatasetError(where, f"action has {rt.action.shape[1]} components; the sim acts with "
+                                  f"{len(action_names)} ({', '.join(action_names)})")
 
 
 def dataset_episodes(rt: ReplayTensors, frames: np.ndarray | None = None) -> Iterator[EpisodeData]:

@@ -182,6 +182,10 @@ class _RunLog:
 
 
 def _check_out(out: pathlib.Path) -> None:
+    """Refuse a run directory that exists with content, is a file, or cannot be made (a file above it)."""
+    above = next((p for p in out.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise ConfigError("out", str(out), f"cannot be made: {above} is a file, not a directory")
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "exists already and is a file, not a run directory; not overwriting")
     if out.exists() and any(out.iterdir()):

@@ -65,3 +65,45 @@ def test_cli_train_bad_inputs_exit_2_with_one_line(dataset, tmp_path, capsys) ->
         err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("shield-data")]
         assert rc == 2 and len(err) == 1 and what in err[0], err
         assert "Traceback" not in err[0]
+
+
+def test_out_below_a_file_is_a_config_error(dataset, tmp_path) -> None:
+    (tmp_path / "file").write_text("keep me")
+    with pytest.raises(ConfigError, match="is a file, not a directory") as exc:
+        train(_cfg(dataset, tmp_path / "file" / "run"))
+    assert "\n" not in str(exc.value) and (tmp_path / "file").read_text() == "keep me"
+
+
+def _resized(dataset, tmp_path: pathlib.Path, key: str, k: int) -> pathlib.Path:
+    """A copy of the fixture dataset whose ``key`` rows have ``k`` components (zero-padded or cut), in the
+    data files and in ``meta/info.json`` alike: a dataset LeRobot opens, of another robot's layout."""
+    import numpy as np
+    import pyarrow as pa
+
+    root = tmp_path / f"{key}-{k}"
+    shutil.copytree(dataset.root, root)
+    for p in sorted((root / "data").rglob("*.parquet")):
+        t = pq.read_table(p)
+        col = t.column(key).combine_chunks()
+        rows = col.flatten().to_numpy().reshape(len(col), -1)
+        rows = np.concatenate([rows, np.zeros((len(rows), max(0, k - rows.shape[1])), rows.dtype)], 1)[:, :k]
+        new = pa.FixedSizeListArray.from_arrays(pa.array(rows.reshape(-1)), k)
+        pq.write_table(t.set_column(t.column_names.index(key), key, new), p)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    feature = info["features"][key]
+    feature["shape"] = [k]
+    if feature.get("names"):
+        feature["names"] = (list(feature["names"]) + [f"extra_{i}" for i in range(k)])[:k]
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    return root
+
+
+@pytest.mark.parametrize("key, k", [("action", 6), ("action", 3), ("observation.state", 17)])
+def test_dataset_of_another_layout_is_refused_before_training(dataset, tmp_path, key, k) -> None:
+    """Actions the sim cannot take (today: a traceback in the online phase, after the offline work)."""
+    root = _resized(dataset, tmp_path, key, k)
+    out = tmp_path / "run"
+    with pytest.raises(DatasetError, match=key.split(".")[-1]) as exc:
+        train(_cfg(dataset, out, root))
+    assert "\n" not in str(exc.value) and str(root) in str(exc.value)
+    assert not out.exists()
