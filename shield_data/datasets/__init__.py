@@ -1,5 +1,4 @@
-"""LeRobot datasets: the shield-data format (``format``), dataset -> Episode (``reader``), validation
-(``validate``) and bulk replay tensors for the trainers (``replay``, imported on first use: it needs torch)."""
+"""LeRobot datasets: the format (``format``), dataset -> Episode (``reader``), ``validate``, replay tensors."""
 
 from __future__ import annotations
 
