@@ -83,6 +83,8 @@ def train_population(base: TrainConfig, seeds: list[int], *, progress: ProgressS
              for s in seeds}
 
     def forward() -> None:
+        if progress is None:
+            return
         for s, tail in tails.items():
             for event in tail.read():
                 if isinstance(event, Note):
