@@ -87,30 +87,41 @@ def _has_footer(fh: IO[bytes], size: int) -> bool:
     )
 
 
-def _data_section_crc_error(fh: IO[bytes], size: int) -> str | None:
-    """Why the data section (every record before the summary) fails the CRC in its DataEnd record, or
-    None when it passes or carries no CRC. The chunk CRCs cover messages only; this one covers the
-    metadata records, schemas and channels too."""
+def _crc32(fh: IO[bytes], start: int, stop: int) -> int:
+    fh.seek(start)
+    crc, left = 0, stop - start
+    while left > 0:
+        block = fh.read(min(left, 1 << 20))
+        if not block:
+            break
+        crc, left = zlib.crc32(block, crc), left - len(block)
+    return crc
+
+
+def _file_crc_error(fh: IO[bytes], size: int) -> str | None:
+    """Why a complete file fails the CRC of its data section (in the DataEnd record: every record before
+    the summary, metadata records, schemas and channels included) or of its summary (in the footer), or
+    None when both pass or were not computed. The chunk CRCs cover the messages only."""
     footer_at = size - len(MCAP_MAGIC) - _FOOTER_RECORD_SIZE
     fh.seek(footer_at + 9)
-    summary_start = struct.unpack("<Q", fh.read(8))[0]
+    summary_start, _summary_offset_start, summary_crc = struct.unpack("<QQI", fh.read(20))
+    if summary_start > footer_at:
+        return f"summary start {summary_start} lies beyond the footer at byte {footer_at}"
+    if summary_crc != 0 and summary_start != 0:
+        computed = _crc32(fh, summary_start, size - len(MCAP_MAGIC) - 4)
+        if computed != summary_crc:
+            return f"summary fails its CRC check (stored {summary_crc:#010x}, computed {computed:#010x})"
     data_end_at = (summary_start or footer_at) - _DATA_END_RECORD_SIZE
     if data_end_at < len(MCAP_MAGIC):
         return "no data end record before the summary"
     fh.seek(data_end_at)
-    record = fh.read(_DATA_END_RECORD_SIZE)
-    opcode, length, expected = struct.unpack("<BQI", record)
+    opcode, length, expected = struct.unpack("<BQI", fh.read(_DATA_END_RECORD_SIZE))
     if opcode != _DATA_END_OPCODE or length != 4:
         return "no data end record before the summary"
-    if expected == 0:  # the writer did not compute CRCs
-        return None
-    fh.seek(0)
-    crc, left = 0, data_end_at
-    while left:
-        block = fh.read(min(left, 1 << 20))
-        crc, left = zlib.crc32(block, crc), left - len(block)
-    if crc != expected:
-        return f"data section fails its CRC check (stored {expected:#010x}, computed {crc:#010x})"
+    if expected != 0:  # 0: the writer did not compute it (mcap's default)
+        computed = _crc32(fh, 0, data_end_at)
+        if computed != expected:
+            return f"data section fails its CRC check (stored {expected:#010x}, computed {computed:#010x})"
     return None
 
 
@@ -198,7 +209,7 @@ class EpisodeReader:
 
     def _load_indexed(self, fh: IO[bytes], size: int) -> _RawLog:
         try:
-            bad_crc = _data_section_crc_error(fh, size)
+            bad_crc = _file_crc_error(fh, size)
         except (OSError, struct.error) as exc:
             raise LogError(self.path, f"corrupt MCAP file: {type(exc).__name__}: {exc}") from exc
         if bad_crc is not None:

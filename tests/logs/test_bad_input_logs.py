@@ -230,6 +230,19 @@ def test_a_bit_flip_in_the_metadata_is_a_log_error(tmp_path: Path) -> None:
         read_episode(bad)
 
 
+def test_a_bit_flip_in_the_summary_is_a_log_error(tmp_path: Path) -> None:
+    path = _write(tmp_path / "e.mcap")
+    blob = path.read_bytes()
+    footer_at = len(blob) - 8 - 29
+    summary_start = int.from_bytes(blob[footer_at + 9: footer_at + 17], "little")
+    for i, at in enumerate(range(summary_start, footer_at, max(1, (footer_at - summary_start) // 15))):
+        bad = tmp_path / f"flipped{i}.mcap"
+        bad.write_bytes(_flip(blob, at))  # chunk indexes, statistics, schemas of the summary
+        with pytest.raises(LogError, match="summary fails its CRC check") as info:
+            read_episode(bad)
+        _assert_one_line(info.value, bad)
+
+
 def test_a_corrupt_record_ends_the_recovered_prefix_of_a_footer_less_log(tmp_path: Path) -> None:
     path = _write(tmp_path / "e.mcap")
     spans = _chunk_spans(path)
