@@ -46,7 +46,7 @@ class CollectConfig:
     """``shield-data collect``: run a policy in sim and log each episode to MCAP."""
 
     task: str
-    """task name (nist-usb | nist-dsub | nist-waterproof | hdmi-moving | key-lock)."""
+    """task name, e.g. nist-usb (the registry: sim_collect.tasks)."""
     policy: str
     """scripted | spiral | a training run directory."""
     episodes: int
