@@ -138,6 +138,9 @@ def _gist(exc: BaseException) -> str:
     cmd = _COMMAND.search(str(exc))
     if cmd and cmd.group(0) not in head:
         head += f"; suggested: {cmd.group(0)}"
+    cause = exc.__cause__ or exc.__context__
+    if cause is not None and str(cause) and str(cause) not in head:  # e.g. datasets' generic wrapper error
+        head += f" ({type(cause).__name__}: {one_line(cause, limit=200)})"
     return one_line(head, limit=400)
 
 

@@ -277,3 +277,15 @@ def test_check_cli_exits_1_with_findings(copy, capsys) -> None:
     assert main(["check", str(copy)]) == 1
     out = capsys.readouterr()
     assert "frame_index is 7" in out.out and "Traceback" not in out.out + out.err
+
+
+@pytest.mark.parametrize("rel, check", [(DATA, "data: unreadable parquet file"),
+                                        (EPISODES, "episodes meta: unreadable parquet file"),
+                                        ("meta/tasks.parquet", "load: cannot load with LeRobotDataset")])
+def test_a_cut_parquet_file(copy, rel, check) -> None:
+    data = (copy / rel).read_bytes()
+    (copy / rel).write_bytes(data[: len(data) // 2])
+    _assert_found(copy, check)
+    with pytest.raises(DatasetError, match="cannot load with LeRobotDataset: .*Parquet magic bytes") as err:
+        load_replay("local/usb-demos", copy)
+    assert "\n" not in str(err.value)
