@@ -66,7 +66,7 @@ class Note:
 
 @dataclasses.dataclass(frozen=True)
 class TrainProgress:
-    """One online training episode ended (or the offline phase advanced, with ``episode == -1``).
+    """One online training episode ended (or the offline phase advanced: ``phase == "offline"``, ``episode == 0``).
 
     Attributes:
         seed: the run's training seed.
