@@ -247,7 +247,7 @@ def _print_alignment(report) -> None:
 
 
 def cmd_convert(cfg: ConvertConfig) -> int:
-    if not cfg.append:
+    if not cfg.append:  # before anything is read: the topic map, the bag, the logs
         _refuse_existing("--root", cfg.root, "exists already, not overwriting (use --append to add episodes)")
     if cfg.topic_map is not None:
         from shield_data.converters.bags import convert_bag
@@ -282,13 +282,10 @@ def cmd_convert(cfg: ConvertConfig) -> int:
 def cmd_train(cfg) -> int:
     from shield_data.training.loop import train
 
-    out = pathlib.Path(cfg.out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ConfigError("--out", str(out), "exists already and is not empty, not overwriting")
-    with ProgressRenderer() as show:
+    with ProgressRenderer() as show:  # train refuses an existing --out before it reads the dataset
         summary = train(cfg, progress=show)
     print(json.dumps(summary, indent=1, default=str))
-    print(f"run: {out.resolve()}")
+    print(f"run: {cfg.out.resolve()}")
     return 0
 
 

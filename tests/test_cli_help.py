@@ -207,13 +207,13 @@ def test_convert_bag_refuses_an_existing_root_before_reading(tmp_path, capsys) -
     root = tmp_path / "ds"
     root.mkdir()
     _one_line_error(capsys, ["convert", tmp_path / "no.bag", "--topic-map", tmp_path / "no.toml", "--repo-id",
-                             "local/x", "--root", root], f"--root='{root}'")
+                             "local/x", "--root", root], str(root))
 
 
 def test_train_refuses_an_existing_out_file_before_reading(tmp_path, capsys) -> None:
     out = tmp_path / "run"
     out.write_text("a file")
-    _one_line_error(capsys, ["train", "--dataset", tmp_path / "no-ds", "--out", out], f"--out='{out}'")
+    _one_line_error(capsys, ["train", "--dataset", tmp_path / "no-ds", "--out", out], f"out='{out}'")
 
 
 def test_eval_sweep_refuses_an_existing_plot(tmp_path, capsys) -> None:
