@@ -262,8 +262,8 @@ class EpisodeReader:
                     try:
                         inner = breakup_chunk(record, validate_crc=True)
                     except Exception as exc:  # noqa: BLE001 -- CRC mismatch, codec or struct error
-                        corrupt = (f"chunk {n_chunks} (log times {record.message_start_time}.."
-                                   f"{record.message_end_time} ns) is corrupt: {exc}")
+                        corrupt = (f"corrupt chunk {n_chunks} (log times {record.message_start_time}.."
+                                   f"{record.message_end_time} ns): {exc}")
                         break
                     n_chunks += 1
                     for r in inner:

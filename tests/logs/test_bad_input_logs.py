@@ -254,17 +254,17 @@ def test_a_corrupt_record_ends_the_recovered_prefix_of_a_footer_less_log(tmp_pat
     start, length = spans[len(spans) // 2]
     bad = tmp_path / "cut_flipped.mcap"
     bad.write_bytes(_flip(cut, start + length - 100))
-    with pytest.raises(IncompleteLogError, match=r"steps readable before chunk \d+ .* is corrupt") as info:
+    with pytest.raises(IncompleteLogError, match=r"steps readable before corrupt chunk \d+ \(log times") as info:
         read_episode(bad)
     _assert_one_line(info.value, bad)
     ep = read_episode(bad, allow_incomplete=True)
     assert not ep.complete and 0 < ep.num_steps < n_whole
-    assert "is corrupt" in ep.meta["corrupt_record"]
+    assert "corrupt chunk" in ep.meta["corrupt_record"]
     assert_prefix(ep, make_data(T), ep.num_steps)
     # check says why the readable part ends (a plain cut says only that the footer is missing)
     findings = check_logs([bad], str(tmp_path)).findings
     warnings = [f.message for f in findings if f.level == "warning" and f.check == "incomplete"]
-    assert warnings and "is corrupt" in warnings[0]
+    assert warnings and "corrupt chunk" in warnings[0]
     assert "corrupt_record" not in read_episode(whole, allow_incomplete=True).meta
     # a flip that still decompresses is caught by the chunk CRC, with the same cut
     reasons = []
@@ -272,7 +272,7 @@ def test_a_corrupt_record_ends_the_recovered_prefix_of_a_footer_less_log(tmp_pat
         bad.unlink()
         bad.write_bytes(_flip(cut, at))
         ep2 = read_episode(bad, allow_incomplete=True)
-        assert ep2.num_steps == ep.num_steps and "is corrupt" in ep2.meta["corrupt_record"]
+        assert ep2.num_steps == ep.num_steps and "corrupt chunk" in ep2.meta["corrupt_record"]
         reasons.append(ep2.meta["corrupt_record"])
         if "crc validation failed" in reasons[-1]:
             break
