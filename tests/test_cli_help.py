@@ -60,8 +60,8 @@ def _documented() -> list[tuple[str, str]]:
 def _argv(line: str) -> tuple[list[str], bool]:
     """A documented line as argv (placeholders filled), and whether it is complete (no ``...``)."""
     line = line.split("  #", 1)[0].strip()
+    line = line.replace("--repo-id ...", "--repo-id local/x").replace("--root ...", "--root ROOT")
     complete = "..." not in line
-    line = re.sub(r"--(repo-id|root) \.\.\.", lambda m: f"--{m.group(1)} local/x", line)
     line = line.replace("...", "").replace("[", "").replace("]", "")
     argv = []
     for tok in shlex.split(line):
