@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import functools
 import importlib
@@ -504,6 +505,15 @@ class _UsageError(Exception):
     """A value the parser cannot read (not a ValueError, so tyro lets it through to :func:`main`)."""
 
 
+class _Rejected(Exception):
+    """A config's ``__post_init__`` refused a value: carries its ShieldDataError past tyro (which renders a
+    ValueError raised while it builds a config as a box of its own) to :func:`main`, which prints one line."""
+
+    def __init__(self, error: ShieldDataError) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
 def _epsilon_spec(optional: bool) -> Any:
     """``--epsilon 0.003,0.003,0.001,0`` (the README's form) or ``--epsilon 0.003 0.003 0.001 0``."""
 
@@ -548,6 +558,33 @@ def _epsilon_rule(info: tyro.constructors.PrimitiveTypeInfo) -> Any:
     return None
 
 
+_IN_RULE = contextvars.ContextVar("shield_data_cli_struct_rule", default=False)
+
+
+@_REGISTRY.struct_rule
+def _config_rule(info: tyro.constructors.StructTypeInfo) -> Any:
+    """Every config dataclass, nested ones included (``--ddpg.gamma 2``), is built by tyro's own rule with its
+    ShieldDataError passed through as :class:`_Rejected`."""
+    if _IN_RULE.get() or not dataclasses.is_dataclass(info.type):
+        return None
+    token = _IN_RULE.set(True)
+    try:
+        spec = tyro.constructors.ConstructorRegistry.get_struct_spec(info)
+    finally:
+        _IN_RULE.reset(token)
+    if not isinstance(spec, tyro.constructors.StructConstructorSpec):
+        return spec
+    build = spec.instantiate
+
+    def instantiate(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return build(*args, **kwargs)
+        except ShieldDataError as exc:
+            raise _Rejected(exc) from None
+
+    return dataclasses.replace(spec, instantiate=instantiate)
+
+
 @dataclasses.dataclass(frozen=True)
 class Verb:
     """A verb: where its config class comes from (loaded on use) and the function that runs it."""
@@ -583,10 +620,8 @@ def _summary(cls: type) -> str:
 
 
 def _entry(cls: type) -> Callable[..., Any]:
-    """A function taking the config as its one argument, with the config's fields at the top level.
-
-    tyro renders a ValueError raised while it builds a *class* as its own error box; built as a function's
-    argument, the config's ``__post_init__`` errors reach :func:`main`, which prints them on one line."""
+    """A function taking the config as its one argument, its fields at the top level (``--task``, not
+    ``--cfg.task``), described by the first line of the config's docstring (the verb's line in --help)."""
 
     def parse(cfg: Any) -> Any:
         return cfg
@@ -625,8 +660,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"usage: shield-data {verb} [-h] [OPTIONS]; see shield-data {verb} --help", file=sys.stderr)
         print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    except ShieldDataError as exc:
-        print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
+    except _Rejected as exc:
+        print(f"shield-data {verb}: error: {exc.error}", file=sys.stderr)
         return 2
     try:
         return VERBS[verb].run(cfg)

@@ -181,17 +181,23 @@ def test_every_config_field_is_in_its_help(capsys) -> None:
 
 
 # ------------------------------------------------------------------------------------------ errors first
-def test_nested_config_error_is_a_usage_error(capsys) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["train", "--dataset", "ds", "--out", "run", "--ddpg.gamma", "2"])
-    assert exc.value.code == 2
-
-
 def _one_line_error(capsys, argv: list, needle: str) -> None:
     rc = main([str(a) for a in argv])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
     assert err[0].startswith(f"shield-data {argv[0]}: error: ") and needle in err[0], err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["train", "--dataset", "ds", "--out", "run", "--ddpg.gamma", "2"], "gamma=2.0"),
+    (["train", "--dataset", "ds", "--out", "run", "--curriculum.levels", "0"], "curriculum.levels=0"),
+    (["train", "--dataset", "ds", "--out", "run", "--task", "no-such-task"], "no-such-task"),
+    (["pretrain-vae", "--dataset", "d", "--camera", "wrist", "--out", "o", "--latent", "0"], "'latent': 0"),
+    (["view", "x.mcap"], "--save"),
+])
+def test_config_validation_errors_are_one_line_nested_too(argv, needle, capsys) -> None:
+    """``__post_init__`` errors of a verb's config and of its nested configs: ``shield-data VERB: error: ...``."""
+    _one_line_error(capsys, argv, needle)
 
 
 def test_view_refuses_an_existing_save_before_reading(tmp_path, capsys) -> None:
