@@ -1,4 +1,4 @@
-"""Renders the library's typed progress events for people: tqdm bars on a terminal, rate-bounded lines in a log."""
+"""Renders typed progress events for people: tqdm bars on a terminal, rate-bounded plain lines in a log."""
 
 from __future__ import annotations
 
