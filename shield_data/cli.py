@@ -22,6 +22,10 @@ from shield_data.errors import ConfigError, ShieldDataError
 from shield_data.progress import Note, StageAdvanced, StageFinished, StageStarted
 from shield_data.progress_render import ProgressRenderer, iterator_progress, progress_arg, takes_events
 
+if typing.TYPE_CHECKING:
+    from shield_data.training.evaluate import EvalConfig
+    from shield_data.training.loop import TrainConfig
+
 Align = Literal["hold", "nearest", "average"]
 Epsilon = tuple[float, float, float, float]  # x, y, z (m), rz (rad)
 
@@ -280,7 +284,7 @@ def cmd_convert(cfg: ConvertConfig) -> int:
     return 0
 
 
-def cmd_train(cfg) -> int:
+def cmd_train(cfg: TrainConfig) -> int:
     from shield_data.training.loop import train
 
     with ProgressRenderer() as show:  # train refuses an existing --out before it reads the dataset
@@ -290,7 +294,7 @@ def cmd_train(cfg) -> int:
     return 0
 
 
-def cmd_eval(cfg) -> int:
+def cmd_eval(cfg: EvalConfig) -> int:
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import policy_modality, resolve_policy
@@ -318,7 +322,7 @@ def cmd_eval(cfg) -> int:
     return 0
 
 
-def _eval_sweep(cfg, task, policy, pid) -> int:
+def _eval_sweep(cfg: EvalConfig, task: Any, policy: Any, pid: str) -> int:
     """The second vendor's perturbation-grid protocol (paper Sec. V-B); JSON + PNG of success vs offset."""
     from shield_data.sim_collect.sweep import plot_sweep, spiral_sweep
     from shield_data.training.evaluate import write_results
@@ -465,7 +469,7 @@ def cmd_import_bag(cfg: ImportBagConfig) -> int:
     return 0
 
 
-def cmd_pretrain_vae(cfg) -> int:
+def cmd_pretrain_vae(cfg: Any) -> int:
     from shield_data.training.vae import dataset_frames, save_vae, train_vae
 
     _refuse_existing("--out", cfg.out)
