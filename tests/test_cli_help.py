@@ -321,3 +321,11 @@ def test_on_a_terminal_each_stage_is_a_bar() -> None:
     text = out.getvalue()
     assert "eval spiral" in text and "4/4" in text and "ep/s" in text
     assert "train seed 3" in text and "recent success 0.50, level 2" in text and "10:48 left" in text
+
+
+# ------------------------------------------------------------------------------------------------- smoke
+def test_card_verb_prints_dataset_and_model_cards(dataset, train_run, capsys) -> None:
+    assert main(["card", str(dataset.root), "--repo-id", dataset.repo_id, "--stdout"]) == 0
+    assert dataset.repo_id in capsys.readouterr().out
+    assert main(["card", str(train_run.dir), "--stdout"]) == 0
+    assert "ddpgfd" in capsys.readouterr().out.lower()
