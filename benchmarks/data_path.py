@@ -65,9 +65,9 @@ def main() -> None:
     print(f"control_steps: {sum(r.steps for r in res)}")
     print(f"mcap_messages: {n_msgs}")
     print(f"mcap_write_msgs_per_s: {n_msgs / t_write:.0f}")
-    n_generic, t_generic = _mcap_ros2_write(eps, tmp / "generic")
-    print(f"mcap_write_mcap_ros2_encoder_msgs_per_s: {n_generic / t_generic:.0f}")
     print(f"mcap_read_msgs_per_s: {n_msgs / t_read:.0f}")
+    n_generic, t_generic = _mcap_ros2_write(eps, tmp / "generic")  # after the timings above: no interference
+    print(f"mcap_write_mcap_ros2_encoder_msgs_per_s: {n_generic / t_generic:.0f}")
 
     # conversion vs lerobot's writer alone on pre-decoded arrays
     t0 = time.perf_counter()

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import json
 import struct
 import zlib
 from collections import defaultdict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -125,6 +127,20 @@ def _file_crc_error(fh: IO[bytes], size: int) -> str | None:
     return None
 
 
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Cyclic garbage collection paused: decoding allocates about ten objects per message, all alive until
+    the episode is built, so the collector's passes over them (each costing more the more modules a
+    process has loaded) find nothing to free."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 class EpisodeReader:
     """Reads an episode log written by :class:`~shield_data.logs.EpisodeWriter` (or any MCAP with the same
     topics and types).
@@ -156,7 +172,7 @@ class EpisodeReader:
     # ---- raw access
     def _load(self) -> _RawLog:
         if self._raw is None:
-            with open(self.path, "rb") as fh:
+            with _gc_paused(), open(self.path, "rb") as fh:
                 size = fh.seek(0, 2)
                 if _has_footer(fh, size):
                     self._raw = self._load_indexed(fh, size)
