@@ -1,7 +1,6 @@
 """Rotations in one place: quaternions (w, x, y, z), rotation vectors and yaw matrices, batched in numpy.
 
-Scalar operations that MuJoCo already has (``mju_mulQuat``, ``mju_negQuat``, ``mju_quat2Mat``) are used
-through it; the batched forms below are what MuJoCo lacks (it works on one quaternion per call). The
+Scalar operations that MuJoCo already has (``mju_mulQuat``) are used through it; the batched forms below are what MuJoCo lacks (it works on one quaternion per call). The
 env's per-step hot path keeps its own float arithmetic for speed (see ``sim_collect/env.py``).
 """
 
@@ -10,7 +9,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import mujoco
 import numpy as np
 
 __all__ = [
@@ -69,6 +67,8 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def quat_mul1(a: Sequence[float], b: Sequence[float]) -> np.ndarray:
     """One Hamilton product ``a * b`` through ``mujoco.mju_mulQuat``."""
+    import mujoco  # here, not at the top: the log and dataset readers need no MuJoCo
+
     out = np.empty(4)
     mujoco.mju_mulQuat(out, np.asarray(a, np.float64), np.asarray(b, np.float64))
     return out
