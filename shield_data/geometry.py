@@ -1,7 +1,8 @@
 """Rotations in one place: quaternions (w, x, y, z), rotation vectors and yaw matrices, batched in numpy.
 
 Scalar operations that MuJoCo already has (``mju_mulQuat``) are used through it; the batched forms below
-are what MuJoCo lacks (it works on one quaternion per call). The env's per-step hot path keeps its own float arithmetic for speed (see ``sim_collect/env.py``).
+are what MuJoCo lacks (it works on one quaternion per call). The env's per-step hot path keeps its own
+float arithmetic for speed (see ``sim_collect/env.py``).
 """
 
 from __future__ import annotations
