@@ -329,3 +329,22 @@ def test_card_verb_prints_dataset_and_model_cards(dataset, train_run, capsys) ->
     assert dataset.repo_id in capsys.readouterr().out
     assert main(["card", str(train_run.dir), "--stdout"]) == 0
     assert "ddpgfd" in capsys.readouterr().out.lower()
+
+
+def test_progress_arg_passes_the_sink_to_event_emitters_and_wraps_for_the_rest() -> None:
+    from collections.abc import Callable, Iterator
+
+    from shield_data.progress import ProgressSink, emit
+    from shield_data.progress_render import progress_arg
+
+    def new(*, progress: ProgressSink | None = None) -> None:
+        emit(progress, StageStarted("new", total=1))
+
+    def old(*, progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> list[int]:
+        return list(progress(iter(range(2))))
+
+    events: list = []
+    assert progress_arg(new, events.append, "new", 1) is events.append
+    assert old(progress=progress_arg(old, events.append, "old", 2)) == [0, 1]
+    assert events == [StageStarted("old", total=2, unit="ep"), StageAdvanced("old", done=1, total=2),
+                      StageAdvanced("old", done=2, total=2), StageFinished("old")]
