@@ -344,7 +344,8 @@ def test_progress_arg_passes_the_sink_to_event_emitters_and_wraps_for_the_rest()
         return list(progress(iter(range(2))))
 
     events: list = []
-    assert progress_arg(new, events.append, "new", 1) is events.append
-    assert old(progress=progress_arg(old, events.append, "old", 2)) == [0, 1]
+    sink = events.append
+    assert progress_arg(new, sink, "new", 1) is sink
+    assert old(progress=progress_arg(old, sink, "old", 2)) == [0, 1]
     assert events == [StageStarted("old", total=2, unit="ep"), StageAdvanced("old", done=1, total=2),
                       StageAdvanced("old", done=2, total=2), StageFinished("old")]
