@@ -49,8 +49,8 @@ def test_make_with_the_module_prefix_and_no_import(tmp_path) -> None:
 
 
 def test_the_gl_default_comes_before_any_mujoco_import(tmp_path) -> None:
-    # geometry imports mujoco at its top: the package's __init__ must have chosen MUJOCO_GL by then
-    code = ("import json, os, sys; import shield_data.geometry; "
+    # sockets imports mujoco at its top: the package's __init__ must have chosen MUJOCO_GL by then
+    code = ("import json, os, sys; import shield_data.sim_collect.sockets; "
             "print(json.dumps([os.environ.get('MUJOCO_GL'), 'mujoco' in sys.modules]))")
     assert _run(code, tmp_path) == ["egl", True]
 
