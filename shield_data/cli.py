@@ -7,7 +7,6 @@ import dataclasses
 import functools
 import importlib
 import json
-import os
 import pathlib
 import sys
 import types
@@ -19,8 +18,7 @@ import tyro
 
 from shield_data.demo import DemoConfig
 from shield_data.errors import ConfigError, ShieldDataError
-from shield_data.progress import Note, StageAdvanced, StageFinished, StageStarted
-from shield_data.progress_render import ProgressRenderer, iterator_progress, progress_arg, takes_events
+from shield_data.progress_render import ProgressRenderer
 
 if typing.TYPE_CHECKING:
     from shield_data.training.evaluate import EvalConfig
@@ -239,7 +237,7 @@ def cmd_collect(cfg: CollectConfig) -> int:
     env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None)
     with ProgressRenderer() as show:
         results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
-                          progress=progress_arg(collect, show, "collect", cfg.episodes), command=_command_line())
+                          progress=show, command=_command_line())
     k = sum(r.success for r in results)
     print(f"collected {len(results)} episodes of {cfg.task} with {pid}: {k}/{len(results)} successful, "
           f"{sum(r.steps for r in results)} control steps")
@@ -267,13 +265,10 @@ def cmd_convert(cfg: ConvertConfig) -> int:
         return 0
 
     from shield_data.converters import convert_logs
-    from shield_data.logs import list_episode_logs
-
-    n = len(list_episode_logs(cfg.log_dir))
     with ProgressRenderer() as show:
         rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root,
                            include_incomplete=cfg.include_incomplete, append=cfg.append,
-                           progress=progress_arg(convert_logs, show, "read logs", n), command=_command_line(),
+                           progress=show, command=_command_line(),
                            image_mode=cfg.images)
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
@@ -314,7 +309,7 @@ def cmd_eval(cfg: EvalConfig) -> int:
     with ProgressRenderer() as show:
         res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
                               log_dir=cfg.log_dir,
-                              progress=progress_arg(evaluate_policy, show, f"eval {cfg.policy}", cfg.episodes))
+                              progress=show, stage=f"eval {cfg.policy}")
     print(results_table([res]))
     if cfg.out is not None:
         write_results(res, cfg.out)
@@ -328,18 +323,7 @@ def _eval_sweep(cfg: EvalConfig, task: Any, policy: Any, pid: str) -> int:
     from shield_data.training.evaluate import write_results
 
     with ProgressRenderer() as show:
-        done = 0
-        show(StageStarted("sweep", unit="pt"))
-
-        def point(p: dict) -> None:  # the sweep reports each grid point's record as it finishes
-            nonlocal done
-            done += 1
-            show(Note(f"sweep offset {1e3 * p.get('radius_m', 0):.2f} mm: "
-                      f"{p.get('successes', '?')}/{p.get('attempts', '?')}"))
-            show(StageAdvanced("sweep", done=done))
-
-        res = spiral_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, progress=point)
-        show(StageFinished("sweep"))
+        res = spiral_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, progress=show)
     res["policy"] = pid
     print(f"{task.name} ({cfg.condition}), {pid}: largest perturbation solved "
           f"{1e3 * (res.get('largest_solved_m') or 0):.2f} mm over {len(res['points'])} grid points")
@@ -440,11 +424,12 @@ def cmd_card(cfg: CardConfig) -> int:
 
 def cmd_build(cfg: BuildConfig) -> int:
     from shield_data.converters.recipe import build, load_recipe
+    from shield_data.training.actor_policy import resolve_policy
 
     recipe = load_recipe(cfg.recipe)
     _refuse_existing("--recipe", recipe.root, "the recipe's dataset root exists already, not overwriting")
     with ProgressRenderer() as show:
-        rep = build(recipe, progress=_build_progress(build, show))
+        rep = build(recipe, resolve_policy=resolve_policy, progress=show)
     print(f"built {recipe.repo_id}: {rep.episodes} episodes, {rep.frames} frames ({rep.successes} successful)")
     print(f"dataset: {recipe.root.resolve()}")
     return 0
@@ -476,13 +461,7 @@ def cmd_pretrain_vae(cfg: Any) -> int:
     frames = dataset_frames(cfg.dataset, cfg.camera, max_frames=cfg.max_frames)
     vcfg = cfg.vae
     with ProgressRenderer() as show:
-        show(StageStarted("beta-VAE", total=vcfg.steps, unit="step"))
-
-        def step(m: dict) -> None:  # train_vae reports each step's losses
-            show(StageAdvanced("beta-VAE", done=m["step"] + 1, total=vcfg.steps))
-
-        model, hist = train_vae(frames, vcfg, progress=step)
-        show(StageFinished("beta-VAE"))
+        model, hist = train_vae(frames, vcfg, progress=show)
     save_vae(model, cfg.out, vcfg, {"dataset": str(cfg.dataset), "camera": cfg.camera, "frames": len(frames),
                                    "history": hist})
     print(f"beta-VAE on {len(frames)} frames of {cfg.camera}: final recon {hist[-1]['recon']:.1f}, "
@@ -495,13 +474,6 @@ def cmd_demo(cfg: DemoConfig) -> int:
     from shield_data.demo import run_demo
 
     return run_demo(cfg)
-
-
-# ----------------------------------------------------------------------------------- progress adapters
-def _build_progress(build: Callable[..., Any], show: ProgressRenderer) -> Any:
-    """The recipe builder's ``progress=``: the renderer, or (not yet switched to events) a factory of
-    iterator wrappers, one per collection run: ``progress(episodes)``."""
-    return show if takes_events(build) else (lambda n: iterator_progress(show, "collect", n))
 
 
 # ------------------------------------------------------------------------------------------------- parser
@@ -650,12 +622,13 @@ def parse_args(argv: Sequence[str]) -> tuple[str, Any]:
         verb = next(v for v, spec in VERBS.items() if isinstance(cfg, spec.config()))
         return verb, cfg
     cls = VERBS[verb].config()
-    return verb, tyro.cli(_entry(cls), prog=f"shield-data {verb}", description=(cls.__doc__ or "").strip().splitlines()[0].replace("``", ""),
-                          args=args[1:], registry=_REGISTRY)
+    about = (cls.__doc__ or "").strip().splitlines()[0].replace("``", "")
+    return verb, tyro.cli(_entry(cls), prog=f"shield-data {verb}", description=about, args=args[1:],
+                          registry=_REGISTRY)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    # MUJOCO_GL's default (EGL, else OSMesa) was applied by ``import shield_data``, before any MuJoCo import.
     args = list(sys.argv[1:] if argv is None else argv)
     verb = args[0] if args and args[0] in VERBS else "?"
     try:

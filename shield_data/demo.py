@@ -10,7 +10,7 @@ import sys
 import time
 
 from shield_data.errors import ConfigError
-from shield_data.progress_render import ProgressRenderer, progress_arg
+from shield_data.progress_render import ProgressRenderer
 
 
 @dataclasses.dataclass
@@ -70,7 +70,7 @@ def run_demo(cfg: DemoConfig) -> int:
     demo = make_scripted_policy("scripted", task)
     with ProgressRenderer() as show:
         res = collect(env, demo, episodes=cfg.demos, seed=cfg.seed, out_dir=logs, policy_id="scripted",
-                      progress=progress_arg(collect, show, "collect", cfg.demos))
+                      progress=show)
     print(f"  {sum(r.success for r in res)}/{len(res)} demonstrations successful", file=sys.stderr)
 
     _stage("convert MCAP -> LeRobot dataset", t0)

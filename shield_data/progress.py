@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
 
@@ -116,6 +116,18 @@ def emit(sink: ProgressSink | Callable[[Event], None] | None, event: Event) -> N
     """Send ``event`` to ``sink`` if there is one."""
     if sink is not None:
         sink(event)
+
+
+def tracked[T](items: Iterable[T], sink: ProgressSink | Callable[[Event], None] | None, stage: str,
+               total: int | None, unit: str = "ep") -> Iterator[T]:
+    """Iterate ``items``, emitting ``stage``'s start, each item done (absolute count) and its end to ``sink``."""
+    emit(sink, StageStarted(stage, total=total, unit=unit))
+    done = 0
+    for item in items:
+        yield item
+        done += 1
+        emit(sink, StageAdvanced(stage, done=done, total=total))
+    emit(sink, StageFinished(stage))  # not on an error: the renderer's close() ends an abandoned stage
 
 
 def to_dict(event: Event) -> dict[str, Any]:

@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import inspect
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from typing import IO, Any
 
 from shield_data.progress import (
     Event,
     Note,
-    ProgressSink,
     StageAdvanced,
     StageFinished,
     StageStarted,
     TrainFinished,
     TrainProgress,
-    emit,
 )
 
 
@@ -196,34 +193,3 @@ class ProgressRenderer:
             tqdm.write(text, file=self.stream)
         else:
             print(text, file=self.stream, flush=True)
-
-
-def tracked[T](items: Iterable[T], sink: ProgressSink | None, stage: str, total: int | None,
-            unit: str = "ep") -> Iterator[T]:
-    """Iterate ``items``, emitting ``stage``'s start, each item done and its end to ``sink``."""
-    emit(sink, StageStarted(stage, total=total, unit=unit))
-    done = 0
-    for item in items:
-        yield item
-        done += 1
-        emit(sink, StageAdvanced(stage, done=done, total=total))
-    emit(sink, StageFinished(stage))  # not on an error: the renderer's close() ends an abandoned stage
-
-
-def iterator_progress[T](sink: ProgressSink | None, stage: str, total: int | None,
-                      unit: str = "ep") -> Callable[[Iterator[T]], Iterator[T]]:
-    """An adapter for library functions that still take ``progress=`` as an iterator wrapper."""
-    return lambda it: tracked(it, sink, stage, total, unit)
-
-
-def takes_events(fn: Callable[..., Any]) -> bool:
-    """Whether ``fn``'s ``progress=`` parameter is a :class:`~shield_data.progress.ProgressSink`."""
-    ann = str(inspect.signature(fn).parameters["progress"].annotation)
-    return "ProgressSink" in ann or "Event" in ann
-
-
-def progress_arg(fn: Callable[..., Any], sink: ProgressSink, stage: str, total: int | None,
-                 unit: str = "ep") -> Any:
-    """What to pass as ``fn``'s ``progress=``: ``sink`` itself, or for a library function that still takes
-    an iterator wrapper, one that emits ``stage``'s events to ``sink`` (a transition adapter)."""
-    return sink if takes_events(fn) else iterator_progress(sink, stage, total, unit)

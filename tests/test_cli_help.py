@@ -23,8 +23,9 @@ from shield_data.progress import (
     StopReason,
     TrainFinished,
     TrainProgress,
+    tracked,
 )
-from shield_data.progress_render import ProgressRenderer, iterator_progress
+from shield_data.progress_render import ProgressRenderer
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "acceptance"
@@ -266,14 +267,14 @@ def test_off_a_terminal_lines_are_rate_bounded() -> None:
 def test_a_stage_that_fails_before_an_item_prints_nothing() -> None:
     show, out, _ = _plain()
     with pytest.raises(RuntimeError), show:
-        for _ in iterator_progress(show, "read logs", 3)(iter(range(3))):
+        for _ in tracked(range(3), show, "read logs", 3):
             raise RuntimeError("bad log")
     assert out.getvalue() == ""
 
 
-def test_iterator_adapter_emits_every_item() -> None:
+def test_tracked_emits_every_item() -> None:
     events = []
-    assert list(iterator_progress(events.append, "eval", 3)(iter("abc"))) == ["a", "b", "c"]
+    assert list(tracked(iter("abc"), events.append, "eval", 3)) == ["a", "b", "c"]
     assert events == [StageStarted("eval", total=3, unit="ep"), *(StageAdvanced("eval", done=i, total=3)
                                                                   for i in (1, 2, 3)), StageFinished("eval")]
 
@@ -329,23 +330,3 @@ def test_card_verb_prints_dataset_and_model_cards(dataset, train_run, capsys) ->
     assert dataset.repo_id in capsys.readouterr().out
     assert main(["card", str(train_run.dir), "--stdout"]) == 0
     assert "ddpgfd" in capsys.readouterr().out.lower()
-
-
-def test_progress_arg_passes_the_sink_to_event_emitters_and_wraps_for_the_rest() -> None:
-    from collections.abc import Callable, Iterator
-
-    from shield_data.progress import ProgressSink, emit
-    from shield_data.progress_render import progress_arg
-
-    def new(*, progress: ProgressSink | None = None) -> None:
-        emit(progress, StageStarted("new", total=1))
-
-    def old(*, progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> list[int]:
-        return list(progress(iter(range(2))))
-
-    events: list = []
-    sink = events.append
-    assert progress_arg(new, sink, "new", 1) is sink
-    assert old(progress=progress_arg(old, sink, "old", 2)) == [0, 1]
-    assert events == [StageStarted("old", total=2, unit="ep"), StageAdvanced("old", done=1, total=2),
-                      StageAdvanced("old", done=2, total=2), StageFinished("old")]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import pathlib
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 from shield_data.converters.pipeline import Candidate, convert_episodes, file_sha256
 from shield_data.datasets.format import (
@@ -21,6 +21,7 @@ from shield_data.datasets.format import (
 )
 from shield_data.datasets.format import write_dataset as write_episodes
 from shield_data.errors import LogError
+from shield_data.progress import ProgressSink, tracked
 
 __all__ = ["ConvertReport", "convert_logs", "dataset_features", "file_sha256", "image_key", "read_collect_records",
            "read_sidecar", "recover_interrupted_append", "write_episodes"]
@@ -46,12 +47,12 @@ def read_collect_records(log_dir: pathlib.Path) -> list[dict]:
 
 
 def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
-                 append: bool = False, progress: Callable[[Iterator], Iterator] | None = None,
+                 append: bool = False, progress: ProgressSink | None = None,
                  command: str | None = None, image_mode: str = "video") -> ConvertReport:
     """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``.
 
     The output is refused first (an existing ``root`` unless ``append``). Each log is then read (lazily,
-    so ``progress`` shows the reading) and checked by the pipeline: logs with errors (a physics fault,
+    so ``progress`` gets the ``read logs`` stage's events as they are read) and checked by the pipeline: logs with errors (a physics fault,
     NaN, broken flags) and, unless ``include_incomplete``, logs without a footer are skipped and reported.
     Logs whose hash the dataset already holds are skipped as duplicates."""
     from shield_data.logs import IncompleteLogError, list_episode_logs, read_episode
@@ -63,10 +64,7 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
     skipped: list[tuple[str, str]] = []
 
     def candidates() -> Iterator[Candidate]:
-        it: Iterator = iter(paths)
-        if progress is not None:
-            it = progress(it)
-        for p in it:
+        for p in tracked(paths, progress, "read logs", len(paths), unit="log"):
             digest = file_sha256(p)
             try:
                 ep = read_episode(p, allow_incomplete=include_incomplete)

@@ -25,10 +25,16 @@ import dataclasses
 import pathlib
 import shutil
 import tomllib
+from collections.abc import Callable
 from typing import Any
 
 from shield_data.errors import ConfigError, DatasetError
-from shield_data.sim_collect.policies import SCRIPTED_POLICIES
+from shield_data.progress import ProgressSink
+from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, make_scripted_policy
+from shield_data.sim_collect.tasks import TaskSpec
+
+PolicyResolver = Callable[[str, TaskSpec], tuple[Policy, str]]
+"""``(policy spec, task) -> (policy, policy id)``, e.g. ``training.actor_policy.resolve_policy``."""
 
 CONDITIONS = ("perturbation",)
 
@@ -45,8 +51,6 @@ class CollectStep:
     epsilon: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        if self.policy not in SCRIPTED_POLICIES:  # a recipe rebuilds exactly: only shipped, seeded policies
-            raise ConfigError("collect.policy", self.policy, f"a recipe collects with {list(SCRIPTED_POLICIES)}")
         if self.condition not in CONDITIONS:
             raise ConfigError("collect.condition", self.condition, f"known conditions: {list(CONDITIONS)}")
         if self.episodes < 1:
@@ -113,41 +117,56 @@ def load_recipe(path: pathlib.Path) -> Recipe:
                   keep_logs=bool(ds.get("keep_logs", True)), source=text)
 
 
+def _task(st: CollectStep) -> TaskSpec:
+    from shield_data.sim_collect.tasks import get_task
+
+    task = get_task(st.task)
+    return task if st.epsilon is None else task.replace(epsilon=st.epsilon)
+
+
 def logs_dir(recipe: Recipe) -> pathlib.Path:
     """Where ``build`` keeps the recipe's MCAP logs (``<root>.logs``, beside the dataset)."""
     return recipe.root.with_name(recipe.root.name + ".logs")
 
 
-def build(recipe: Recipe, *, progress=None) -> Any:
+def shipped_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
+    """The default :data:`PolicyResolver`: the shipped seeded policies (``scripted``, ``spiral``) only."""
+    if spec not in SCRIPTED_POLICIES:
+        raise ConfigError("collect.policy", spec, f"this build resolves only {list(SCRIPTED_POLICIES)}; pass a "
+                                                  "resolver for run directories (shield-data build does)")
+    return make_scripted_policy(spec, task), spec
+
+
+def build(recipe: Recipe, *, resolve_policy: PolicyResolver = shipped_policy,
+          progress: ProgressSink | None = None) -> Any:
     """Collect every run of the recipe into fresh logs and convert them into ``recipe.root``.
 
     Nothing that exists is touched: an existing dataset root or logs directory (``<root>.logs``) is
     refused before anything runs. The logs directory this build creates is removed again if the build
-    fails, or when the recipe does not keep its logs."""
+    fails, or when the recipe does not keep its logs. ``resolve_policy`` turns each run's policy spec into
+    a policy (the CLI passes the one that also loads training run directories: converters import nothing
+    from training). ``progress`` gets the collection and conversion stages' events."""
     from shield_data.converters.lerobot_writer import convert_logs
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
-    from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.sim_collect.tasks import get_task
 
     if recipe.root.exists():
         raise DatasetError(recipe.root, "exists already, not overwriting")
     logs = logs_dir(recipe)
     if logs.exists():
         raise DatasetError(logs, "exists already, not overwriting (the logs of an earlier build: move them away)")
+    policies = [resolve_policy(st.policy, _task(st)) for st in recipe.collect]  # a bad spec fails before any run
     try:
         index = 0
         for i, st in enumerate(recipe.collect):
-            task = get_task(st.task)
-            if st.epsilon is not None:
-                task = task.replace(epsilon=st.epsilon)
-            collect(InsertionEnv(task), make_scripted_policy(st.policy, task), episodes=st.episodes, seed=st.seed,
-                    out_dir=logs, policy_id=st.policy, first_index=index,
-                    command=f"recipe collect[{i}]: {dataclasses.asdict(st)}",
-                    progress=progress(st.episodes) if progress else None)
+            policy, pid = policies[i]
+            collect(InsertionEnv(_task(st)), policy, episodes=st.episodes, seed=st.seed,
+                    out_dir=logs, policy_id=pid, first_index=index,
+                    command=f"recipe collect[{i}]: {dataclasses.asdict(st)}", progress=progress)
             index += st.episodes
         report = convert_logs(logs, repo_id=recipe.repo_id, root=recipe.root,
-                              include_incomplete=recipe.include_incomplete, command="shield-data build (recipe)")
+                              include_incomplete=recipe.include_incomplete, command="shield-data build (recipe)",
+                              progress=progress)
         with open(recipe.root / "meta" / "shield_recipe.toml", "x") as fh:
             fh.write(recipe.source)
     except BaseException:

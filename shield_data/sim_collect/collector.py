@@ -8,7 +8,6 @@ import json
 import os
 import pathlib
 import time
-from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -17,6 +16,7 @@ from shield_data import schema
 from shield_data.episode import Episode
 from shield_data.errors import ConfigError, LogError, LogExistsError
 from shield_data.logs import EpisodeBuffer, EpisodeSink, EpisodeWriter, FanOutSink
+from shield_data.progress import ProgressSink, tracked
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME
 from shield_data.sim_collect.policies import Policy
@@ -143,23 +143,20 @@ def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str
 
 def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_dir: pathlib.Path,
             policy_id: str | None = None, first_index: int = 0, command: str | None = None,
-            progress: Callable[[Iterator[int]], Iterator[int]] | None = None) -> list[EpisodeResult]:
+            progress: ProgressSink | None = None) -> list[EpisodeResult]:
     """Run ``episodes`` episodes and write ``out_dir/episode_NNNNNN.mcap`` for each.
 
     Rerunning the same command after a crash resumes: complete logs of the same episodes are kept, an
     incomplete one is set aside as ``*.mcap.incomplete-<time>`` and collected again (the sim is
     deterministic, so the result equals an uninterrupted run). Logs of other episodes are never
-    overwritten (LogExistsError)."""
+    overwritten (LogExistsError). ``progress`` gets the ``collect`` stage's events, one per episode."""
     if episodes < 1:
         raise ConfigError("episodes", episodes, "must be >= 1")
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pid = policy_id or policy.name
     results = []
-    it: Iterator[int] = iter(range(episodes))
-    if progress is not None:
-        it = progress(it)
-    for i in it:
+    for i in tracked(range(episodes), progress, "collect", episodes):
         idx = first_index + i
         path = out_dir / episode_log_name(idx)
         seed_i = episode_seed(seed, idx)

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from shield_data.errors import ConfigError
+from shield_data.progress import Note, ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.collector import episode_seed, run_episode
 from shield_data.sim_collect.policies import Policy, make_scripted_policy
 from shield_data.sim_collect.tasks import TaskSpec, apply_condition, get_task
@@ -50,7 +51,7 @@ def spiral_grid(max_ring: int) -> Iterator[tuple[int, int]]:
 
 def _sweep(points: Iterator[tuple[float, float]], attempt: Callable[[float, float, int], bool], *, attempts: int,
            stop_after: int, solve_rate: float,
-           progress: Callable[[dict[str, Any]], None] | None = None) -> tuple[list[dict[str, Any]], str]:
+           progress: ProgressSink | None = None) -> tuple[list[dict[str, Any]], str]:
     """The protocol's loop over grid offsets; ``attempt(x, y, k)`` runs attempt k at offset (x, y).
 
     Stops after ``stop_after`` failed attempts in a row (across grid points); the grid point it stops at is
@@ -70,8 +71,8 @@ def _sweep(points: Iterator[tuple[float, float]], attempt: Callable[[float, floa
         solved = done == attempts and ok >= solve_rate * attempts - 1e-9
         out.append({"offset_m": [x, y], "radius_m": math.hypot(x, y), "ring_m": max(abs(x), abs(y)),
                     "successes": ok, "attempts": done, "solved": solved})
-        if progress is not None:
-            progress(out[-1])
+        emit(progress, Note(f"sweep offset {1e3 * out[-1]['radius_m']:.2f} mm: {ok}/{done}"))
+        emit(progress, StageAdvanced("sweep", done=len(out)))
         if stop:
             return out, "consecutive_failures"
     return out, "max_offset"
@@ -80,7 +81,7 @@ def _sweep(points: Iterator[tuple[float, float]], attempt: Callable[[float, floa
 def spiral_sweep(task: str | TaskSpec = "nist-usb", *, policy: str | Policy = "spiral", step: float = 0.0005,
                  attempts: int = 10, rz_max_deg: float = 2.0, stop_after: int = 2, solve_rate: float = 1.0,
                  max_offset: float = 0.01, seed: int = 0, condition: str = "perturbation",
-                 progress: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+                 progress: ProgressSink | None = None) -> dict[str, Any]:
     """Run the vendor's perturbation-grid protocol and report the largest perturbation solved.
 
     Args:
@@ -94,7 +95,7 @@ def spiral_sweep(task: str | TaskSpec = "nist-usb", *, policy: str | Policy = "s
         max_offset: the sweep also ends beyond this ring (m), a safety bound.
         seed: seeds the rz errors and the episodes.
         condition: the task condition (``tasks.CONDITIONS``).
-        progress: called with each grid point's record as it finishes.
+        progress: gets the ``sweep`` stage's events: a ``Note`` with each grid point's result as it finishes.
 
     Returns:
         A JSON-able dict: the settings, ``points`` (offset, radius, ring, successes, attempts, solved, in
@@ -122,8 +123,10 @@ def spiral_sweep(task: str | TaskSpec = "nist-usb", *, policy: str | Policy = "s
 
     max_ring = math.floor(max_offset / step + 1e-9)
     points = ((i * step, j * step) for i, j in spiral_grid(max_ring))
+    emit(progress, StageStarted("sweep", unit="pt"))
     records, stopped = _sweep(points, attempt, attempts=attempts, stop_after=stop_after, solve_rate=solve_rate,
                               progress=progress)
+    emit(progress, StageFinished("sweep"))
     env.close()
     solved = [r for r in records if r["solved"]]
     return {

@@ -19,6 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from shield_data.errors import ConfigError, DatasetError
+from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 
 SIZE = 64
 
@@ -101,8 +102,11 @@ class BetaVAE(nn.Module):
         return self.encode(x)[0].numpy().astype(np.float32)
 
 
-def train_vae(images: np.ndarray, cfg: VAEConfig, *, progress=None) -> tuple[BetaVAE, list[dict]]:
-    """Fit a beta-VAE to uint8 (N, H, W, 3) frames; returns the model and a loss history."""
+def train_vae(images: np.ndarray, cfg: VAEConfig, *,
+              progress: ProgressSink | None = None) -> tuple[BetaVAE, list[dict]]:
+    """Fit a beta-VAE to uint8 (N, H, W, 3) frames; returns the model and a loss history.
+
+    ``progress`` gets the ``beta-VAE`` stage's events (every 100 steps)."""
     if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
         raise DatasetError("images", f"expected uint8 (N, H, W, 3) frames, got {images.dtype} {images.shape}")
     torch.manual_seed(cfg.seed)
@@ -113,6 +117,7 @@ def train_vae(images: np.ndarray, cfg: VAEConfig, *, progress=None) -> tuple[Bet
     data = torch.from_numpy(images)
     history = []
     t0 = time.perf_counter()
+    emit(progress, StageStarted("beta-VAE", total=cfg.steps, unit="step"))
     for step in range(cfg.steps):
         idx = torch.from_numpy(rng.integers(0, len(images), size=cfg.batch_size))
         loss, m = model.loss(BetaVAE.prepare(data[idx]), cfg.beta, gen)
@@ -121,8 +126,8 @@ def train_vae(images: np.ndarray, cfg: VAEConfig, *, progress=None) -> tuple[Bet
         opt.step()
         if step % 100 == 0 or step == cfg.steps - 1:
             history.append({"step": step, **m, "wall_s": time.perf_counter() - t0})
-            if progress is not None:
-                progress(history[-1])
+            emit(progress, StageAdvanced("beta-VAE", done=step + 1, total=cfg.steps))
+    emit(progress, StageFinished("beta-VAE"))
     model.eval()
     return model, history
 

@@ -89,8 +89,16 @@ def test_logs_not_kept_and_failed_builds_leave_nothing(tmp_path):
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.logs").exists()
 
 
-def test_recipe_policies_are_the_shipped_ones(tmp_path):
+def test_recipe_policies_resolve_through_the_given_resolver(tmp_path):
     path = tmp_path / "r.toml"
     path.write_text(RECIPE.format(root=tmp_path / "ds").replace('policy = "spiral"', 'policy = "runs/best"'))
-    with pytest.raises(ConfigError, match="collect.policy='runs/best'"):
-        load_recipe(path)
+    recipe = load_recipe(path)
+    with pytest.raises(ConfigError, match="collect.policy='runs/best'"):  # the default: shipped policies only
+        build(recipe)
+    assert not (tmp_path / "ds").exists() and not (tmp_path / "ds.logs").exists()  # refused before any run
+    from shield_data.errors import PolicyError
+    from shield_data.training.actor_policy import resolve_policy
+
+    with pytest.raises(PolicyError, match="runs/best"):  # the CLI's resolver: run directories too
+        build(recipe, resolve_policy=resolve_policy)
+    assert not (tmp_path / "ds").exists() and not (tmp_path / "ds.logs").exists()

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from shield_data.errors import ConfigError
+from shield_data.progress import Note, StageAdvanced, StageFinished, StageStarted
 from shield_data.sim_collect.sweep import _sweep, plot_sweep, spiral_grid, spiral_sweep
 
 
@@ -45,7 +46,10 @@ def test_spiral_sweep_on_the_usb_task_and_its_plot(tmp_path) -> None:
     seen = []
     res = spiral_sweep("nist-usb", attempts=2, max_offset=0.0005, stop_after=3, seed=1, progress=seen.append)
     assert res["task"] == "nist-usb" and res["policy"] == "spiral" and res["attempts"] == 2
-    assert res["points"][0]["offset_m"] == [0.0, 0.0] and len(seen) == len(res["points"])
+    advanced = [e for e in seen if isinstance(e, StageAdvanced)]
+    assert res["points"][0]["offset_m"] == [0.0, 0.0] and len(advanced) == len(res["points"])
+    assert isinstance(seen[0], StageStarted) and isinstance(seen[-1], StageFinished)
+    assert sum(isinstance(e, Note) for e in seen) == len(res["points"])
     assert res["points"][0]["solved"]  # the nominal pose is solved
     assert res["largest_solved_m"] >= 0.0005
     assert res["episodes"] == 2 * len(res["points"])
