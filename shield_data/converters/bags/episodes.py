@@ -328,25 +328,11 @@ class EpisodeBuilder:
         st = self.streams["action"]
         width = raw.shape[1]
         names = list(spec.names) if spec.names is not None else self.extractors["action"].names(width)
-        if len(names) != width:
-            raise FieldPathError(
-                self.bag,
-                "action",
-                st.topic,
-                st.msgtype,
-                ", ".join(st.names),
-                f"these fields hold {width} values but action.names has {len(names)}: {names}",
-            )
         scale = list(spec.scale) if isinstance(spec.scale, tuple) else [float(spec.scale)] * width
-        if len(scale) != width:
-            raise FieldPathError(
-                self.bag,
-                "action",
-                st.topic,
-                st.msgtype,
-                ", ".join(st.names),
-                f"these fields hold {width} values but action.scale has {len(scale)}: {scale}",
-            )
+        for key, got in (("names", names), ("scale", scale)):
+            if len(got) != width:
+                why = f"these fields hold {width} values but action.{key} has {len(got)}: {got}"
+                raise FieldPathError(self.bag, "action", st.topic, st.msgtype, ", ".join(st.names), why)
         a = raw / np.asarray(scale)
         if spec.clip:
             over = np.abs(a) > 1.0

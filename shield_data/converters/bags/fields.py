@@ -169,48 +169,24 @@ class Resolver:
             kind, arg = node
             if isinstance(step, str):
                 if kind != 2:
-                    raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
-                        f"{steps_name(done)!r} is {node_name(node)}, which has no field {step!r}"
-                        + ("; index it first, e.g. [0]" if kind in (3, 4) else ""),
-                    )
+                    why = (f"{steps_name(done)!r} is {node_name(node)}, which has no field {step!r}"
+                           + ("; index it first, e.g. [0]" if kind in (3, 4) else ""))
+                    raise FieldPathError(self.bag, role, topic, msgtype, path, why)
                 fields = dict(self.ts.fielddefs[arg][1])
                 if step not in fields:
                     where = f"{steps_name(done)!r} ({arg})" if done else arg
-                    raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
-                        f"{where} has no field {step!r}; its fields are: {self.fields_of(arg)}",
-                    )
+                    why = f"{where} has no field {step!r}; its fields are: {self.fields_of(arg)}"
+                    raise FieldPathError(self.bag, role, topic, msgtype, path, why)
                 node = fields[step]
             else:
                 if kind not in (3, 4):
-                    raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
-                        f"{steps_name(done)!r} is {node_name(node)}, not an array; it cannot "
-                        f"be indexed with [{step}]",
-                    )
+                    why = (f"{steps_name(done)!r} is {node_name(node)}, not an array; it cannot "
+                           f"be indexed with [{step}]")
+                    raise FieldPathError(self.bag, role, topic, msgtype, path, why)
                 sub, n = arg
                 if kind == 3 and step >= n:
-                    raise FieldPathError(
-                        self.bag,
-                        role,
-                        topic,
-                        msgtype,
-                        path,
-                        f"index [{step}] is out of range: {steps_name(done)!r} has {n} elements",
-                    )
+                    why = f"index [{step}] is out of range: {steps_name(done)!r} has {n} elements"
+                    raise FieldPathError(self.bag, role, topic, msgtype, path, why)
                 node = sub
             done.append(step)
         return self._expand(role, topic, msgtype, path, tuple(done), node)
@@ -234,15 +210,9 @@ class Resolver:
             for i in range(n):
                 out.extend(self._expand(role, topic, msgtype, path, (*steps, i), sub))
             return out
-        raise FieldPathError(
-            self.bag,
-            role,
-            topic,
-            msgtype,
-            path,
-            f"{steps_name(steps)!r} is a sequence of {node_name(sub)} messages of varying "
-            f"length; pick one element, e.g. {steps_name(steps)}[0]",
-        )
+        why = (f"{steps_name(steps)!r} is a sequence of {node_name(sub)} messages of varying "
+               f"length; pick one element, e.g. {steps_name(steps)}[0]")
+        raise FieldPathError(self.bag, role, topic, msgtype, path, why)
 
     def extractor(
         self, role: str, topic: str, msgtype: str, paths: Sequence[str], *, numeric: bool
@@ -252,16 +222,10 @@ class Resolver:
             got = self.leaves(role, topic, msgtype, path)
             bad = [leaf for leaf in got if leaf.base not in NUMERIC and (numeric or leaf.vector)]
             if bad:
-                raise FieldPathError(
-                    self.bag,
-                    role,
-                    topic,
-                    msgtype,
-                    path,
-                    f"{bad[0].name!r} is {bad[0].base}{'[]' if bad[0].vector else ''}, not a "
-                    f"number{'' if numeric else ' or a string'}; the fields of {msgtype} are: "
-                    f"{self.fields_of(msgtype)}",
-                )
+                why = (f"{bad[0].name!r} is {bad[0].base}{'[]' if bad[0].vector else ''}, not a "
+                       f"number{'' if numeric else ' or a string'}; the fields of {msgtype} are: "
+                       f"{self.fields_of(msgtype)}")
+                raise FieldPathError(self.bag, role, topic, msgtype, path, why)
             leaves.extend(got)
         return Extractor(leaves)
 

@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 from shield_data.converters.bags.errors import BagReadError, FieldPathError
+from shield_data.converters.pipeline import file_sha256
 from shield_data.converters.topic_map import TopicMap, TopicMapError
 from shield_data.errors import ShieldDataError, one_line
 
@@ -95,14 +96,6 @@ def storage_kind(paths: list[pathlib.Path]) -> str:
     return "ros2-mcap" if ".mcap" in files else "ros2-sqlite3" if ".db3" in files else "ros2"
 
 
-def _sha256(path: pathlib.Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def bag_digest(bag: str, paths: list[pathlib.Path]) -> tuple[dict[str, str], str]:
     """sha256 of every file of the bag, and one digest over them (the single file's own for one file)."""
     files: list[tuple[str, pathlib.Path]] = []
@@ -114,7 +107,7 @@ def bag_digest(bag: str, paths: list[pathlib.Path]) -> tuple[dict[str, str], str
                 )
             else:
                 files.append((p.name, p))
-        digests = {name: _sha256(f) for name, f in files}
+        digests = {name: file_sha256(f) for name, f in files}
     except OSError as exc:
         raise BagReadError(bag, f"cannot read the bag's files: {exc.strerror or exc}") from None
     if len(digests) == 1:

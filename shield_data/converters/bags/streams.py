@@ -147,14 +147,8 @@ def plan_streams(bag: str, res: Resolver, m: TopicMap) -> tuple[dict[str, Stream
         header = res.has_header(msgtype)
         stamp = getattr(spec, "stamp", "auto")
         if stamp == "header" and not header:
-            raise FieldPathError(
-                bag,
-                role,
-                spec.topic,
-                msgtype,
-                "header.stamp",
-                f"stamp = 'header' but {msgtype} has no header; its fields are: {res.fields_of(msgtype)}",
-            )
+            why = f"stamp = 'header' but {msgtype} has no header; its fields are: {res.fields_of(msgtype)}"
+            raise FieldPathError(bag, role, spec.topic, msgtype, "header.stamp", why)
         st = Stream(
             role,
             spec.topic,
@@ -230,12 +224,6 @@ def _label_extractor(bag: str, res: Resolver, role: str, spec: Any, msgtype: str
         )
     ex = res.extractor(role, spec.topic, msgtype, [field], numeric=role != "boundary")
     if ex.width != 1:
-        raise FieldPathError(
-            bag,
-            role,
-            spec.topic,
-            msgtype,
-            field,
-            f"must name one value, it holds {ex.width or 'a sequence of'} values",
-        )
+        why = f"must name one value, it holds {ex.width or 'a sequence of'} values"
+        raise FieldPathError(bag, role, spec.topic, msgtype, field, why)
     return ex
