@@ -19,6 +19,7 @@ import numpy as np
 
 from shield_data import schema
 from shield_data.errors import ConfigError
+from shield_data.sim_collect.arm import IIWA_ROBOT_TYPE, ROBOTS, ArmPhysics
 from shield_data.sim_collect.observation import CAMERA_NAME, IMAGE_KEY, STATE_KEY, get_modality
 from shield_data.sim_collect.tasks import CircleMotion, TaskSpec, WanderMotion, apply_condition, get_task
 
@@ -436,13 +437,15 @@ class InsertionEnv(gym.Env):
         condition: ``tasks.CONDITIONS`` name applied to the task.
         image_size: (height, width) of the wrist camera.
         camera: render the wrist camera every step; default: when the modality observes images.
+        robot: ``arm.ROBOTS``: ``floating`` (the plug on six Cartesian impedance joints) or ``iiwa`` (the plug
+            on a KUKA iiwa 14 under Cartesian impedance, ``arm.ArmPhysics``); same observations and actions.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task: str | TaskSpec = "nist-usb", modality: str | None = None,
                  render_mode: str | None = None, *, condition: str = "perturbation",
-                 image_size: tuple[int, int] = (64, 64), camera: bool | None = None) -> None:
+                 image_size: tuple[int, int] = (64, 64), camera: bool | None = None, robot: str = "floating") -> None:
         base = get_task(task) if isinstance(task, str) else task
         self.spec_task = apply_condition(base, condition)
         self.condition = self.spec_task.condition
@@ -455,7 +458,11 @@ class InsertionEnv(gym.Env):
         contiguous = np.array_equal(self._obs_idx, np.arange(i0, i0 + len(self._obs_idx)))
         self._obs_slice = slice(i0, i0 + len(self._obs_idx)) if contiguous else None
         sp = self.spec_task
-        self.physics = InsertionPhysics(sp.compile(), sp.penetration_limit, sp.max_speed)
+        if robot not in ROBOTS:
+            raise ConfigError("robot", robot, f"unknown robot; known: {', '.join(ROBOTS)}")
+        self.robot = robot
+        self.physics = (InsertionPhysics(sp.compile(), sp.penetration_limit, sp.max_speed) if robot == "floating"
+                        else ArmPhysics(sp, sp.penetration_limit, sp.max_speed))
         self.task = InsertionTask(sp)
         self.nstep = sp.nstep
         self.max_steps = sp.max_steps
@@ -635,7 +642,10 @@ class InsertionEnv(gym.Env):
             "control_hz": sp.control_hz,
             "physics_dt": sp.timestep,
             "modality": self.modality,
+            "robot": self.robot,
         }
+        if self.robot == "iiwa":
+            meta["robot_type"] = IIWA_ROBOT_TYPE
         if task.motion is not None:
             meta["socket_motion"] = task.motion
         if self.camera_on:
