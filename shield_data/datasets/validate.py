@@ -15,7 +15,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from shield_data import schema
-from shield_data.datasets.format import INFO_FILE, read_info, read_sidecar
+from shield_data.datasets.format import INFO_FILE, column, read_info, read_sidecar
 from shield_data.errors import DatasetError, one_line
 
 TIMESTAMP_TOLERANCE_S = 1e-4
@@ -72,7 +72,10 @@ def validate_dataset(root: pathlib.Path, *, decode_videos: bool = True) -> list[
     return list(out)
 
 
-def _read_parquet_dir(directory: pathlib.Path, out: _Problems, what: str) -> pa.Table:
+def _read_parquet_dir(directory: pathlib.Path, out: _Problems, what: str, *, root: pathlib.Path | None = None,
+                      files_rows: dict[str, tuple[int, int]] | None = None) -> pa.Table:
+    """All parquet files under ``directory`` as one table (in path order); ``files_rows`` gets each file's
+    path relative to ``root`` (the dataset) -> (first row, rows)."""
     import pyarrow.parquet as pq
 
     files = sorted(directory.rglob("*.parquet"))
@@ -82,6 +85,9 @@ def _read_parquet_dir(directory: pathlib.Path, out: _Problems, what: str) -> pa.
     for f in files:
         try:
             tables.append(pq.read_table(f))
+            if files_rows is not None and root is not None:
+                files_rows[f.relative_to(root).as_posix()] = (sum(t.num_rows for t in tables[:-1]),
+                                                              tables[-1].num_rows)
         except (pa.ArrowException, OSError) as exc:
             out.stop(f, what, f"unreadable parquet file: {one_line(exc, 200)}")
     try:
@@ -142,10 +148,7 @@ def _check_features(info: dict, table: pa.Table, data_dir: pathlib.Path, out: _P
 
 
 def _flat(table: pa.Table, key: str) -> np.ndarray:
-    col = table.column(key).combine_chunks()
-    if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) or pa.types.is_large_list(col.type):
-        col = col.flatten()
-    return col.to_numpy(zero_copy_only=False)
+    return column(table, key, key).reshape(-1)
 
 
 def _episode_blocks(ep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -225,10 +228,12 @@ def _check_indices(info: dict, table: pa.Table, data_dir: pathlib.Path, out: _Pr
 
 
 def _check_episodes_meta(root: pathlib.Path, info: dict, blocks: dict[int, tuple[int, int]],
+                         data: pa.Table, data_files: dict[str, tuple[int, int]],
                          out: _Problems) -> pa.Table | None:
     meta_dir = root / "meta" / "episodes"
+    meta_files: dict[str, tuple[int, int]] = {}
     try:
-        table = _read_parquet_dir(meta_dir, out, "episodes meta")
+        table = _read_parquet_dir(meta_dir, out, "episodes meta", root=root, files_rows=meta_files)
     except _Found:
         return None
     need = ("episode_index", "length", "dataset_from_index", "dataset_to_index")
@@ -253,7 +258,76 @@ def _check_episodes_meta(root: pathlib.Path, info: dict, blocks: dict[int, tuple
         elif (lo[i], hi[i]) != (start, start + count):
             out.error(meta_dir, "episodes meta", f"episode {i}: rows {int(lo[i])}..{int(hi[i])}, the data has "
                                                  f"{start}..{start + count}")
+    _check_pointers(info, table, blocks, data_files, meta_files, meta_dir, out)
+    _check_stats(info, table, blocks, data, meta_dir, out)
     return table
+
+
+def _check_pointers(info: dict, table: pa.Table, blocks: dict[int, tuple[int, int]],
+                    data_files: dict[str, tuple[int, int]], meta_files: dict[str, tuple[int, int]],
+                    meta_dir: pathlib.Path, out: _Problems) -> None:
+    """Each episode's ``data/*`` and ``meta/episodes/*`` chunk and file indices name the file that holds it."""
+    for prefix, template_key, files, rows_of in (
+            ("data", "data_path", data_files, lambda i: blocks.get(i, (-1, 0))),
+            ("meta/episodes", None, meta_files, lambda i: (i, 1))):
+        cols = (f"{prefix}/chunk_index", f"{prefix}/file_index")
+        if not all(c in table.column_names for c in cols):
+            if prefix == "data":
+                out.error(meta_dir, "episodes meta", f"missing columns {list(cols)}")
+            continue
+        template = (info.get(template_key) if template_key else
+                    "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet")
+        if not isinstance(template, str):
+            out.error(meta_dir.parent / INFO_FILE, "info", f"{template_key}={template!r}, not a path template")
+            continue
+        chunk, file = (_flat(table, c).astype(np.int64) for c in cols)
+        for i in range(len(chunk)):
+            try:
+                rel = template.format(chunk_index=int(chunk[i]), file_index=int(file[i]))
+            except (KeyError, IndexError, ValueError) as exc:
+                out.error(meta_dir.parent / INFO_FILE, "info", f"{template_key}={template!r} cannot be filled: {exc}")
+                break
+            start, count = rows_of(i)
+            span = files.get(rel)
+            if span is None:
+                out.error(meta_dir, "episodes meta", f"episode {i}: {prefix} chunk {int(chunk[i])} file "
+                                                     f"{int(file[i])} names {rel}, which does not exist")
+            elif not (span[0] <= start and start + count <= span[0] + span[1]):
+                out.error(meta_dir, "episodes meta", f"episode {i}: {prefix} chunk {int(chunk[i])} file "
+                                                     f"{int(file[i])} names {rel}, which does not hold it")
+
+
+_STATS_RTOL = 1e-4
+
+
+def _check_stats(info: dict, table: pa.Table, blocks: dict[int, tuple[int, int]], data: pa.Table,
+                 meta_dir: pathlib.Path, out: _Problems) -> None:
+    """Each episode's ``stats/<feature>/min`` and ``max`` agree with its rows (the numeric features)."""
+    for key, ft in info["features"].items():
+        if ft["dtype"] in ("video", "image", "string") or key not in data.column_names:
+            continue
+        cols = [f"stats/{key}/{s}" for s in ("min", "max")]
+        if not all(c in table.column_names for c in cols):
+            continue
+        values = column(data, key, key).reshape(data.num_rows, -1).astype(np.float64)
+        width = values.shape[1]
+        lo, hi = (column(table, c, c).reshape(table.num_rows, -1) for c in cols)
+        if lo.shape[1] != width or hi.shape[1] != width:
+            out.error(meta_dir, "episodes meta", f"stats of {key!r} have {lo.shape[1]} values, the feature {width}")
+            continue
+        for i in range(min(table.num_rows, len(blocks))):
+            start, count = blocks.get(i, (0, 0))
+            if not count:
+                continue
+            rows = values[start:start + count]
+            for name, want, got in (("min", rows.min(axis=0), lo[i]), ("max", rows.max(axis=0), hi[i])):
+                got = got.astype(np.float64)
+                bad = ~np.isclose(got, want, rtol=_STATS_RTOL, atol=1e-6, equal_nan=True)
+                if bad.any():
+                    j = int(np.flatnonzero(bad)[0])
+                    out.error(meta_dir, "episodes meta", f"episode {i}: stats/{key}/{name}[{j}] = {got[j]:.6g}, "
+                                                         f"its rows give {want[j]:.6g}")
+                    break
 
 
 def _check_sidecar(root: pathlib.Path, blocks: dict[int, tuple[int, int]], out: _Problems) -> None:
@@ -368,10 +442,11 @@ def _validate(root: pathlib.Path, out: _Problems, decode_videos: bool) -> None:
     except DatasetError as exc:
         out.stop(root / INFO_FILE, "info", str(exc).removeprefix(f"{root / INFO_FILE}: "))
     data_dir = root / "data"
-    table = _read_parquet_dir(data_dir, out, "data")
+    data_files: dict[str, tuple[int, int]] = {}
+    table = _read_parquet_dir(data_dir, out, "data", root=root, files_rows=data_files)
     _check_features(info, table, data_dir, out)
     blocks = _check_indices(info, table, data_dir, out)
-    episodes = _check_episodes_meta(root, info, blocks, out)
+    episodes = _check_episodes_meta(root, info, blocks, table, data_files, out)
     _check_sidecar(root, blocks, out)
     if decode_videos and episodes is not None:
         _check_videos(root, info, episodes, out)

@@ -120,6 +120,17 @@ CASES = {
     "episodes meta length": (EPISODES, _map_column("length", lambda v: [v[0] + 1] + v[1:]), ["episode 0: length"]),
     "episodes meta from/to": (EPISODES, _map_column("dataset_from_index", lambda v: [v[0]] + [x + 1 for x in v[1:]]),
                               ["episode 1: rows"]),
+    "episodes meta data file index": (EPISODES, _map_column("data/file_index", lambda v: [7] + v[1:]),
+                                      ["episode 0: data chunk 0 file 7 names data/chunk-000/file-007.parquet"]),
+    "episodes meta data chunk index": (EPISODES, _map_column("data/chunk_index", lambda v: v[:-1] + [3]),
+                                       ["episode 2: data chunk 3 file 0", "does not exist"]),
+    "episodes meta own file index": (EPISODES, _map_column("meta/episodes/file_index", lambda v: [0, 4] + v[2:]),
+                                     ["episode 1: meta/episodes chunk 0 file 4"]),
+    "episodes meta action stats": (EPISODES, _map_column("stats/action/min", lambda v: [[x - 0.5 for x in v[0]]] + v[1:]),
+                                   ["episode 0: stats/action/min[0]"]),
+    "episodes meta state stats": (EPISODES, _map_column("stats/observation.state/max",
+                                                        lambda v: v[:1] + [[x * 3 + 1 for x in v[1]]] + v[2:]),
+                                  ["episode 1: stats/observation.state/max[0]"]),
 }
 
 
