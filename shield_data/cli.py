@@ -67,6 +67,8 @@ class CollectConfig:
     """test condition: perturbation | rot45 | moving."""
     camera: bool = False
     """also render and log the wrist camera (always on for image modalities)."""
+    sensor_noise: bool = True
+    """apply the default sensor noise (F/T noise, bias, drift; pose noise) to what the policy sees and logs."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -234,7 +236,8 @@ def cmd_collect(cfg: CollectConfig) -> int:
     need = policy_modality(policy)
     if need is not None and cfg.modality is not None and cfg.modality != need:
         raise ConfigError("--modality", cfg.modality, f"the policy {cfg.policy} observes {need}")
-    env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None)
+    env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None,
+                       sensor_noise=cfg.sensor_noise)
     with ProgressRenderer() as show:
         results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
                           progress=show, command=_command_line())
@@ -305,7 +308,7 @@ def cmd_eval(cfg: EvalConfig) -> int:
     policy, pid = resolve_policy(cfg.policy, task)
     if cfg.sweep:
         return _eval_sweep(cfg, task, policy, pid)
-    env = InsertionEnv(task, policy_modality(policy), condition=cfg.condition)
+    env = InsertionEnv(task, policy_modality(policy), condition=cfg.condition, sensor_noise=cfg.sensor_noise)
     with ProgressRenderer() as show:
         res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
                               log_dir=cfg.log_dir,

@@ -34,6 +34,8 @@ class DemoConfig:
     >= 2 free cores)."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
+    sensor_noise: bool = False
+    """sensor noise in collection, training and evaluation (off: the preset's measured results table)."""
 
 
 def _stage(name: str, t0: float) -> None:
@@ -60,7 +62,7 @@ def run_demo(cfg: DemoConfig) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     task = get_task("nist-usb").replace(epsilon=tuple(cfg.epsilon))
-    env = InsertionEnv(task, "pose-ft")
+    env = InsertionEnv(task, "pose-ft", sensor_noise=cfg.sensor_noise)
     print(f"shield-data demo: task {task.name}, modality pose-ft, reset perturbation epsilon="
           f"{list(task.epsilon)} (x, y, z m; rz rad), {cfg.demos} scripted demos, {cfg.eval_episodes} "
           f"evaluation episodes per policy; output in {out.resolve()}", file=sys.stderr)
@@ -85,7 +87,7 @@ def run_demo(cfg: DemoConfig) -> int:
     run_root = out / "run"
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
                        seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes,
-                       epsilon=tuple(cfg.epsilon))
+                       epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise)
     with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)
     summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own

@@ -60,11 +60,12 @@ def task() -> TaskSpec:
 
 @pytest.fixture
 def make_env(task: TaskSpec) -> Callable[..., object]:
-    """Factory of fresh ``InsertionEnv``s (of the default task unless given another spec)."""
+    """Factory of fresh ``InsertionEnv``s (of the default task unless given another spec), sensor noise off:
+    the physics tests compare exact signals (tests/sim_collect/test_noise.py covers the noise)."""
     from shield_data.sim_collect.env import InsertionEnv
 
     def make(spec: TaskSpec | None = None, modality: str = "pose-ft") -> InsertionEnv:
-        return InsertionEnv(spec or task, modality)
+        return InsertionEnv(spec or task, modality, sensor_noise=False)
 
     return make
 

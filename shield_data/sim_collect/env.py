@@ -19,7 +19,9 @@ import numpy as np
 
 from shield_data import schema
 from shield_data.errors import ConfigError
+from shield_data.geometry import rotvec_to_quat
 from shield_data.sim_collect.arm import IIWA_ROBOT_TYPE, ROBOTS, ArmPhysics
+from shield_data.sim_collect.noise import NoiseStreams, SensorNoise, perturb_abs_pose
 from shield_data.sim_collect.observation import CAMERA_NAME, IMAGE_KEY, STATE_KEY, get_modality
 from shield_data.sim_collect.tasks import CircleMotion, TaskSpec, WanderMotion, apply_condition, get_task
 
@@ -188,6 +190,7 @@ class ResetOptions:
             integrator's perturbation grid).
         socket_range: bound of the moving socket's random start position, +-m in x and y (HDMI curriculum).
         socket_speed: the moving socket's maximum speed, m/s (HDMI curriculum).
+        noise: apply the env's sensor noise this episode (False: exact signals, e.g. for tests).
     """
 
     epsilon: tuple[float, float, float, float] | None = None
@@ -196,8 +199,11 @@ class ResetOptions:
     offset: tuple[float, float, float, float] | None = None
     socket_range: float | None = None
     socket_speed: float | None = None
+    noise: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.noise, bool):
+            raise ConfigError("options.noise", self.noise, "must be True or False")
         if self.epsilon is not None:
             self.epsilon = tuple(float(e) for e in self.epsilon)  # type: ignore[assignment]
             if len(self.epsilon) != 4 or min(self.epsilon) < 0:
@@ -426,9 +432,10 @@ class InsertionEnv(gym.Env):
     Reward: 1 on success (tip within tolerance of full depth and inside the hole), else 0.
     ``terminated``: success, leaving the workspace, or the force/torque limit. ``truncated``: time limit or
     a physics fault (``info["sim_fault"]``, reason in ``info["sim_fault_reason"]``).
-    ``info``: ``state`` (the full ``observation.state`` row), ``hole_rel`` (privileged, for scripted
-    stand-ins of people), ``insertion_time_s`` (time of success, else None), and ``image`` whenever the
-    camera is on.
+    ``info``: ``state`` (the full ``observation.state`` row, as measured: with sensor noise when on),
+    ``true_state`` (the same row without noise), ``hole_rel`` and ``hole_yaw_rel`` (the socket's yaw in the
+    reset frame, rad; both privileged, for scripted stand-ins of people), ``insertion_time_s`` (time of
+    success, else None), and ``image`` whenever the camera is on.
 
     Args:
         task: a task name of ``tasks.TASKS`` or a TaskSpec.
@@ -439,13 +446,16 @@ class InsertionEnv(gym.Env):
         camera: render the wrist camera every step; default: when the modality observes images.
         robot: ``arm.ROBOTS``: ``floating`` (the plug on six Cartesian impedance joints) or ``iiwa`` (the plug
             on a KUKA iiwa 14 under Cartesian impedance, ``arm.ArmPhysics``); same observations and actions.
+        sensor_noise: ``noise.SensorNoise`` levels applied to the observation (None or True: the default
+            levels; False: exact signals); ``info["true_state"]`` holds the true row.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task: str | TaskSpec = "nist-usb", modality: str | None = None,
                  render_mode: str | None = None, *, condition: str = "perturbation",
-                 image_size: tuple[int, int] = (64, 64), camera: bool | None = None, robot: str = "floating") -> None:
+                 image_size: tuple[int, int] = (64, 64), camera: bool | None = None,
+                 sensor_noise: SensorNoise | bool | None = None, robot: str = "floating") -> None:
         base = get_task(task) if isinstance(task, str) else task
         self.spec_task = apply_condition(base, condition)
         self.condition = self.spec_task.condition
@@ -495,6 +505,13 @@ class InsertionEnv(gym.Env):
         self._success_step: int | None = None
         self._last_cmd: tuple = (0.0,) * 6
         self.options = ResetOptions()
+        if sensor_noise is not None and not isinstance(sensor_noise, (bool, SensorNoise)):
+            raise ConfigError("sensor_noise", sensor_noise, "must be a SensorNoise, True, False or None")
+        self.sensor_noise = (SensorNoise.none() if sensor_noise is False else
+                             SensorNoise() if sensor_noise in (None, True) else sensor_noise)
+        self._noise_streams = NoiseStreams()
+        self._noise = None
+        self._true_state = np.zeros(len(schema.STATE_NAMES))
 
     # ------------------------------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -510,6 +527,9 @@ class InsertionEnv(gym.Env):
                               o.socket_range if o.socket_range is not None else o.socket_speed,
                               f"task {self.spec_task.name} ({self.condition}) has no circling socket")
         q = self.task.sample_reset(self.np_random, self.options)
+        noise_rng = self._noise_streams.generator(seed)  # its own stream: the reset above is unchanged
+        self._noise = (self.sensor_noise.start(noise_rng, self.spec_task.control_hz)
+                       if o.noise and self.sensor_noise.enabled else None)
         self.physics.reset(q, self.task.board_q0 if self.physics.moving else None)
         self._t = 0
         self._success_step = None
@@ -520,6 +540,8 @@ class InsertionEnv(gym.Env):
 
     def step(self, action):
         ph, task = self.physics, self.task
+        if self._noise is not None:
+            action = self._noise.delay(action)
         ctrl, self._last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
         if ph.moving:  # the board's drive: reach the trajectory's next point in one period
             hz = self.spec_task.control_hz
@@ -585,9 +607,17 @@ class InsertionEnv(gym.Env):
         if not math.isfinite(sum(q)):
             s[:] = 0.0
             self._ext_state[:] = 0.0
+            self._true_state[:] = 0.0
             return
         row, qrel = task.state12(q, ph.qvel.tolist() if v is None else v)
-        s[:] = row + self._wrench
+        if self._noise is None:
+            s[:] = row + self._wrench
+        else:  # measured = true + noise, at the observation boundary only
+            self._true_state[:] = row + self._wrench
+            row, w = self._noise.measure(row, self._wrench)
+            s[:] = row + w
+            if self._ext:  # the TCP frame as measured
+                qrel = rotvec_to_quat(row[3:6])
         if self._ext:
             self._ext_state[:18] = s
             self._ext_state[18:24] = task.rotate_inverse(qrel, row[6:9]) + task.rotate_inverse(qrel, row[9:12])
@@ -604,7 +634,9 @@ class InsertionEnv(gym.Env):
         if board is None and ph.moving:
             board = ph.board_qpos
         info = {"state": self._state.copy(), "step": self._t, "success": success, "sim_fault": bool(fault),
+                "true_state": (self._state if self._noise is None else self._true_state).copy(),
                 "hole_rel": self.task.hole_rel(board), "is_success": success,
+                "hole_yaw_rel": float(self.task.nominal[3] - self.task.reset_q[3]),
                 "insertion_time_s": (self._success_step / self.spec_task.control_hz
                                      if self._success_step is not None else None)}
         if fault:
@@ -619,7 +651,11 @@ class InsertionEnv(gym.Env):
         return int(self._t * round(1e9 / self.spec_task.control_hz))
 
     def tcp_pose_abs(self) -> np.ndarray:
-        return self.physics.tcp_pose_abs()
+        """The measured TCP pose in the base frame (with the step's pose noise when noise is on)."""
+        pose = self.physics.tcp_pose_abs()
+        if self._noise is None:
+            return pose
+        return perturb_abs_pose(pose, self._noise.last_pose_noise, self.task._c0, self.task._s0)
 
     def episode_meta(self) -> dict[str, Any]:
         """Reset-time metadata for the log: task, condition, epsilon, nominal and reset poses (base frame)."""
@@ -643,6 +679,7 @@ class InsertionEnv(gym.Env):
             "physics_dt": sp.timestep,
             "modality": self.modality,
             "robot": self.robot,
+            "sensor_noise": self.sensor_noise.as_meta(self._noise is not None),
         }
         if self.robot == "iiwa":
             meta["robot_type"] = IIWA_ROBOT_TYPE

@@ -42,6 +42,7 @@ class EvalConfig:
         epsilon: reset perturbation bound (x, y, z m; rz rad) overriding the task's.
         condition: test condition (perturbation | rot45 | moving).
         sweep: run the perturbation-grid protocol instead of random resets.
+        sensor_noise: apply the env's default sensor noise (``sim_collect.noise.SensorNoise``).
     """
 
     policy: str
@@ -53,6 +54,7 @@ class EvalConfig:
     epsilon: tuple[float, float, float, float] | None = None
     condition: str = "perturbation"
     sweep: bool = False
+    sensor_noise: bool = True
 
     def __post_init__(self) -> None:
         if self.episodes < 1:

@@ -69,6 +69,7 @@ class TrainConfig:
         target_success: stop early when the last ``window`` online episodes reach this success rate.
         window: episodes in the rolling success window.
         log_online: write every online episode to ``out/online_logs`` as MCAP.
+        sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).
         checkpoint_every: online episodes between checkpoints.
         torch_threads: torch intra-op threads of the learner.
         ddpg: learner hyper-parameters.
@@ -93,6 +94,7 @@ class TrainConfig:
     target_success: float = 0.99
     window: int = 100
     log_online: bool = True
+    sensor_noise: bool = True
     checkpoint_every: int = 10
     torch_threads: int = 1
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
@@ -264,7 +266,7 @@ def _train_run(cfg: TrainConfig, task, featurizer: Featurizer, learner: DDPGLear
         tick("offline", 0)
     learner.save(cfg.out, extra)
 
-    env = InsertionEnv(task, cfg.modality, condition=cfg.condition)
+    env = InsertionEnv(task, cfg.modality, condition=cfg.condition, sensor_noise=cfg.sensor_noise)
     policy = ActorPolicy(learner.actor, featurizer, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
     recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
     circle = task.motion if isinstance(task.motion, CircleMotion) else None

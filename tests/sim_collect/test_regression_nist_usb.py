@@ -16,16 +16,23 @@ import numpy as np
 GOLDEN = pathlib.Path(__file__).with_name("data") / "nist_usb_perturbation_pose_ft.npz"
 SEEDS = (0, 1, 2)  # episode_seed(0, i)
 KEYS = ("obs", "state", "action", "reward", "terminated", "truncated", "reset_q", "hole_rel", "reset_pose")
+EPSILON = (0.002, 0.002, 0.001, 0.0)  # the recording's reset distribution: no yaw error
+"""Pinned: the recording predates the NIST tasks' yaw error and sensor noise (both off here)."""
+
+
+def _task():
+    from shield_data.sim_collect.tasks import get_task
+
+    return get_task("nist-usb").replace(epsilon=EPSILON)
 
 
 def _record() -> dict[str, np.ndarray]:
     from shield_data.sim_collect.collector import episode_seed
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.sim_collect.tasks import get_task
 
-    task = get_task("nist-usb")
-    env = InsertionEnv("nist-usb", "pose-ft")
+    task = _task()
+    env = InsertionEnv(task, "pose-ft", sensor_noise=False)
     out: dict[str, np.ndarray] = {}
     for i in SEEDS:
         seed = episode_seed(0, i)
@@ -65,7 +72,7 @@ def test_env_reproduces_recorded_episodes_bit_for_bit() -> None:
     from shield_data.sim_collect.env import InsertionEnv
 
     gold = _golden()
-    env = InsertionEnv("nist-usb", "pose-ft")
+    env = InsertionEnv(_task(), "pose-ft", sensor_noise=False)
     for i in SEEDS:
         obs, info = env.reset(seed=int(gold[f"{i}/seed"]))
         got = {"obs": [obs], "state": [info["state"]], "reward": [], "terminated": [], "truncated": []}
@@ -94,8 +101,8 @@ def test_gymnasium_default_and_explicit_condition_match_the_recording() -> None:
     seed = int(gold["0/seed"])
     acts = gold["0/action"]
     for kwargs in ({}, {"condition": "perturbation", "modality": "pose-ft"}):
-        env = gymnasium.make("shield_data/NistUsb-v0", **kwargs).unwrapped
-        obs, _ = env.reset(seed=seed)
+        env = gymnasium.make("shield_data/NistUsb-v0", **kwargs, sensor_noise=False).unwrapped
+        obs, _ = env.reset(seed=seed, options={"epsilon": EPSILON})
         seq = [obs]
         for a in acts:
             seq.append(env.step(a)[0])
