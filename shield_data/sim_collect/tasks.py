@@ -370,7 +370,8 @@ TASKS: dict[str, TaskSpec] = {
     "nist-usb": _nist("nist-usb", "usb-a",
                       "Insert the grasped USB-A plug into the NIST board's USB socket."),
     "nist-dsub": _nist("nist-dsub", "dsub",
-                       "Insert the grasped D-sub plug into the NIST board's D-sub socket.", ccd_tolerance=1e-9),
+                       "Insert the grasped D-sub plug into the NIST board's D-sub socket.", ccd_tolerance=1e-9,
+                       demo=(("search_max_radius", 0.0015),)),  # restart the search: 500/500 with sensor noise
     "nist-waterproof": _nist("nist-waterproof", "waterproof",
                              "Insert the grasped keyed waterproof plug into the NIST board's round socket.",
                              ccd_tolerance=1e-9, demo=(("settle_depth", 0.0002), ("settle_wiggle", 0.00015),
