@@ -321,15 +321,19 @@ def cmd_eval(cfg: EvalConfig) -> int:
 
 
 def _eval_sweep(cfg: EvalConfig, task: Any, policy: Any, pid: str) -> int:
-    """The second vendor's perturbation-grid protocol (paper Sec. V-B); JSON + PNG of success vs offset."""
-    from shield_data.sim_collect.sweep import plot_sweep, spiral_sweep
+    """The vendor's perturbation-grid protocol (paper Sec. V-B), the same for every policy; JSON + PNG of success
+    vs offset."""
+    from shield_data.sim_collect.sweep import plot_sweep, vendor_sweep
     from shield_data.training.evaluate import write_results
 
     with ProgressRenderer() as show:
-        res = spiral_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, progress=show)
+        res = vendor_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, attempts=cfg.sweep_attempts,
+                           max_offset=cfg.sweep_max_offset, sensor_noise=cfg.sensor_noise,
+                           robot=getattr(cfg, "robot", "floating"), progress=show)
     res["policy"] = pid
     print(f"{task.name} ({cfg.condition}), {pid}: largest perturbation solved "
-          f"{1e3 * (res.get('largest_solved_m') or 0):.2f} mm over {len(res['points'])} grid points")
+          f"{1e3 * (res.get('largest_solved_m') or 0):.2f} mm over {len(res['points'])} grid points (solved throughout "
+          f"to ring {1e3 * (res.get('solved_square_m') or 0):.2f} mm)")
     if cfg.out is not None:
         write_results(res, cfg.out)
         png = plot_sweep(res, pathlib.Path(cfg.out).with_suffix(".png"))

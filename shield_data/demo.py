@@ -34,6 +34,9 @@ class DemoConfig:
     >= 2 free cores)."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
+    spiral_tuned: bool = False
+    """evaluate the spiral baseline with the task registry's vendor tuning (off: the untuned SpiralConfig
+    defaults the preset's measured results table was made with)."""
     sensor_noise: bool = False
     """sensor noise in collection, training and evaluation (off: the preset's measured results table)."""
 
@@ -104,7 +107,8 @@ def run_demo(cfg: DemoConfig) -> int:
     eval_seed = cfg.seed + 100_000
     for spec in (str(run), "scripted", "spiral"):
         _stage(f"evaluate {spec if spec != str(run) else 'trained policy'}: {cfg.eval_episodes} episodes", t0)
-        policy, pid = resolve_policy(spec, task)
+        untuned = spec == "spiral" and not cfg.spiral_tuned
+        policy, pid = resolve_policy(spec, task.replace(spiral=()) if untuned else task)
         with ProgressRenderer() as show:
             r = evaluate_policy(env, policy, episodes=cfg.eval_episodes, seed=eval_seed,
                                 policy_id=pid if spec != str(run) else "ddpgfd (trained)", progress=show)

@@ -13,6 +13,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
 
 _GRAVITY_FZ = 0.196  # the plug's weight as the wrist F/T reads it at rest (N); both baselines tare it
@@ -179,7 +180,15 @@ class ScriptedDemonstrator:
 
 @dataclasses.dataclass
 class SpiralConfig:
-    """The integrator's spiral search with force regulation (paper Sec. V-B, after ABB's manual).
+    """The integrator's spiral search with force regulation (paper Sec. V-B, the vendors' approach after
+    ABB's force-control manual): from the pre-contact pose (the reset pose), move along the board normal
+    until ``contact_force``; then regulate the normal force at ``target_force`` and the torque to 0 while
+    searching on an Archimedean spiral in the board plane; the search stops when the travel along the normal
+    past the contact height exceeds ``insert_travel``, and the plug is pushed home.
+
+    The defaults are the untuned baseline (what ``make demo`` measures); each task's vendor tuning is data
+    in the task registry (``TaskSpec.spiral``). The env commands x, y, z and rz only: the rx/ry torques
+    cannot be regulated to 0, the impedance controller holds the tilt instead (see docs/baseline.md).
 
     Attributes:
         approach_speed: normalised speed along the board normal until contact.
@@ -191,6 +200,24 @@ class SpiralConfig:
         spiral_speed: tangential speed along the spiral (m/s).
         insert_travel: travel along the normal past the contact height that counts as found (m).
         max_radius: the spiral restarts from the centre beyond this radius (m).
+        max_lin_speed: the env's speed that action 1.0 means (m/s).
+        control_hz: the env's control rate (Hz).
+        lateral_compliance: normalised board-plane velocity per N of lateral contact force, added to the
+            spiral's servo so the plug yields to the chamfer's push (0: stiff, as the untuned baseline).
+        drop_depth: travel along the normal past the contact height (m) that means the tip dropped into the
+            lead-in: the spiral then holds its point for up to ``dwell_s`` while the force, torque and
+            compliance regulation centre and align the plug (None: never hold).
+        dwell_s: how long the spiral holds after such a drop (s), then searches on.
+        contact_dwell_s: how long the spiral holds at the contact point before it starts (s): a tip that
+            touched down in the lead-in is aligned by the torque regulation and slides in (0: no hold).
+        yaw_spring: normalised rz velocity per rad of yaw away from the reset yaw, beside the torque
+            regulation: bounds the yaw that lateral contact forces at a lever arm wind up (0: pure torque
+            regulation).
+        yaw_search: amplitude (rad) of a sinusoidal yaw target about the reset yaw during the spiral, for
+            keyed connectors whose key must find its slot (0: none; needs ``yaw_spring`` > 0).
+        yaw_search_hz: frequency of that yaw oscillation (Hz).
+        tare: zero the F/T reading at the pre-contact pose (the reset), as integrators bias the sensor before
+            a search, which removes the per-episode sensor bias too; False tares only the plug's weight.
     """
 
     approach_speed: float = 0.4
@@ -204,10 +231,37 @@ class SpiralConfig:
     max_radius: float = 0.005
     max_lin_speed: float = 0.02
     control_hz: float = 20.0
+    lateral_compliance: float = 0.0
+    drop_depth: float | None = None
+    dwell_s: float = 0.0
+    contact_dwell_s: float = 0.0
+    yaw_spring: float = 0.0
+    yaw_search: float = 0.0
+    yaw_search_hz: float = 0.5
+    tare: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("approach_speed", "contact_force", "target_force", "pitch", "spiral_speed", "insert_travel",
+                     "max_radius", "max_lin_speed", "control_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"spiral.{name}", v, "must be a positive number")
+        for name in ("force_gain", "torque_gain", "lateral_compliance", "dwell_s", "contact_dwell_s",
+                     "yaw_spring", "yaw_search", "yaw_search_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"spiral.{name}", v, "must be a non-negative number")
+        if self.drop_depth is not None and not 0 < self.drop_depth < self.insert_travel:
+            raise ConfigError("spiral.drop_depth", self.drop_depth, f"must be in (0, insert_travel={self.insert_travel})")
 
 
 class SpiralSearch:
-    """Approach, regulate the normal force, search on an Archimedean spiral, insert on a drop."""
+    """The vendors' baseline: approach along the normal to a force threshold, then regulate the normal force
+    and the torque to 0 while searching on an Archimedean spiral in the board plane; stop on normal travel.
+
+    Frames: the observation's pose and the action are in the reset frame, whose x-y plane is the board plane
+    (the board's normal is its z, in every condition: for ``rot45`` the reset frame is turned with the
+    socket); the wrench is in the plug frame, turned back by the plug's relative yaw for the compliance."""
 
     name = "spiral"
 
@@ -215,35 +269,63 @@ class SpiralSearch:
         self.cfg = config or SpiralConfig()
 
     def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
+        self.zero = np.array([0.0, 0.0, _GRAVITY_FZ, 0.0, 0.0, 0.0])  # the F/T reading that means no contact
+        if self.cfg.tare:
+            self.zero = np.array(info["state"][12:18], dtype=float)
         self.phase = "approach"
         self.theta = 0.0
         self.center = np.zeros(2)
         self.z_contact = 0.0
+        self.held = 0  # control steps the spiral has held at a drop
+        self.settle = 0  # control steps left of the hold at the contact point
+        self.t_search = 0  # control steps since contact (the yaw oscillation's clock)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
         c = self.cfg
         s = info["state"]
         p = s[:3]
-        press = -(s[14] - _GRAVITY_FZ)  # force pushing along the normal (N)
+        z = self.zero
+        press = -(s[14] - z[2])  # force pushing along the normal (N)
+        tz = s[17] - z[5]
         a = np.zeros(4)
         if self.phase == "approach":
             a[2] = -c.approach_speed
             if press > c.contact_force:
                 self.phase, self.center, self.z_contact = "spiral", p[:2].copy(), p[2]
+                self.settle = round(c.contact_dwell_s * c.control_hz)
         elif self.phase == "spiral":
+            travel = self.z_contact - p[2]
+            hold = c.drop_depth is not None and travel > c.drop_depth and self.held < c.dwell_s * c.control_hz
             r = c.pitch * self.theta / (2 * math.pi)
-            if r > c.max_radius:
-                self.theta, r = 0.0, 0.0
-            self.theta += c.spiral_speed / c.control_hz / max(r, c.pitch)
+            if self.settle > 0:
+                self.settle -= 1
+            elif hold:
+                self.held += 1
+            else:
+                if r > c.max_radius:
+                    self.theta, r = 0.0, 0.0
+                self.theta += c.spiral_speed / c.control_hz / max(r, c.pitch)
+                if c.drop_depth is not None and travel <= c.drop_depth:
+                    self.held = 0
             goal = self.center + r * np.array([math.cos(self.theta), math.sin(self.theta)])
             a[:2] = _servo(goal, p[:2], c.control_hz, c.max_lin_speed)
+            if c.lateral_compliance > 0:
+                # The board's push on the plug is minus the F/T reading; the reading is in the plug frame.
+                cz, sz = math.cos(s[5]), math.sin(s[5])
+                wx, wy = s[12] - z[0], s[13] - z[1]
+                fx, fy = cz * wx - sz * wy, sz * wx + cz * wy
+                a[:2] -= c.lateral_compliance * np.array([fx, fy])
             a[2] = np.clip(-c.force_gain * (c.target_force - press), -1.0, 1.0)
-            if self.z_contact - p[2] > c.insert_travel:
+            if travel > c.insert_travel:
                 self.phase = "insert"
         else:
             a[2] = -1.0
-        a[3] = np.clip(-c.torque_gain * s[17], -1.0, 1.0)
-        return a.astype(np.float32), ActionSource.AGENT
+        yaw_goal = 0.0
+        if c.yaw_search > 0 and self.phase == "spiral":
+            self.t_search += 1
+            yaw_goal = c.yaw_search * math.sin(2 * math.pi * c.yaw_search_hz * self.t_search / c.control_hz)
+        a[3] = np.clip(-c.torque_gain * tz - c.yaw_spring * (s[5] - yaw_goal), -1.0, 1.0)
+        return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.AGENT
 
 
 SCRIPTED_POLICIES = ("scripted", "spiral")

@@ -42,6 +42,8 @@ class EvalConfig:
         epsilon: reset perturbation bound (x, y, z m; rz rad) overriding the task's.
         condition: test condition (perturbation | rot45 | moving).
         sweep: run the perturbation-grid protocol instead of random resets.
+        sweep_attempts: the sweep's insertions per grid point (the protocol's 10).
+        sweep_max_offset: the sweep also ends beyond this x/y ring (m), a safety bound.
         sensor_noise: apply the env's default sensor noise (``sim_collect.noise.SensorNoise``).
     """
 
@@ -54,11 +56,17 @@ class EvalConfig:
     epsilon: tuple[float, float, float, float] | None = None
     condition: str = "perturbation"
     sweep: bool = False
+    sweep_attempts: int = 10
+    sweep_max_offset: float = 0.01
     sensor_noise: bool = True
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError("episodes", self.episodes, "must be >= 1")
+        if self.sweep_attempts < 1:
+            raise ConfigError("sweep_attempts", self.sweep_attempts, "must be >= 1")
+        if not (math.isfinite(self.sweep_max_offset) and self.sweep_max_offset >= 0):
+            raise ConfigError("sweep_max_offset", self.sweep_max_offset, "must be a non-negative length (m)")
 
 
 def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, policy_id: str,
