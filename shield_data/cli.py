@@ -65,6 +65,9 @@ class CollectConfig:
     task's; policies read the full state)."""
     condition: str = "perturbation"
     """test condition: perturbation | rot45 | moving."""
+    robot: Literal["floating", "iiwa"] = "floating"
+    """the plug's robot: floating (six Cartesian impedance joints, fast) | iiwa (KUKA iiwa 14 under Cartesian
+    impedance, docs/arm.md)."""
     camera: bool = False
     """also render and log the wrist camera (always on for image modalities)."""
     sensor_noise: bool = True
@@ -236,7 +239,8 @@ def cmd_collect(cfg: CollectConfig) -> int:
     need = policy_modality(policy)
     if need is not None and cfg.modality is not None and cfg.modality != need:
         raise ConfigError("--modality", cfg.modality, f"the policy {cfg.policy} observes {need}")
-    env = InsertionEnv(task, cfg.modality or need, condition=cfg.condition, camera=cfg.camera or None,
+    env = InsertionEnv(task, cfg.modality or need, robot=cfg.robot,
+                       condition=cfg.condition, camera=cfg.camera or None,
                        sensor_noise=cfg.sensor_noise)
     with ProgressRenderer() as show:
         results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
@@ -308,7 +312,8 @@ def cmd_eval(cfg: EvalConfig) -> int:
     policy, pid = resolve_policy(cfg.policy, task)
     if cfg.sweep:
         return _eval_sweep(cfg, task, policy, pid)
-    env = InsertionEnv(task, policy_modality(policy), condition=cfg.condition, sensor_noise=cfg.sensor_noise)
+    env = InsertionEnv(task, policy_modality(policy), robot=cfg.robot,
+                       condition=cfg.condition, sensor_noise=cfg.sensor_noise)
     with ProgressRenderer() as show:
         res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
                               log_dir=cfg.log_dir,

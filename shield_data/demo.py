@@ -34,6 +34,8 @@ class DemoConfig:
     >= 2 free cores)."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
+    robot: str = "floating"
+    """the preset's robot: floating (its measured results table predates the iiwa arm) | iiwa."""
     spiral_tuned: bool = False
     """evaluate the spiral baseline with the task registry's vendor tuning (off: the untuned SpiralConfig
     defaults the preset's measured results table was made with)."""
@@ -65,7 +67,7 @@ def run_demo(cfg: DemoConfig) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     task = get_task("nist-usb").replace(epsilon=tuple(cfg.epsilon))
-    env = InsertionEnv(task, "pose-ft", sensor_noise=cfg.sensor_noise)
+    env = InsertionEnv(task, "pose-ft", robot=cfg.robot, sensor_noise=cfg.sensor_noise)
     print(f"shield-data demo: task {task.name}, modality pose-ft, reset perturbation epsilon="
           f"{list(task.epsilon)} (x, y, z m; rz rad), {cfg.demos} scripted demos, {cfg.eval_episodes} "
           f"evaluation episodes per policy; output in {out.resolve()}", file=sys.stderr)
@@ -89,7 +91,7 @@ def run_demo(cfg: DemoConfig) -> int:
            f"for up to {cfg.online_minutes} min", t0)
     run_root = out / "run"
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
-                       seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes,
+                       seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
                        epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise)
     with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)

@@ -11,9 +11,8 @@ carry the rows of the TCP Jacobian ``J`` (``mj_jacSite``), refreshed from Python
 physics steps; on each an integrator actuator (``general``, the ``intvelocity`` law) pulls its length
 ``J q`` to a set point ramping with the commanded twist, so the joint torque is ``J^T (K e - D J qdot)``
 with the floating plug's gains, force limits and ramp. ``D`` is critically damped against the task-space
-inertia ``Lambda = (J M^-1 J^T)^-1`` (``mj_fullM``); a seventh tendon along ``M n`` (``n`` spanning the
-kernel of ``J``: dynamically consistent, so it exerts no task-space acceleration) holds the elbow at the
-reset posture; Coriolis forces are fed forward from ``qfrc_bias`` at the refresh rate. Safety as on a real
+inertia ``Lambda = (J M^-1 J^T)^-1`` (``mj_solveM``); a seventh tendon along ``n``, the kernel of ``J``
+(statically consistent: it never deflects the TCP at rest), holds the elbow at the reset posture; Coriolis forces are fed forward from ``qfrc_bias`` at the refresh rate. Safety as on a real
 cell: mechanical joint limits (MuJoCo limit constraints), and a protective stop that freezes the target when
 a joint passes its software limit or its velocity limit (``fault`` reports ``safety_stop:...``).
 
@@ -58,7 +57,7 @@ _LINKS = (
     ("link7", 0.081, "0 0 1", 0.04, 0.3),
 )
 _FLANGE = 0.045  # joint 7 to the flange face
-_ARMATURE = (0.1, 0.1, 0.05, 0.05, 0.02, 0.02, 0.01)  # reflected rotor inertia, kg m^2 (plausible values)
+_ARMATURE = (0.01, 0.01, 0.005, 0.005, 0.002, 0.002, 0.001)  # reflected rotor inertia, kg m^2 (plausible values)
 _FT_THICK, _FT_RADIUS, _FT_MASS = 0.0157, 0.0225, 0.092  # ATI Mini45: 45 mm x 15.7 mm, 92 g
 _SEED = (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0)  # an elbow-up posture over the board: the IK's starting guess
 
@@ -83,7 +82,13 @@ class ArmConfig:
             the board's table.
         kp_lin: Cartesian translational stiffness, N/m; None: the task's ``kp_lin`` (the floating plug's).
         kp_rot: Cartesian rotational stiffness, N m/rad; None: the task's ``kp_rot``.
-        damping_ratio: Cartesian damping as a fraction of critical, against the task-space inertia at reset.
+        damping_ratio: Cartesian damping as a fraction of critical, against the task-space inertia at reset
+            (0.7: lightly underdamped, as impedance controllers on torque-controlled arms are usually set; at
+            1.0 the arm lags its target so far that the spiral search misses the hole, docs/arm.md).
+        damping: ``modal``: a full damping matrix from the double diagonalisation of stiffness and task-space
+            inertia, every mode at ``damping_ratio`` (no coupled overshoot); ``axis``: one gain per Cartesian
+            axis against the inertia a load on that axis alone sees (x, y, z couple with the tilts: a push
+            overshoots by about 20 %).
         null_kp: nullspace posture stiffness, N m/rad (along the joint-space direction that moves no TCP).
         null_damping_ratio: nullspace damping as a fraction of critical.
         joint_damping: viscous joint friction, N m s/rad.
@@ -97,8 +102,9 @@ class ArmConfig:
     base_pos: tuple[float, float, float] = (-0.55, 0.0, 0.0)
     kp_lin: float | None = None
     kp_rot: float | None = None
-    damping_ratio: float = 1.0
-    null_kp: float = 20.0
+    damping_ratio: float = 0.7
+    damping: str = "modal"
+    null_kp: float = 5.0
     null_damping_ratio: float = 1.0
     joint_damping: float = 0.5
     refresh_steps: int | None = None
@@ -116,6 +122,8 @@ class ArmConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"arm.{name}", v, "must be a non-negative number")
+        if self.damping not in ("axis", "modal"):
+            raise ConfigError("arm.damping", self.damping, "must be 'axis' or 'modal'")
         if not 0 < self.speed_margin <= 1.5:
             raise ConfigError("arm.speed_margin", self.speed_margin, "must be in (0, 1.5]")
         if self.refresh_steps is not None and self.refresh_steps < 1:
@@ -158,18 +166,24 @@ def _arm_bodies(cfg: ArmConfig, plug_length: float) -> tuple[str, str]:
     return opening, closing
 
 
-def _arm_actuators(kp_lin: float, kp_rot: float, f_lin: float, f_rot: float) -> tuple[str, str, str]:
+def _arm_actuators(kp_lin: float, kp_rot: float, f_lin: float, f_rot: float,
+                   modal: bool) -> tuple[str, str, str]:
     """(the tendon section, the six Cartesian actuators, the nullspace actuator) as MJCF."""
     joints = "".join(f'<joint joint="joint{k + 1}" coef="1"/>' for k in range(7))
     names = ("cx", "cy", "cz", "cwx", "cwy", "cwz", "null")
-    tendons = "  <tendon>\n" + "".join(f'    <fixed name="t_{n}">{joints}</fixed>\n' for n in names) + "  </tendon>\n"
+    dampers = tuple(f"d{k}" for k in range(6)) if modal else ()
+    tendons = ("  <tendon>\n" + "".join(f'    <fixed name="t_{n}">{joints}</fixed>\n' for n in names + dampers)
+               + "  </tendon>\n")
     acts = []
     for n, kp, f in zip(names[:6], (kp_lin,) * 3 + (kp_rot,) * 3, (f_lin,) * 3 + (f_rot,) * 3, strict=True):
         acts.append(f'    <general name="a_{n}" tendon="t_{n}" dyntype="integrator" actearly="true" gaintype="fixed" '
                     f'gainprm="{kp:g}" biastype="affine" biasprm="0 {-kp:g} 0" forcerange="{-f:g} {f:g}"/>')
     null = ('    <general name="a_null" tendon="t_null" gaintype="fixed" gainprm="1" biastype="affine" '
-            'biasprm="0 -1 0" forcerange="-20 20"/>')
-    return tendons, "\n".join(acts) + "\n", null + "\n"
+            'biasprm="0 -1 0" forcerange="-20 20"/>\n')
+    # the Cartesian damping, one damper per mode of (K, Lambda) (Albu-Schaeffer's double diagonalisation)
+    null += "".join(f'    <general name="a_{n}" tendon="t_{n}" gaintype="fixed" gainprm="0" biastype="affine" '
+                    f'biasprm="0 0 0"/>\n' for n in dampers)
+    return tendons, "\n".join(acts) + "\n", null
 
 
 def arm_mjcf(spec, cfg: ArmConfig | None = None) -> str:
@@ -181,7 +195,8 @@ def arm_mjcf(spec, cfg: ArmConfig | None = None) -> str:
                       lambda _: opening, xml)
     xml, n2 = re.subn(r"      </body>\n    </body>\n  </worldbody>\n", lambda _: closing + "  </worldbody>\n", xml)
     xml, n3 = re.subn(r'    <intvelocity name="a(?:x|y|z|rz|ry|rx)" joint="[^\n]*\n', "", xml)
-    tendons, acts, null = _arm_actuators(cfg.kp_lin or spec.kp_lin, cfg.kp_rot or spec.kp_rot, spec.f_lin, spec.f_rot)
+    tendons, acts, null = _arm_actuators(cfg.kp_lin or spec.kp_lin, cfg.kp_rot or spec.kp_rot, spec.f_lin, spec.f_rot,
+                                         cfg.damping == "modal")
     xml, n4 = re.subn(r"  <actuator>\n", lambda _: tendons + "  <actuator>\n" + acts, xml)
     xml, n5 = re.subn(r"  </actuator>\n", lambda _: null + "  </actuator>\n", xml)
     if (n1, n2, n3, n4, n5) != (1, 1, 6, 1, 1):  # the scene template changed under us
@@ -274,14 +289,18 @@ class ArmPhysics:
         # Controller handles: tendon coefficients (6 Jacobian rows + the nullspace row, 7 joints each, in
         # model.wrap_prm), the Cartesian actuators' damping (biasprm[2]) and the nullspace actuator.
         t0 = model.tendon("t_cx").id
-        self._wrap = slice(int(model.tendon_adr[t0]), int(model.tendon_adr[t0]) + 49)
+        self._modal = cfg.damping == "modal"
+        rows = 13 if self._modal else 7  # Jacobian rows, the nullspace row, the modal dampers' rows
+        self._wrap = slice(int(model.tendon_adr[t0]), int(model.tendon_adr[t0]) + rows * 7)
         self._cart = [model.actuator(f"a_{c}").id for c in ("cx", "cy", "cz", "cwx", "cwy", "cwz")]
         assert self._cart == list(range(6)), "the Cartesian actuators must be the first six"
         self._null = model.actuator("a_null").id
+        self._dampers = [model.actuator(f"a_d{k}").id for k in range(6)] if self._modal else []
+        self._VT = np.eye(6)  # damping modes (rows), in the operational space
         self._kp = model.actuator_gainprm[self._cart, 0].copy()
         self._jac = np.zeros((6, model.nv))
         self._J = self._jac[:, self._da:self._da + 7]
-        self._coef = np.zeros((7, 7))
+        self._coef = np.zeros((rows, 7))
         self._M = np.zeros((model.nv, model.nv))
         self._lims = [math.radians(v - cfg.joint_margin_deg) for v in JOINT_LIMITS_DEG]
         self._vlims = [math.radians(v) * cfg.speed_margin for v in VELOCITY_LIMITS_DEG]
@@ -365,42 +384,64 @@ class ArmPhysics:
         J = self._J
         coef = self._coef
         coef[:6] = J
-        mujoco.mj_fullM(m, d, self._M)
         a = self._da
-        Marm = self._M[a:a + 7, a:a + 7]
-        n = np.linalg.svd(J)[2][-1]  # spans the kernel of J
-        u = Marm @ n
-        u /= math.sqrt(float(u @ u))
-        coef[6] = u
+        # The posture tendon runs along the kernel of J: statically consistent (a posture force never deflects
+        # the TCP at rest; the M-weighted, dynamically consistent direction does, as the posture drifts).
+        coef[6] = np.linalg.svd(J)[2][-1]
+        if self._modal:
+            np.matmul(self._VT, J, out=coef[7:])
         m.wrap_prm[self._wrap] = coef.ravel()
         q = self._qarm
-        length = (coef @ q).tolist()
+        length = (coef[:6] @ q).tolist()
         d.act[:6] = [length[0] + wx + x - px, length[1] + wy + y - py, length[2] + wz + z - pz,
                      length[3] + ex, length[4] + ey, length[5] + ez]
         ox, oy, oz = _euler_rates_to_omega(rz, ry, rates[3], rates[4], rates[5])
         d.ctrl[:6] = (rates[0], rates[1], rates[2], ox, oy, oz)
-        d.ctrl[self._null] = float(u @ self._q_ref)
+        d.ctrl[self._null] = float(coef[6] @ self._q_ref)
         # Coriolis feed-forward (gravity is compensated by gravcomp at every physics step)
         sl = slice(a, a + 7)
         d.qfrc_applied[sl] = d.qfrc_bias[sl] - d.qfrc_gravcomp[sl]
 
     def _set_damping(self) -> None:
-        """Critical damping of each Cartesian axis and of the nullspace against the inertia at this state."""
+        """Critical damping of each Cartesian axis and of the nullspace against the inertia at this state
+        (``mj_solveM`` for M^-1 J^T, ``mj_fullM`` for the nullspace's inertia)."""
         m, d = self.model, self.data
         a = self._da
         minv_jt = np.empty_like(self._jac)
         mujoco.mj_solveM(m, d, minv_jt, self._jac)  # rows: M^-1 J^T, columns of the operational space
-        lam = np.linalg.inv(self._J @ minv_jt[:, a:a + 7].T)  # Lambda = (J M^-1 J^T)^-1
+        inv_lam = self._J @ minv_jt[:, a:a + 7].T  # J M^-1 J^T = Lambda^-1
         mujoco.mj_fullM(m, d, self._M)
         Minv = np.linalg.inv(self._M[a:a + 7, a:a + 7])
         zeta = self.cfg.damping_ratio
-        m.actuator_biasprm[self._cart, 2] = -2.0 * zeta * np.sqrt(self._kp * np.diag(lam))
+        lam = np.linalg.inv(inv_lam)
+        self.task_inertia = lam  # the operational-space inertia Lambda (6 x 6, SI) at the reset posture
+        if not self._modal:  # per axis, against the inertia a load on that axis alone sees: 1 / (Lambda^-1)_ii
+            kv = 2.0 * zeta * np.sqrt(self._kp / np.diag(inv_lam))
+            m.actuator_biasprm[self._cart, 2] = -kv
+            self.damping_matrix = np.diag(kv)
+        else:
+            self._modal_damping(lam, zeta)
         u = self._coef[6]
         k = self.cfg.null_kp
         m_null = 1.0 / float(u @ Minv @ u)
         m.actuator_gainprm[self._null, 0] = k
         m.actuator_biasprm[self._null, :3] = (0.0, -k, -2.0 * self.cfg.null_damping_ratio * math.sqrt(k * m_null))
-        self.task_inertia = lam
+
+    def _modal_damping(self, lam: np.ndarray, zeta: float) -> None:
+        m = self.model
+        """D = L U diag(2 zeta omega) U^T L^T, Lambda = L L^T, L^-1 K L^-T = U diag(omega^2) U^T (Albu-Schaeffer's
+        double diagonalisation): every mode of the stiffness on the task-space inertia damped at ``zeta``;
+        realised as one damper tendon per eigenvector of D."""
+        L = np.linalg.cholesky(0.5 * (lam + lam.T))
+        Li = np.linalg.inv(L)
+        w2, U = np.linalg.eigh(Li @ np.diag(self._kp) @ Li.T)
+        LU = L @ U
+        D = LU @ np.diag(2.0 * zeta * np.sqrt(np.maximum(w2, 0.0))) @ LU.T
+        dk, V = np.linalg.eigh(0.5 * (D + D.T))
+        self._VT = V.T.copy()
+        m.actuator_biasprm[self._cart, 2] = 0.0
+        m.actuator_biasprm[self._dampers, 2] = -np.maximum(dk, 0.0)
+        self.damping_matrix = D
 
     # ------------------------------------------------------------------------------------------ API
     def reset(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> None:
@@ -421,7 +462,8 @@ class ArmPhysics:
         self._sense()
         self._act[:] = qpos
         self._setpoints(self._act.tolist(), [0.0] * 6)
-        self._set_damping()
+        self._set_damping()  # from the nullspace row just set; then the damper rows from the new modes
+        self._setpoints(self._act.tolist(), [0.0] * 6)
         d.qfrc_applied[:] = 0.0
         mujoco.mj_forward(m, d)  # consistent sensors (the F/T reads the plug at rest)
         self._warn_seen[:] = self._warn_view
@@ -536,3 +578,78 @@ class ArmPhysics:
         if d.ncon and -d.contact.dist.min() > self.penetration_limit:
             return "penetration"
         return ""
+
+
+# ------------------------------------------------------------------------------------ measurement
+@dataclasses.dataclass(frozen=True)
+class ImpedanceResponse:
+    """The measured Cartesian impedance of a robot along one axis (SI: N/m or N m/rad, and so on).
+
+    Attributes:
+        stiffness: load / static deflection under a constant external load on the plug.
+        damping: stiffness x tracking lag / speed while the target moves at a constant speed (the lag of an
+            impedance is D v / K).
+        apparent_inertia: load / the TCP's acceleration the instant the load steps on, at rest (the
+            inertia a load on this axis alone sees: 1 / (Lambda^-1)_ii on the arm).
+        damping_ratio: damping / (2 sqrt(stiffness x apparent_inertia)).
+        overshoot: the step response's peak over its static deflection, minus 1 (0 when none).
+        settling_s: time after the load step until the deflection stays within 2 % of its static value.
+    """
+
+    stiffness: float
+    damping: float
+    apparent_inertia: float
+    damping_ratio: float
+    overshoot: float
+    settling_s: float
+
+
+def measure_impedance(physics, axis: int, load: float, speed: float, nstep: int,
+                      duration_s: float = 1.0) -> ImpedanceResponse:
+    """Push test of ``physics`` (``ArmPhysics`` or ``env.InsertionPhysics``, reset in free space) along
+    ``axis`` 0 (world x: a force) or 3 (world z: a torque, yaw).
+
+    First the target moves at ``speed`` for 1 s (the damping from the lag), then holds for 1 s, then a
+    constant ``load`` acts on the plug body (``xfrc_applied``) for ``duration_s`` while the physics runs one
+    ``mj_step`` at a time (the set points stay as last refreshed); the load is removed at the end."""
+    if axis not in (0, 3):
+        raise ConfigError("axis", axis, "must be 0 (x) or 3 (yaw)")
+    m, d = physics.model, physics.data
+    rates = [0.0] * 6
+    rates[axis] = speed
+    for _ in range(20):
+        physics.step(rates, nstep)
+    lag = float(physics.act[axis] - physics.qpos[axis])
+    for _ in range(20):
+        physics.step([0.0] * 6, nstep)
+    site, plug = m.site("tcp").id, m.body("plug").id
+
+    def coord() -> float:
+        if axis == 0:
+            return float(d.site_xpos[site, 0])
+        r = d.site_xmat[site]
+        return math.atan2(float(r[3]), float(r[0]))
+
+    mujoco.mj_kinematics(m, d)
+    x0 = coord()
+    d.xfrc_applied[plug, 0 if axis == 0 else 5] = load
+    mujoco.mj_forward(m, d)  # the TCP's acceleration the instant the load steps on, at rest
+    jac = np.zeros((6, m.nv))
+    mujoco.mj_jacSite(m, d, jac[:3], jac[3:], site)
+    inertia = load / float(jac[0 if axis == 0 else 5] @ d.qacc)
+    dt = float(m.opt.timestep)
+    xs = []
+    for _ in range(int(round(duration_s / dt))):
+        mujoco.mj_step(m, d)
+        mujoco.mj_kinematics(m, d)
+        xs.append(coord() - x0)
+    d.xfrc_applied[plug] = 0.0
+    x = np.array(xs)
+    x_ss = float(x[-20:].mean())
+    k = load / x_ss
+    damping = k * lag / speed
+    outside = np.flatnonzero(np.abs(x - x_ss) > 0.02 * abs(x_ss))
+    return ImpedanceResponse(stiffness=k, damping=damping, apparent_inertia=inertia,
+                             damping_ratio=damping / (2 * math.sqrt(k * inertia)),
+                             overshoot=max(0.0, float(x.max() / x_ss) - 1.0),
+                             settling_s=float((outside[-1] + 1) * dt) if outside.size else 0.0)

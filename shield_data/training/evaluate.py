@@ -12,6 +12,7 @@ import numpy as np
 
 from shield_data.errors import ConfigError
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
+from shield_data.sim_collect.arm import ROBOTS
 from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import Policy
@@ -41,6 +42,7 @@ class EvalConfig:
         log_dir: if set, every evaluation episode is also logged to MCAP there.
         epsilon: reset perturbation bound (x, y, z m; rz rad) overriding the task's.
         condition: test condition (perturbation | rot45 | moving).
+        robot: the plug's robot (``arm.ROBOTS``: floating | iiwa).
         sweep: run the perturbation-grid protocol instead of random resets.
         sweep_attempts: the sweep's insertions per grid point (the protocol's 10).
         sweep_max_offset: the sweep also ends beyond this x/y ring (m), a safety bound.
@@ -55,6 +57,7 @@ class EvalConfig:
     log_dir: pathlib.Path | None = None
     epsilon: tuple[float, float, float, float] | None = None
     condition: str = "perturbation"
+    robot: str = "floating"
     sweep: bool = False
     sweep_attempts: int = 10
     sweep_max_offset: float = 0.01
@@ -63,6 +66,8 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError("episodes", self.episodes, "must be >= 1")
+        if self.robot not in ROBOTS:
+            raise ConfigError("robot", self.robot, f"unknown robot; known: {', '.join(ROBOTS)}")
         if self.sweep_attempts < 1:
             raise ConfigError("sweep_attempts", self.sweep_attempts, "must be >= 1")
         if not (math.isfinite(self.sweep_max_offset) and self.sweep_max_offset >= 0):

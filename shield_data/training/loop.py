@@ -26,6 +26,7 @@ from shield_data import schema
 from shield_data.datasets import load_dataset, load_replay
 from shield_data.errors import ConfigError, DatasetError
 from shield_data.progress import Event, Note, ProgressSink, StopReason, TrainFinished, TrainProgress, emit
+from shield_data.sim_collect.arm import ROBOTS
 from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME, get_modality
@@ -57,6 +58,7 @@ class TrainConfig:
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
+        robot: the plug's robot online (``arm.ROBOTS``: floating | iiwa).
         vae: pretrained beta-VAE directory (``shield-data pretrain-vae``) whose frozen features the image
             modalities observe; copied into the run so the actor is self-contained.
         camera: the dataset camera those features are computed from.
@@ -83,6 +85,7 @@ class TrainConfig:
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
+    robot: str = "floating"
     vae: pathlib.Path | None = None
     camera: str = "wrist"
     epsilon: tuple[float, float, float, float] | None = None
@@ -103,6 +106,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         self.dataset, self.out = pathlib.Path(self.dataset), pathlib.Path(self.out)
         spec = apply_condition(get_task(self.task), self.condition)
+        if self.robot not in ROBOTS:
+            raise ConfigError("robot", self.robot, f"unknown robot; known: {', '.join(ROBOTS)}")
         if self.modality is None:
             self.modality = spec.modality
         image = get_modality(self.modality).image
@@ -266,7 +271,7 @@ def _train_run(cfg: TrainConfig, task, featurizer: Featurizer, learner: DDPGLear
         tick("offline", 0)
     learner.save(cfg.out, extra)
 
-    env = InsertionEnv(task, cfg.modality, condition=cfg.condition, sensor_noise=cfg.sensor_noise)
+    env = InsertionEnv(task, cfg.modality, robot=cfg.robot, condition=cfg.condition, sensor_noise=cfg.sensor_noise)
     policy = ActorPolicy(learner.actor, featurizer, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
     recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
     circle = task.motion if isinstance(task.motion, CircleMotion) else None

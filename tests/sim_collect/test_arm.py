@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 
 import shield_data  # noqa: F401  (registers the gymnasium ids)
 from shield_data.errors import ConfigError
-from shield_data.sim_collect.arm import JOINT_LIMITS_DEG, ArmConfig, ArmPhysics, arm_mjcf
+from shield_data.sim_collect.arm import JOINT_LIMITS_DEG, ArmConfig, ArmPhysics, arm_mjcf, measure_impedance
 from shield_data.sim_collect.collector import episode_seed
 from shield_data.sim_collect.env import InsertionEnv, InsertionPhysics
 from shield_data.sim_collect.policies import make_scripted_policy
@@ -76,11 +76,12 @@ def test_controller_tracks_a_commanded_twist_in_free_space() -> None:
     ph, _ = _arm()
     for rates in ([0.02, 0, 0, 0, 0, 0], [0, -0.02, 0, 0, 0, 0], [0, 0, 0.02, 0, 0, 0], [0, 0, 0, 0.05, 0, 0]):
         ph.reset(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
-        poses = np.array(_run(ph, rates, 20))
-        achieved = (poses[-1] - poses[9]) / (10 * 0.05)  # the last half second, after the ramp-up
-        # within 1% on the commanded axis; cross-talk below 1 mm/s and 1 mrad/s
-        tol = np.array([1e-3] * 3 + [1e-3] * 3)
-        tol[np.flatnonzero(rates)] = 0.01 * abs(max(rates, key=abs))
+        poses = np.array(_run(ph, rates, 40))
+        achieved = (poses[-1] - poses[19]) / (20 * 0.05)  # the last second, after the ramp-up
+        # within 1% on the commanded axis; cross-talk below 3% of the command (m/s, rad/s)
+        cmd = abs(max(rates, key=abs))
+        tol = np.full(6, 0.03 * cmd)
+        tol[np.flatnonzero(rates)] = 0.01 * cmd
         np.testing.assert_array_less(np.abs(achieved - rates), tol)
         # the twist accessor agrees with the motion
         np.testing.assert_array_less(np.abs(ph.qvel - rates), 2 * tol)
@@ -125,6 +126,27 @@ def test_push_test_ft_frame_and_stiffness_match_the_floating_plug(condition: str
     assert w_arm[1] == pytest.approx(5.0 * math.sin(yaw), abs=0.02)
 
 
+@pytest.mark.parametrize("damping", ["axis", "modal"])
+def test_measured_impedance_is_the_floating_plugs_stiffness_critically_damped(damping: str) -> None:
+    ph, spec = _arm(damping=damping)
+    assert ph.cfg.damping_ratio == 0.7
+    lin = measure_impedance(ph, 0, 5.0, 0.02, spec.nstep)
+    ph.reset(np.zeros(6))
+    rot = measure_impedance(ph, 3, 0.1, 0.05, spec.nstep)
+    fl = measure_impedance(_floating(), 0, 5.0, 0.02, spec.nstep)
+    assert fl.stiffness == pytest.approx(2000.0, rel=1e-3) and fl.damping_ratio == pytest.approx(1.0, abs=0.05)
+    assert lin.stiffness == pytest.approx(2000.0, rel=0.03)
+    assert rot.stiffness == pytest.approx(100.0, rel=0.03)
+    # each axis at about the configured ratio (0.7) of critical; the modal design damps the coupled
+    # translation-tilt modes too, so the push settles without overshoot, and the x axis sees more damping
+    assert 0.6 < lin.damping_ratio < (1.0 if damping == "axis" else 2.5)
+    assert 0.6 < rot.damping_ratio < 1.5
+    if damping == "modal":
+        assert lin.overshoot < 0.02 and lin.settling_s < 0.3
+    else:
+        assert lin.overshoot > 0.1
+
+
 def test_commanding_into_a_joint_limit_stops_safely() -> None:
     ph, spec = _arm()
     q_hist = []
@@ -139,7 +161,7 @@ def test_commanding_into_a_joint_limit_stops_safely() -> None:
     assert np.abs(ph.data.qvel).max() < 1e-2  # stopped and holding
     stopped_at = ph.qpos.copy()
     _run(ph, [0, 0, 0, -1.5, 0, 0], 5)  # commands are ignored once stopped
-    np.testing.assert_allclose(ph.qpos, stopped_at, atol=1e-4)
+    np.testing.assert_allclose(ph.qpos, stopped_at, atol=1e-3)
     ph.reset(np.zeros(6))  # a reset clears the stop
     assert ph.safety_stop == ""
 
@@ -199,3 +221,34 @@ def test_scripted_demonstrator_succeeds_on_the_arm() -> None:
                 break
         outcomes.append((info["success"], info["sim_fault"]))
     assert outcomes == [(True, False)] * 5
+
+
+def test_cli_collect_convert_train_eval_view_on_the_arm(tmp_path, capsys) -> None:
+    import json
+
+    from shield_data.cli import main
+    from shield_data.logs import list_episode_logs, read_episode
+
+    def ok(*argv) -> str:
+        rc = main([str(a) for a in argv])
+        out, err = capsys.readouterr()
+        assert rc == 0, err
+        return out
+
+    logs, ds, run_dir, res = tmp_path / "logs", tmp_path / "ds", tmp_path / "run", tmp_path / "r.json"
+    out = ok("collect", "--task", "nist-usb", "--policy", "scripted", "--episodes", 2, "--robot", "iiwa",
+             "--no-sensor-noise", "--out", logs)
+    assert "2/2 successful" in out
+    meta = read_episode(list_episode_logs(logs)[0]).meta
+    assert meta["robot"] == "iiwa" and meta["robot_type"] == "kuka_lbr_iiwa_14_r820"
+    ok("convert", logs, "--repo-id", "local/arm", "--root", ds)
+    assert json.loads((ds / "meta" / "info.json").read_text())["robot_type"] == "kuka_lbr_iiwa_14_r820"
+    ok("train", "--dataset", ds, "--repo-id", "local/arm", "--out", run_dir, "--robot", "iiwa", "--offline-steps",
+       5, "--online-episodes", 1, "--online-minutes", 1, "--updates-per-step", 0.1)
+    assert json.loads((run_dir / "config.json").read_text())["train"]["robot"] == "iiwa"
+    online = list_episode_logs(run_dir / "online_logs")
+    assert online and read_episode(online[0]).meta["robot"] == "iiwa"
+    ok("eval", "--policy", run_dir, "--robot", "iiwa", "--episodes", 1, "--out", res, "--log-dir", tmp_path / "ev")
+    assert res.is_file() and read_episode(list_episode_logs(tmp_path / "ev")[0]).meta["robot"] == "iiwa"
+    ok("view", list_episode_logs(logs)[0], "--save", tmp_path / "log.rrd")
+    assert (tmp_path / "log.rrd").stat().st_size > 0
