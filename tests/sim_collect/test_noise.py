@@ -123,6 +123,21 @@ def test_noise_off_is_exact_and_noise_never_touches_the_physics() -> None:
     assert np.abs(i3["state"] - i3["true_state"]).max() > 0
 
 
+def test_noise_on_the_arm_is_observation_only() -> None:
+    """The iiwa arm: the same exact-physics guarantee, and the noise reaches its observations."""
+    acts = _scripted_actions(8, steps=15)
+    exact, noisy = InsertionEnv("nist-usb", robot="iiwa", sensor_noise=False), InsertionEnv("nist-usb", robot="iiwa")
+    _, i1 = exact.reset(seed=5)
+    _, i2 = noisy.reset(seed=5)
+    np.testing.assert_array_equal(i1["state"], i2["true_state"])
+    for a in acts:
+        *_, i1 = exact.step(a)
+        *_, i2 = noisy.step(a)
+        np.testing.assert_array_equal(i1["state"], i2["true_state"])
+    assert np.abs(i2["state"] - i2["true_state"]).max() > 0
+    assert noisy.episode_meta()["sensor_noise"]["enabled"] and noisy.episode_meta()["robot"] == "iiwa"
+
+
 def test_noise_is_reproducible_for_a_seed_and_differs_between_seeds() -> None:
     acts = _scripted_actions(5, steps=20)
 
