@@ -65,9 +65,9 @@ class CollectConfig:
     task's; policies read the full state)."""
     condition: str = "perturbation"
     """test condition: perturbation | rot45 | moving."""
-    robot: Literal["floating", "iiwa"] = "floating"
-    """the plug's robot: floating (six Cartesian impedance joints, fast) | iiwa (KUKA iiwa 14 under Cartesian
-    impedance, docs/arm.md)."""
+    robot: Literal["iiwa", "floating"] = "iiwa"
+    """the plug's robot: iiwa (KUKA iiwa 14 under Cartesian impedance, docs/arm.md) | floating (six Cartesian
+    impedance joints: fast)."""
     camera: bool = False
     """also render and log the wrist camera (always on for image modalities)."""
     sensor_noise: bool = True
@@ -334,7 +334,7 @@ def _eval_sweep(cfg: EvalConfig, task: Any, policy: Any, pid: str) -> int:
     with ProgressRenderer() as show:
         res = vendor_sweep(task, policy=policy, seed=cfg.seed, condition=cfg.condition, attempts=cfg.sweep_attempts,
                            max_offset=cfg.sweep_max_offset, sensor_noise=cfg.sensor_noise,
-                           robot=getattr(cfg, "robot", "floating"), progress=show)
+                           robot=cfg.robot, progress=show)
     res["policy"] = pid
     print(f"{task.name} ({cfg.condition}), {pid}: largest perturbation solved "
           f"{1e3 * (res.get('largest_solved_m') or 0):.2f} mm over {len(res['points'])} grid points (solved throughout "
