@@ -403,8 +403,8 @@ class ArmPhysics:
         d.qfrc_applied[sl] = d.qfrc_bias[sl] - d.qfrc_gravcomp[sl]
 
     def _set_damping(self) -> None:
-        """Critical damping of each Cartesian axis and of the nullspace against the inertia at this state
-        (``mj_solveM`` for M^-1 J^T, ``mj_fullM`` for the nullspace's inertia)."""
+        """Cartesian damping at ``damping_ratio`` against the task-space inertia at this state (modal or per
+        axis), and the nullspace's (``mj_solveM`` for M^-1 J^T, ``mj_fullM`` for the nullspace's inertia)."""
         m, d = self.model, self.data
         a = self._da
         minv_jt = np.empty_like(self._jac)

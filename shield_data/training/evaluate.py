@@ -42,7 +42,7 @@ class EvalConfig:
         log_dir: if set, every evaluation episode is also logged to MCAP there.
         epsilon: reset perturbation bound (x, y, z m; rz rad) overriding the task's.
         condition: test condition (perturbation | rot45 | moving).
-        robot: the plug's robot (``arm.ROBOTS``: floating | iiwa).
+        robot: the plug's robot (``arm.ROBOTS``: iiwa | floating).
         sweep: run the perturbation-grid protocol instead of random resets.
         sweep_attempts: the sweep's insertions per grid point (the protocol's 10).
         sweep_max_offset: the sweep also ends beyond this x/y ring (m), a safety bound.
@@ -57,7 +57,7 @@ class EvalConfig:
     log_dir: pathlib.Path | None = None
     epsilon: tuple[float, float, float, float] | None = None
     condition: str = "perturbation"
-    robot: str = "floating"
+    robot: str = "iiwa"
     sweep: bool = False
     sweep_attempts: int = 10
     sweep_max_offset: float = 0.01

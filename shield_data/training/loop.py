@@ -58,7 +58,7 @@ class TrainConfig:
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
-        robot: the plug's robot online (``arm.ROBOTS``: floating | iiwa).
+        robot: the plug's robot online (``arm.ROBOTS``: iiwa | floating).
         vae: pretrained beta-VAE directory (``shield-data pretrain-vae``) whose frozen features the image
             modalities observe; copied into the run so the actor is self-contained.
         camera: the dataset camera those features are computed from.
@@ -85,7 +85,7 @@ class TrainConfig:
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
-    robot: str = "floating"
+    robot: str = "iiwa"
     vae: pathlib.Path | None = None
     camera: str = "wrist"
     epsilon: tuple[float, float, float, float] | None = None
