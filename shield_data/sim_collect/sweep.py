@@ -213,7 +213,8 @@ def plot_sweep(result: dict[str, Any], png_path: str | pathlib.Path) -> pathlib.
     ax2.set_xlabel("x offset (mm)")
     ax2.set_ylabel("y offset (mm)")
     fig.colorbar(sc, ax=ax2, label="success rate")
-    fig.suptitle(f"{result['task']} ({result['condition']}), {result['policy']}: perturbation-grid sweep, "
+    robot = f", {result['robot']}" + (", noise" if result.get("sensor_noise") else "") if "robot" in result else ""
+    fig.suptitle(f"{result['task']} ({result['condition']}{robot}), {result['policy']}: perturbation-grid sweep, "
                  f"step {result['step_m'] * 1e3:g} mm, rz < {result['rz_max_deg']:g} deg")
     fig.tight_layout()
     path = pathlib.Path(png_path)
