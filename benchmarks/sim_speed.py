@@ -1,5 +1,5 @@
 """Sim speed per task: the env's overhead over bare MuJoCo, with and without the wrist camera, and its
-scaling to two processes.
+scaling to two processes, for each robot (``--robots floating iiwa``).
 
 For every task (scripted-demonstrator actions recorded first, so policy time is not counted):
 
@@ -8,6 +8,11 @@ For every task (scripted-demonstrator actions recorded first, so policy time is 
 * ``<task>.camera_ratio``: env steps/s with the 64x64 wrist camera on ÷ 1 / (bare physics + bare rendering)
   time per step, the bare rendering being ``mj_kinematics + mj_camlight + update_scene + render`` of the
   same states on a bare ``mujoco.Renderer`` (target >= 0.8);
+* ``<task>.iiwa.*``: the same for the plug on the iiwa arm (``arm.ArmPhysics``). Its bare loop replays
+  everything the controller hands MuJoCo at each ``mj_step`` call: ``ctrl``, the Cartesian set points
+  (``act``), the Jacobian tendon coefficients (``wrap_prm``) and the Coriolis feed-forward
+  (``qfrc_applied``) (target >= 0.8), and ``<task>.iiwa_over_floating`` divides its env steps/s by the
+  floating plug's (target >= 0.5);
 * ``<task>.two_process_ratio``: env steps/s of two processes run at once ÷ one process alone, the median
   of three back-to-back trials (target >= 1.8; needs two idle cores).
 
@@ -55,44 +60,70 @@ def record_actions(env: InsertionEnv, episodes: int) -> Plan:
 
 
 def time_env(env: InsertionEnv, plan: Plan, record: bool = False):
-    """Steps the env through the plan; returns (steps, seconds, per-episode (initial state, ctrls, states))."""
+    """Steps the env through the plan; returns (steps, seconds, per-episode (initial state, inputs, states)).
+
+    ``inputs``: per ``mj_step`` call, what the env set on MuJoCo before it (``ctrl``; for the arm also
+    ``act[:6]``, ``wrap_prm`` and ``qfrc_applied``) and the call's ``nstep``, recorded by wrapping
+    ``mujoco.mj_step`` while recording (never while timing)."""
     steps, total, trace = 0, 0.0, []
     m, d = env.physics.model, env.physics.data
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    arm = env.robot != "floating"
+    calls: list = []
+    real_step = mujoco.mj_step
+
+    def recording_step(model, data, nstep=1):
+        calls.append((data.ctrl.copy(), data.act[:6].copy() if arm else None,
+                      model.wrap_prm.copy() if arm else None, data.qfrc_applied.copy() if arm else None, nstep))
+        real_step(model, data, nstep)
+
     for seed, acts in plan:
         env.reset(seed=seed)
         s0 = np.empty(mujoco.mj_stateSize(m, spec))
         mujoco.mj_getState(m, d, s0, spec)
         ep_ctrl, ep_state = [], []
+        if record:
+            mujoco.mj_step = recording_step
         t0 = time.perf_counter()
         for a in acts:
             env.step(a)
             if record:
-                ep_ctrl.append(d.ctrl.copy())
+                ep_ctrl.extend(calls)
+                calls.clear()
                 st = np.empty_like(s0)
                 mujoco.mj_getState(m, d, st, spec)
                 ep_state.append(st)
         total += time.perf_counter() - t0
+        mujoco.mj_step = real_step
         steps += len(acts)
         if record:
-            trace.append((s0, np.array(ep_ctrl), np.array(ep_state)))
+            trace.append((s0, ep_ctrl, np.array(ep_state)))
     return steps, total, trace
 
 
 def time_bare(model: mujoco.MjModel, nstep: int, trace) -> tuple[int, float]:
+    """A bare loop replaying the recorded inputs of every ``mj_step`` call; returns (control steps, seconds)."""
     d = mujoco.MjData(model)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     steps, total = 0, 0.0
-    for s0, ep_ctrl, _ in trace:
+    for s0, ep_calls, states in trace:
         mujoco.mj_resetData(model, d)
         mujoco.mj_setState(model, d, s0, spec)
         mujoco.mj_forward(model, d)
         t0 = time.perf_counter()
-        for c in ep_ctrl:
-            d.ctrl[:] = c
-            mujoco.mj_step(model, d, nstep)
+        if ep_calls and ep_calls[0][1] is None:  # the floating plug: controls only
+            for c, _, _, _, n in ep_calls:
+                d.ctrl[:] = c
+                mujoco.mj_step(model, d, n)
+        else:
+            for c, act, wrap, frc, n in ep_calls:
+                d.ctrl[:] = c
+                d.act[:6] = act
+                model.wrap_prm[:] = wrap
+                d.qfrc_applied[:] = frc
+                mujoco.mj_step(model, d, n)
         total += time.perf_counter() - t0
-        steps += len(ep_ctrl)
+        steps += len(states)
     return steps, total
 
 
@@ -117,7 +148,7 @@ def time_bare_render(model: mujoco.MjModel, trace, size: tuple[int, int]) -> tup
 
 
 def _worker(task: str, episodes: int, repeats: int, barrier, queue) -> None:
-    env = InsertionEnv(task, "pose-ft")
+    env = InsertionEnv(task, "pose-ft", sensor_noise=False)
     plan = record_actions(env, episodes)
     time_env(env, plan[:2])  # warm up
     barrier.wait()
@@ -163,10 +194,11 @@ def _episode_times(env: InsertionEnv, cam_env: InsertionEnv, plan: Plan, trace, 
     return best.sum(axis=1)
 
 
-def bench_task(task: str, episodes: int, repeats: int, size: tuple[int, int]) -> dict[str, float]:
-    env = InsertionEnv(task, "pose-ft")
+def bench_task(task: str, episodes: int, repeats: int, size: tuple[int, int],
+               robot: str = "floating") -> dict[str, float]:
+    env = InsertionEnv(task, "pose-ft", sensor_noise=False, robot=robot)
     plan = record_actions(env, episodes)
-    cam_env = InsertionEnv(task, "pose-ft", camera=True, image_size=size)
+    cam_env = InsertionEnv(task, "pose-ft", camera=True, image_size=size, sensor_noise=False, robot=robot)
     _, _, trace = time_env(env, plan, record=True)
     n = sum(len(a) for _, a in plan)
     t_env, t_bare, t_cam, t_render = _episode_times(env, cam_env, plan, trace, size, repeats)
@@ -184,16 +216,25 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
     ap.add_argument("--episodes", type=int, default=12, help="recorded demonstrator episodes per task")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--robots", nargs="*", default=["floating", "iiwa"], help="floating and/or iiwa")
     ap.add_argument("--no-two-process", action="store_true", help="skip the two-process measurement")
     args = ap.parse_args()
     size = (64, 64)
     physics, camera, scaling = [], [], []
+    arm_ratio, arm_over = [], []
     for task in args.tasks:
-        r = bench_task(task, args.episodes, args.repeats, size)
-        for k, v in r.items():
-            print(f"{task}.{k}: {v:.3f}" if isinstance(v, float) else f"{task}.{k}: {v}", flush=True)
-        physics.append(r["physics_ratio"])
-        camera.append(r["camera_ratio"])
+        rates = {}
+        for robot in args.robots:
+            r = bench_task(task, args.episodes, args.repeats, size, robot)
+            pre = task if robot == "floating" else f"{task}.{robot}"
+            for k, v in r.items():
+                print(f"{pre}.{k}: {v:.3f}" if isinstance(v, float) else f"{pre}.{k}: {v}", flush=True)
+            rates[robot] = r["env_steps_per_s"]
+            (physics if robot == "floating" else arm_ratio).append(r["physics_ratio"])
+            camera.append(r["camera_ratio"])
+        if len(rates) == 2:
+            arm_over.append(rates["iiwa"] / rates["floating"])
+            print(f"{task}.iiwa_over_floating: {arm_over[-1]:.3f}", flush=True)
         if not args.no_two_process:
             s = two_process_ratio(task, max(4, args.episodes // 2), args.repeats)
             print(f"{task}.two_process_ratio: {s:.3f}", flush=True)
@@ -202,7 +243,12 @@ def main() -> None:
     print(f"camera_ratio_min: {min(camera):.3f}")
     if scaling:
         print(f"two_process_ratio_min: {min(scaling):.3f}")
-    print(f"ratio: {min(physics):.3f}")
+    if arm_ratio:
+        print(f"iiwa_ratio_min: {min(arm_ratio):.3f}")
+    if arm_over:
+        print(f"iiwa_over_floating_min: {min(arm_over):.3f}")
+    if physics:
+        print(f"ratio: {min(physics):.3f}")
 
 
 if __name__ == "__main__":
