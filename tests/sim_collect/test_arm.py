@@ -3,7 +3,6 @@ the rot45 arm configuration, check_env and the scripted demonstrator on the arm 
 
 from __future__ import annotations
 
-import inspect
 import math
 import warnings
 
@@ -22,9 +21,7 @@ from shield_data.sim_collect.tasks import apply_condition, get_task
 
 PLUG_WEIGHT = 0.02 * 9.81
 """The plug's weight, N (``tasks`` builds a 20 g plug); the F/T reads it on both robots."""
-NO_YAW = {"epsilon": (0.002, 0.002, 0.001, 0.0)}
-EXACT = {"sensor_noise": False} if "sensor_noise" in inspect.signature(InsertionEnv).parameters else {}
-"""Exact signals where the env has sensor noise (it is being added beside this work)."""
+EXACT = {"sensor_noise": False}
 
 
 def _arm(condition: str = "perturbation", **cfg) -> tuple[ArmPhysics, object]:
@@ -206,13 +203,16 @@ def test_check_env_on_the_arm() -> None:
         check_env(env.unwrapped)
 
 
-def test_scripted_demonstrator_succeeds_on_the_arm() -> None:
-    env = InsertionEnv("nist-usb", "pose-ft", robot="iiwa", **EXACT)
+@pytest.mark.parametrize("condition", ["perturbation", "rot45"])
+def test_scripted_demonstrator_succeeds_on_the_arm(condition: str) -> None:
+    """With the task's yaw error and the default sensor noise (benchmarks/demonstrators.py --robot iiwa
+    measured 199-200/200 on nist-usb)."""
+    env = InsertionEnv("nist-usb", "pose-ft", robot="iiwa", condition=condition)
     policy = make_scripted_policy("scripted", env.spec_task)
     outcomes = []
     for i in range(5):
         seed = episode_seed(0, i)
-        obs, info = env.reset(seed=seed, options=NO_YAW)
+        obs, info = env.reset(seed=seed)
         policy.reset(np.random.default_rng([seed, 1]), info)
         while True:
             a, _ = policy.act(obs, info)
