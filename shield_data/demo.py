@@ -41,6 +41,9 @@ class DemoConfig:
     defaults the preset's measured results table was made with)."""
     sensor_noise: bool = False
     """sensor noise in collection, training and evaluation (off: the preset's measured results table)."""
+    yaw_alignment: bool = False
+    """the demonstrator aligns the plug's yaw with the socket's by eye, as the NIST tasks' does for their
+    yaw error (off: the preset has no yaw error, and its measured results table predates it)."""
 
 
 def _stage(name: str, t0: float) -> None:
@@ -67,6 +70,8 @@ def run_demo(cfg: DemoConfig) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     task = get_task("nist-usb").replace(epsilon=tuple(cfg.epsilon))
+    if not cfg.yaw_alignment:
+        task = task.replace(demo=tuple(kv for kv in task.demo if kv[0] != "yaw_gain"))
     env = InsertionEnv(task, "pose-ft", robot=cfg.robot, sensor_noise=cfg.sensor_noise)
     print(f"shield-data demo: task {task.name}, modality pose-ft, reset perturbation epsilon="
           f"{list(task.epsilon)} (x, y, z m; rz rad), {cfg.demos} scripted demos, {cfg.eval_episodes} "

@@ -57,6 +57,9 @@ class DemonstratorConfig:
         settle_wiggle: radius (m) of the small circles the operator wiggles in while pressing after a drop
             (finds a key slot); 0 holds still.
         search_max_radius: the search restarts from the estimate beyond this radius (m); None: never.
+        yaw_gain: the operator turns the plug toward the socket's yaw (``info["hole_yaw_rel"]``), which a
+            person sees, at this gain (1/s); 0: no yaw command beyond the hand jitter.
+        max_rot_speed: the env's rz speed that action 1.0 means (rad/s), for the yaw servo.
     """
 
     hole_noise: float = 0.0004
@@ -74,6 +77,8 @@ class DemonstratorConfig:
     settle_steps: int = 12
     settle_wiggle: float = 0.0
     search_max_radius: float | None = None
+    yaw_gain: float = 0.0
+    max_rot_speed: float = 0.05
 
 
 class HoleVelocity:
@@ -175,6 +180,8 @@ class ScriptedDemonstrator:
             a[:2] += ff
         a[:3] += self.rng.normal(0.0, c.action_noise, 3)
         a[3] = self.rng.normal(0.0, c.action_noise / 4)
+        if c.yaw_gain:  # the vendor protocol's yaw error: align by eye (s[5] is the relative rz)
+            a[3] += c.yaw_gain * (float(info["hole_yaw_rel"]) - s[5]) / c.max_rot_speed
         return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.DEMO
 
 
@@ -341,7 +348,8 @@ def make_scripted_policy(name: str, task_spec: Any) -> Policy:
             over.setdefault("track", True)
         if task_spec.control_hz != DemonstratorConfig.control_hz:
             over.setdefault("control_hz", task_spec.control_hz)
-        return ScriptedDemonstrator(DemonstratorConfig(max_lin_speed=task_spec.max_lin_speed, **over))
+        return ScriptedDemonstrator(DemonstratorConfig(max_lin_speed=task_spec.max_lin_speed,
+                                                       max_rot_speed=task_spec.max_rot_speed, **over))
     if name == "spiral":
         over = dict(getattr(task_spec, "spiral", ()))
         return SpiralSearch(SpiralConfig(max_lin_speed=task_spec.max_lin_speed, control_hz=task_spec.control_hz,

@@ -359,11 +359,18 @@ NIST_ALT: dict[str, tuple[float, float, float, float]] = {
 """The second board location of each socket for the ``rot45`` condition: (x, y, z, yaw)."""
 
 
-def _nist(name: str, mount: str, description: str, **kw: object) -> TaskSpec:
+NIST_EPSILON = (0.002, 0.002, 0.001, math.radians(2.0))
+"""The NIST tasks' reset perturbation bound: +-2 mm x/y, +-1 mm z and the vendor protocol's +-2 deg yaw error."""
+NIST_DEMO = (("yaw_gain", 2.0),)
+"""What every NIST demonstrator does: the operator aligns the plug's yaw with the socket's by eye."""
+
+
+def _nist(name: str, mount: str, description: str, demo: tuple = (), **kw: object) -> TaskSpec:
     m = NIST_MOUNTS[mount]
     others = tuple(v for k, v in NIST_MOUNTS.items() if k != mount)
     return TaskSpec(name=name, gym_id=ENV_IDS[name], description=description, socket=m.socket, socket_pos=m.pos,
-                    socket_yaw=m.yaw, fixtures=others, alt_mount=NIST_ALT[mount], **kw)  # type: ignore[arg-type]
+                    socket_yaw=m.yaw, fixtures=others, alt_mount=NIST_ALT[mount], epsilon=NIST_EPSILON,
+                    demo=NIST_DEMO + tuple(demo), **kw)  # type: ignore[arg-type]
 
 
 TASKS: dict[str, TaskSpec] = {

@@ -132,7 +132,9 @@ def test_reset_offsets_stay_within_epsilon(make_env, task) -> None:
         env.reset(seed=seed)
         off = env.task.reset_q[:4] - env.task.nominal[:4]
         assert np.all(np.abs(off) <= eps), (seed, off)
-        np.testing.assert_allclose(env.task.hole_rel()[:2], -off[:2], atol=1e-15)
+        yaw = env.task.reset_q[3]  # the reset frame's yaw (the NIST tasks' yaw error included)
+        c, s = np.cos(yaw), np.sin(yaw)
+        np.testing.assert_allclose(env.task.hole_rel()[:2], np.array([[c, s], [-s, c]]) @ -off[:2], atol=1e-15)
 
 
 def test_relative_pose_matches_the_simulated_tcp_orientation(make_env, task) -> None:

@@ -23,7 +23,8 @@ EPSILON = (0.002, 0.002, 0.001, 0.0)  # the recording's reset distribution: no y
 def _task():
     from shield_data.sim_collect.tasks import get_task
 
-    return get_task("nist-usb").replace(epsilon=EPSILON)
+    task = get_task("nist-usb")  # as recorded: no yaw error, so no yaw alignment by the demonstrator either
+    return task.replace(epsilon=EPSILON, demo=tuple(kv for kv in task.demo if kv[0] != "yaw_gain"))
 
 
 def _record() -> dict[str, np.ndarray]:
