@@ -386,7 +386,8 @@ TASKS: dict[str, TaskSpec] = {
     "nist-waterproof": _nist("nist-waterproof", "waterproof",
                              "Insert the grasped keyed waterproof plug into the NIST board's round socket.",
                              ccd_tolerance=1e-9, demo=(("settle_depth", 0.0002), ("settle_wiggle", 0.00015),
-                                                       ("search_max_radius", 0.0015)),
+                                                       ("search_max_radius", 0.0015),
+                                                       ("lead", 1.3)),  # moving: lead the arm's lag
                              spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0003),
                                      ("dwell_s", 1.5), ("pitch", 0.0003), ("yaw_search", 0.035),
                                      ("yaw_search_hz", 1.0), ("tare", True))),
@@ -407,7 +408,9 @@ TASKS: dict[str, TaskSpec] = {
         socket=KEYWAY, nominal_height=0.05, epsilon=(0.01, 0.01, 0.0, 0.0), max_lin_speed=0.03,
         episode_s=15.0, timestep=0.0005, solref=(0.002, 1.0), solimp=(0.97, 0.995, 0.0002),
         iterations=100, ls_iterations=30, penetration_limit=3e-4, force_limit=30.0, torque_limit=1.5,
-        demo=(("hole_noise", 0.0002), ("search_pitch", 0.0002), ("contact_force", 1.5)),
+        demo=(("hole_noise", 0.0002), ("search_pitch", 0.0002), ("contact_force", 1.5),
+              ("align_tol", 0.0006),  # the arm lags a moving lock by more than 0.3 mm: it never descended
+              ("search_max_radius", 0.0015)),  # restart the search instead of circling away for good
     ),
 }
 
