@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from shield_data.errors import ConfigError
+from shield_data.sim_collect.physics import PlugPhysics
 
 ROBOTS = ("floating", "iiwa")
 """Embodiments of the plug: ``floating`` (six Cartesian impedance joints, the fast test rig) and ``iiwa``."""
@@ -61,16 +62,6 @@ _ARMATURE = (0.01, 0.01, 0.005, 0.005, 0.002, 0.002, 0.001)  # reflected rotor i
 _FT_THICK, _FT_RADIUS, _FT_MASS = 0.0157, 0.0225, 0.092  # ATI Mini45: 45 mm x 15.7 mm, 92 g
 _SEED = (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0)  # an elbow-up posture over the board: the IK's starting guess
 
-_FAULT_WARNINGS = {
-    int(mujoco.mjtWarning.mjWARN_BADQACC): "bad_qacc",
-    int(mujoco.mjtWarning.mjWARN_BADQVEL): "bad_qvel",
-    int(mujoco.mjtWarning.mjWARN_BADQPOS): "bad_qpos",
-    int(mujoco.mjtWarning.mjWARN_BADCTRL): "bad_ctrl",
-}
-"""MuJoCo warnings that mean the integration failed (as ``env``; this module cannot import it)."""
-_W0, _W1 = min(_FAULT_WARNINGS), max(_FAULT_WARNINGS) + 1
-_FAULT_NAMES = [_FAULT_WARNINGS.get(i, "") for i in range(_W0, _W1)]
-assert sorted(_FAULT_WARNINGS) == list(range(_W0, _W1)), "fault warnings must be contiguous ids"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,8 +231,8 @@ def _euler_rates_to_omega(rz: float, ry: float, dz: float, dy: float, dx: float)
     return -sz * dy + cz * cy * dx, cz * dy + sz * cy * dx, dz - sy * dx
 
 
-class ArmPhysics:
-    """MjModel + MjData of the task's scene with the plug on the iiwa; the accessors of ``InsertionPhysics``.
+class ArmPhysics(PlugPhysics):
+    """MjModel + MjData of the task's scene with the plug on the iiwa; the accessors of ``physics.PlugPhysics``.
 
     Args:
         spec: the task (``tasks.TaskSpec``), condition applied.
@@ -261,20 +252,7 @@ class ArmPhysics:
         if nstep % k:
             raise ConfigError("arm.refresh_steps", k, f"must divide the control period's {nstep} physics steps")
         self.refresh_steps = k
-        self.penetration_limit, self.max_speed = penetration_limit, max_speed
-        # F/T history (as InsertionPhysics): one (2, nsample, 3) view over both sensors' samples.
-        ids = [model.sensor("ft_force").id, model.sensor("ft_torque").id]
-        n = self._hist_n = int(model.sensor_history[ids[0], 0])
-        fa, ta = (int(model.sensor_historyadr[i]) for i in ids)
-        h = d.history
-        self._ft_samples = np.lib.stride_tricks.as_strided(
-            h[fa + 2 + n:], shape=(2, n, 3), strides=((ta - fa) * h.itemsize, 3 * h.itemsize, h.itemsize),
-            writeable=False)
-        self._mean = np.empty(6)
-        self._mean23 = self._mean.reshape(2, 3)
-        self._inv_n = 1.0 / n
-        self._tcp_site = model.site("tcp").id
-        self._socket_site = model.site("socket_top").id
+        self._init_plug(penetration_limit, max_speed)
         # The arm's 7 dofs are contiguous (a moving board's 2 come first: the board body precedes the arm).
         j1 = model.joint("joint1").id
         self._qa, self._da = int(model.jnt_qposadr[j1]), int(model.jnt_dofadr[j1])
@@ -284,7 +262,6 @@ class ArmPhysics:
         if self.moving:
             ba = int(model.jnt_qposadr[model.joint("board_x").id])
             self._bq = slice(ba, ba + 2)
-        self._qpos_all, self._qvel_all = d.qpos, d.qvel
         self._wrist = spec.wrist_pos()
         # Controller handles: tendon coefficients (6 Jacobian rows + the nullspace row, 7 joints each, in
         # model.wrap_prm), the Cartesian actuators' damping (biasprm[2]) and the nullspace actuator.
@@ -311,9 +288,6 @@ class ArmPhysics:
         self._quat = (1.0, 0.0, 0.0, 0.0)
         self._q_ref = np.array(_SEED)
         self._stop = ""
-        self._warn_seen = np.zeros(_W1 - _W0, dtype=np.int64)
-        self._warn_total = 0
-        self._warn_view = d.warning.number[_W0:_W1]
         self._dt = float(model.opt.timestep)
         # The nominal posture: the IK's seed for every reset.
         self._q_seed = self.solve_ik(np.array([0.0, 0.0, 0.0, spec.socket_yaw, 0.0, 0.0]), np.array(_SEED))
@@ -466,14 +440,12 @@ class ArmPhysics:
         self._setpoints(self._act.tolist(), [0.0] * 6)
         d.qfrc_applied[:] = 0.0
         mujoco.mj_forward(m, d)  # consistent sensors (the F/T reads the plug at rest)
-        self._warn_seen[:] = self._warn_view
-        self._warn_total = int(self._warn_seen.sum())
+        self._rebase_warnings()
 
     def step(self, ctrl, nstep: int) -> list[float]:
         """Advance one control period at target rates ``ctrl`` (x, y, z, rz, ry, rx joint-like rates, then the
         board drive's two); returns the wrench averaged over its ``nstep`` physics steps (plug frame)."""
-        if nstep != self._hist_n:
-            raise ValueError(f"nstep={nstep} differs from the F/T history length {self._hist_n}")
+        self._check_nstep(nstep)
         m, d = self.model, self.data
         c = ctrl.tolist() if isinstance(ctrl, np.ndarray) else list(ctrl)
         if len(c) > 6:
@@ -493,9 +465,7 @@ class ArmPhysics:
                     rates = [0.0] * 6
                     target = self._qpos.tolist()
         self._act[:] = target
-        np.add.reduce(self._ft_samples, axis=1, out=self._mean23)
-        inv = self._inv_n
-        return [x * inv for x in self._mean.tolist()]
+        return self._ft_mean()
 
     def _safety(self) -> None:
         for i, (q, v, lq, lv) in enumerate(zip(self._qarm.tolist(), self._varm.tolist(), self._lims, self._vlims,
@@ -509,75 +479,14 @@ class ArmPhysics:
 
     # ------------------------------------------------------------------------------------- accessors
     @property
-    def qpos(self) -> np.ndarray:
-        return self._qpos
-
-    @property
-    def qvel(self) -> np.ndarray:
-        return self._qvel
-
-    @property
-    def act(self) -> np.ndarray:
-        return self._act
-
-    @property
     def arm_qpos(self) -> np.ndarray:
         """The seven joint angles, rad."""
         return self._qarm
 
     @property
-    def board_qpos(self) -> np.ndarray:
-        return self.data.qpos[self._bq] if self.moving else np.zeros(2)
-
-    @property
     def safety_stop(self) -> str:
-        """Why the arm is in a protective stop ("" when it is not)."""
+        """Why the arm is in a protective stop ("" when it is not; ``fault`` reports it as the fault)."""
         return self._stop
-
-    def tcp_pose_abs(self) -> np.ndarray:
-        """TCP pose in the base frame: x, y, z, qw, qx, qy, qz."""
-        d = self.data
-        mujoco.mj_kinematics(self.model, d)
-        q = np.empty(4)
-        mujoco.mju_mat2Quat(q, d.site_xmat[self._tcp_site])
-        return np.concatenate([d.site_xpos[self._tcp_site], q])
-
-    def socket_pose_abs(self) -> np.ndarray:
-        d = self.data
-        q = np.empty(4)
-        mujoco.mju_mat2Quat(q, d.site_xmat[self._socket_site])
-        return np.concatenate([d.site_xpos[self._socket_site], q])
-
-    def max_penetration(self) -> float:
-        d = self.data
-        return float(-d.contact.dist.min()) if d.ncon else 0.0
-
-    def fault(self, wrench, qpos: list[float] | None = None, qvel: list[float] | None = None) -> str:
-        """As ``InsertionPhysics.fault`` (non-finite, MuJoCo warning, runaway speed, penetration), plus the
-        arm's protective stop (``safety_stop:joint_limit:jointN`` / ``safety_stop:joint_speed:jointN``)."""
-        d = self.data
-        q = self._qpos.tolist() if qpos is None else qpos
-        v = self._qvel.tolist() if qvel is None else qvel
-        w = wrench.tolist() if isinstance(wrench, np.ndarray) else wrench
-        if not math.isfinite(sum(q) + sum(w) + sum(v) + sum(self._qpos_all.tolist()) + sum(self._qvel_all.tolist())):
-            return "nan"
-        if sum(self._warn_view.tolist()) != self._warn_total:
-            counts = self._warn_view.copy()
-            names = [nm for nm, new, old in zip(_FAULT_NAMES, counts, self._warn_seen, strict=True) if new > old]
-            self._warn_seen[:] = counts
-            self._warn_total = int(counts.sum())
-            if names:
-                return "mujoco_warning:" + ",".join(names)
-        if self._stop:
-            return self._stop
-        vx, vy, vz, wz, wy, wx = v
-        lin, ang = self.max_speed, 25 * self.max_speed
-        if not (abs(vx) <= lin and abs(vy) <= lin and abs(vz) <= lin
-                and abs(wz) <= ang and abs(wy) <= ang and abs(wx) <= ang):
-            return "divergence"
-        if d.ncon and -d.contact.dist.min() > self.penetration_limit:
-            return "penetration"
-        return ""
 
 
 # ------------------------------------------------------------------------------------ measurement

@@ -23,23 +23,14 @@ from shield_data.geometry import rotvec_to_quat
 from shield_data.sim_collect.arm import IIWA_ROBOT_TYPE, ROBOTS, ArmPhysics
 from shield_data.sim_collect.noise import NoiseStreams, SensorNoise, perturb_abs_pose
 from shield_data.sim_collect.observation import CAMERA_NAME, IMAGE_KEY, STATE_KEY, get_modality
+from shield_data.sim_collect.physics import PlugPhysics
 from shield_data.sim_collect.tasks import CircleMotion, TaskSpec, WanderMotion, apply_condition, get_task
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-_FAULT_WARNINGS = {
-    int(mujoco.mjtWarning.mjWARN_BADQACC): "bad_qacc",
-    int(mujoco.mjtWarning.mjWARN_BADQVEL): "bad_qvel",
-    int(mujoco.mjtWarning.mjWARN_BADQPOS): "bad_qpos",
-    int(mujoco.mjtWarning.mjWARN_BADCTRL): "bad_ctrl",
-}
-"""MuJoCo warnings that mean the integration failed (MuJoCo then resets the data, which hides the NaN)."""
-_W0, _W1 = min(_FAULT_WARNINGS), max(_FAULT_WARNINGS) + 1
-assert sorted(_FAULT_WARNINGS) == list(range(_W0, _W1)), "fault warnings must be contiguous ids"
-_FAULT_NAMES = [_FAULT_WARNINGS[i] for i in range(_W0, _W1)]
 
 
-class InsertionPhysics:
-    """MjModel + MjData with the accessors the task needs.
+class InsertionPhysics(PlugPhysics):
+    """MjModel + MjData of the floating plug, with the accessors the task needs (``physics.PlugPhysics``).
 
     Plug joint order: x, y, z, rz, ry, rx (``qpos``/``qvel`` views); a moving board adds board_x, board_y
     (``board_qpos``). Actuators 0-5 drive the plug, 6-7 the board."""
@@ -48,37 +39,17 @@ class InsertionPhysics:
         self.model = model
         self.data = mujoco.MjData(model)
         self.nstate = mujoco.mj_stateSize(model, _STATE_SPEC)
-        # F/T history: per sensor [user, cursor, nsample times, nsample x 3 values] in d.history.
-        ids = [model.sensor("ft_force").id, model.sensor("ft_torque").id]
-        self._hist_n = int(model.sensor_history[ids[0], 0])
-        self._hist_adr = [int(model.sensor_historyadr[i]) for i in ids]
-        self._mean = np.empty(6)
-        # One (2, nsample, 3) view of both sensors' sample values in d.history (which never moves), so the
-        # period's mean is a single reduction.
-        n, (fa, ta) = self._hist_n, self._hist_adr
-        h = self.data.history
-        self._ft_samples = np.lib.stride_tricks.as_strided(
-            h[fa + 2 + n:], shape=(2, n, 3), strides=((ta - fa) * h.itemsize, 3 * h.itemsize, h.itemsize),
-            writeable=False)
-        self._mean23 = self._mean.reshape(2, 3)
-        self._inv_n = 1.0 / n
-        self._tcp_site = model.site("tcp").id
-        self._socket_site = model.site("socket_top").id
-        self.penetration_limit = penetration_limit
-        self.max_speed = max_speed
         qa, da = int(model.jnt_qposadr[model.joint("x").id]), int(model.jnt_dofadr[model.joint("x").id])
         # Views into MjData (its arrays never move): the plug's joints, and the moving board's.
-        self._qpos_all, self._qvel_all = self.data.qpos, self.data.qvel
         self._qpos = self.data.qpos[qa:qa + 6]
         self._qvel = self.data.qvel[da:da + 6]
         self._act = self.data.act[:6]
         self.moving = model.njnt > 6
+        self._check_all_finite = self.moving  # a static board: the plug's joints are all there is
         if self.moving:
             ba = int(model.jnt_qposadr[model.joint("board_x").id])
             self._bq = slice(ba, ba + 2)
-        self._warn_seen = np.zeros(len(_FAULT_WARNINGS), dtype=np.int64)
-        self._warn_total = 0
-        self._warn_view = self.data.warning.number[_W0:_W1]
+        self._init_plug(penetration_limit, max_speed)
 
     def reset(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> None:
         m, d = self.model, self.data
@@ -89,92 +60,18 @@ class InsertionPhysics:
             d.qpos[self._bq] = board_q
             d.act[6:8] = board_q
         mujoco.mj_forward(m, d)
-        self._warn_seen[:] = self._warnings()
-        self._warn_total = int(self._warn_seen.sum())
+        self._rebase_warnings()
 
     def step(self, ctrl, nstep: int) -> list[float]:
         """Advance one control period; returns the wrench (6 floats) averaged over its ``nstep`` physics steps.
 
         One ``mj_step(m, d, nstep)`` call; the F/T sensors record every physics step in their history
-        buffers (``nsample = nstep``), read back here oldest first, so the average costs no Python per
-        physics step."""
-        if nstep != self._hist_n:
-            raise ValueError(f"nstep={nstep} differs from the F/T history length {self._hist_n}")
+        buffers (``nsample = nstep``), so the average costs no Python per physics step."""
+        self._check_nstep(nstep)
         d = self.data
         d.ctrl[:] = ctrl
         mujoco.mj_step(self.model, d, nstep)
-        # The mean needs no ordering of the circular buffers: sum every slot of force and torque.
-        np.add.reduce(self._ft_samples, axis=1, out=self._mean23)
-        inv = self._inv_n
-        return [x * inv for x in self._mean.tolist()]
-
-    # accessors -----------------------------------------------------------------------------------------
-    @property
-    def qpos(self) -> np.ndarray:
-        return self._qpos
-
-    @property
-    def qvel(self) -> np.ndarray:
-        return self._qvel
-
-    @property
-    def act(self) -> np.ndarray:
-        return self._act
-
-    @property
-    def board_qpos(self) -> np.ndarray:
-        """Board displacement (x, y) from its rest pose, in the base frame (zeros for a static board)."""
-        return self.data.qpos[self._bq] if self.moving else np.zeros(2)
-
-    def tcp_pose_abs(self) -> np.ndarray:
-        """TCP pose in the base frame: x, y, z, qw, qx, qy, qz."""
-        d = self.data
-        mujoco.mj_kinematics(self.model, d)
-        q = np.empty(4)
-        mujoco.mju_mat2Quat(q, d.site_xmat[self._tcp_site])
-        return np.concatenate([d.site_xpos[self._tcp_site], q])
-
-    def socket_pose_abs(self) -> np.ndarray:
-        d = self.data
-        q = np.empty(4)
-        mujoco.mju_mat2Quat(q, d.site_xmat[self._socket_site])
-        return np.concatenate([d.site_xpos[self._socket_site], q])
-
-    def max_penetration(self) -> float:
-        d = self.data
-        return float(-d.contact.dist.min()) if d.ncon else 0.0
-
-    def _warnings(self) -> np.ndarray:
-        return self.data.warning.number[_W0:_W1].copy()
-
-    def fault(self, wrench, qpos: list[float] | None = None, qvel: list[float] | None = None) -> str:
-        """Why this state is not a trustworthy simulation ("" if it is): non-finite values, a MuJoCo
-        integration warning (MuJoCo resets the data then, hiding the NaN), a runaway speed, or contact
-        penetration beyond ``penetration_limit``.
-
-        ``qpos``/``qvel``: the plug's joints as lists when the caller has them already (the env's step)."""
-        d = self.data
-        q = self._qpos.tolist() if qpos is None else qpos
-        v = self._qvel.tolist() if qvel is None else qvel
-        w = wrench.tolist() if isinstance(wrench, np.ndarray) else wrench
-        if not math.isfinite(sum(q) + sum(w) + sum(v)) or (
-                self.moving and not math.isfinite(sum(self._qpos_all.tolist()) + sum(self._qvel_all.tolist()))):
-            return "nan"
-        if sum(self._warn_view.tolist()) != self._warn_total:
-            counts = self._warnings()
-            names = [n for n, new, old in zip(_FAULT_NAMES, counts, self._warn_seen, strict=True) if new > old]
-            self._warn_seen[:] = counts
-            self._warn_total = int(counts.sum())
-            if names:
-                return "mujoco_warning:" + ",".join(names)
-        vx, vy, vz, wz, wy, wx = v
-        lin, ang = self.max_speed, 25 * self.max_speed
-        if not (abs(vx) <= lin and abs(vy) <= lin and abs(vz) <= lin
-                and abs(wz) <= ang and abs(wy) <= ang and abs(wx) <= ang):
-            return "divergence"
-        if d.ncon and -d.contact.dist.min() > self.penetration_limit:
-            return "penetration"
-        return ""
+        return self._ft_mean()
 
 
 @dataclasses.dataclass
