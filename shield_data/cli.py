@@ -23,6 +23,7 @@ from shield_data.progress_render import ProgressRenderer
 if typing.TYPE_CHECKING:
     from shield_data.training.evaluate import EvalConfig
     from shield_data.training.loop import TrainConfig
+    from shield_data.training.report import ReportConfig
 
 Align = Literal["hold", "nearest", "average"]
 Epsilon = tuple[float, float, float, float]  # x, y, z (m), rz (rad)
@@ -223,6 +224,17 @@ def pretrain_vae_config() -> type:
     # the annotation as an object: the string form names VAEConfig, which is local to this function
     PretrainVAEConfig.__annotations__["vae"] = Annotated[VAEConfig, tyro.conf.arg(name="")]
     return PretrainVAEConfig
+
+
+@functools.cache
+def report_config() -> type:
+    """``training.report.ReportConfig`` with RUN_DIR positional (the parser's marker is set here, so the
+    library module does not import tyro; loaded on use)."""
+    from shield_data.training.report import ReportConfig
+
+    ReportConfig.__annotations__["run_dir"] = Annotated[pathlib.Path, tyro.conf.Positional,
+                                                        tyro.conf.arg(metavar="RUN_DIR")]
+    return ReportConfig
 
 
 # -------------------------------------------------------------------------------------------------- verbs
@@ -488,6 +500,15 @@ def cmd_demo(cfg: DemoConfig) -> int:
     return run_demo(cfg)
 
 
+def cmd_report(cfg: ReportConfig) -> int:
+    from shield_data.training.report import report, summary_text
+
+    result = report(cfg)  # refuses a non-empty --out before it reads the run
+    print(summary_text(result))
+    print("plots: " + " ".join(result["plots"]))
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------- parser
 class _UsageError(Exception):
     """A value the parser cannot read (not a ValueError, so tyro lets it through to :func:`main`)."""
@@ -598,6 +619,7 @@ VERBS: dict[str, Verb] = {
     "build": Verb(lambda: BuildConfig, cmd_build),
     "import-bag": Verb(lambda: ImportBagConfig, cmd_import_bag),
     "pretrain-vae": Verb(pretrain_vae_config, cmd_pretrain_vae),
+    "report": Verb(report_config, cmd_report),
 }
 
 
