@@ -18,6 +18,7 @@ import tyro
 
 from shield_data.demo import DemoConfig
 from shield_data.errors import ConfigError, ShieldDataError
+from shield_data.executors import ExecutorKind, check_executor_fields
 from shield_data.progress_render import ProgressRenderer
 
 if typing.TYPE_CHECKING:
@@ -73,10 +74,17 @@ class CollectConfig:
     """also render and log the wrist camera (always on for image modalities)."""
     sensor_noise: bool = True
     """apply the default sensor noise (F/T noise, bias, drift; pose noise) to what the policy sees and logs."""
+    executor: ExecutorKind = "local"
+    """where the episodes run: local (worker processes on this machine) | ray (Ray tasks; docs/scale.md)."""
+    workers: int | None = None
+    """parallel workers (default: this machine's cores; with ray, the CPUs of a Ray started here)."""
+    ray_address: str | None = None
+    """with --executor ray, the cluster to join: auto | HOST:PORT (default: start a Ray on this machine)."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError("--episodes", self.episodes, "must be >= 1")
+        check_executor_fields(self.executor, self.workers, self.ray_address)
 
 
 @dataclasses.dataclass
@@ -105,10 +113,17 @@ class ConvertConfig:
     """bags: oldest sample a control tick may use (default: the map's, else 0.1 s)."""
     task: str | None = None
     """bags: task string of the episodes (default: the map's)."""
+    executor: ExecutorKind = "local"
+    """where logs are read: local (worker processes on this machine) | ray (Ray tasks); one writer writes."""
+    workers: int | None = None
+    """parallel log readers (default: this machine's cores; with ray, the CPUs of a Ray started here)."""
+    ray_address: str | None = None
+    """with --executor ray, the cluster to join: auto | HOST:PORT (default: start a Ray on this machine)."""
 
     def __post_init__(self) -> None:
         if "/" not in self.repo_id:
             raise ConfigError("--repo-id", self.repo_id, "must look like 'user/name' (e.g. local/usb-demos)")
+        check_executor_fields(self.executor, self.workers, self.ray_address)
 
 
 @dataclasses.dataclass
@@ -238,12 +253,27 @@ def report_config() -> type:
 
 
 # -------------------------------------------------------------------------------------------------- verbs
+def _episode_setup(cfg: CollectConfig | EvalConfig, *, modality: str | None = None,
+                   camera: bool | None = None) -> Any:
+    """The ``EpisodeSetup`` worker processes build the env and policy from: the config's own fields."""
+    from shield_data.sim_collect.collector import EpisodeSetup
+    from shield_data.sim_collect.policies import SCRIPTED_POLICIES
+    from shield_data.training.actor_policy import resolve_policy
+
+    return EpisodeSetup(task=cfg.task, policy=cfg.policy, epsilon=None if cfg.epsilon is None else tuple(cfg.epsilon),
+                        modality=modality, robot=cfg.robot, condition=cfg.condition, camera=camera,
+                        sensor_noise=cfg.sensor_noise,
+                        policy_loader=None if cfg.policy in SCRIPTED_POLICIES else resolve_policy)
+
+
 def cmd_collect(cfg: CollectConfig) -> int:
+    from shield_data.executors import make_executor
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import policy_modality, resolve_policy
 
+    executor = make_executor(cfg.executor, workers=cfg.workers, ray_address=cfg.ray_address)
     task = get_task(cfg.task)
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(cfg.epsilon))
@@ -254,9 +284,10 @@ def cmd_collect(cfg: CollectConfig) -> int:
     env = InsertionEnv(task, cfg.modality or need, robot=cfg.robot,
                        condition=cfg.condition, camera=cfg.camera or None,
                        sensor_noise=cfg.sensor_noise)
+    setup = _episode_setup(cfg, modality=cfg.modality or need, camera=cfg.camera or None)
     with ProgressRenderer() as show:
         results = collect(env, policy, episodes=cfg.episodes, seed=cfg.seed, out_dir=cfg.out, policy_id=pid,
-                          progress=show, command=_command_line())
+                          progress=show, command=_command_line(), executor=executor, setup=setup)
     k = sum(r.success for r in results)
     print(f"collected {len(results)} episodes of {cfg.task} with {pid}: {k}/{len(results)} successful, "
           f"{sum(r.steps for r in results)} control steps")
@@ -284,11 +315,14 @@ def cmd_convert(cfg: ConvertConfig) -> int:
         return 0
 
     from shield_data.converters import convert_logs
+    from shield_data.executors import make_executor
+
+    executor = make_executor(cfg.executor, workers=cfg.workers, ray_address=cfg.ray_address)
     with ProgressRenderer() as show:
         rep = convert_logs(cfg.log_dir, repo_id=cfg.repo_id, root=cfg.root,
                            include_incomplete=cfg.include_incomplete, append=cfg.append,
                            progress=show, command=_command_line(),
-                           image_mode=cfg.images)
+                           image_mode=cfg.images, executor=executor)
     for path, why in rep.skipped:
         print(f"skipped {path}: {why}", file=sys.stderr)
     for path in rep.included_incomplete:
@@ -309,12 +343,14 @@ def cmd_train(cfg: TrainConfig) -> int:
 
 
 def cmd_eval(cfg: EvalConfig) -> int:
+    from shield_data.executors import make_executor
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import policy_modality, resolve_policy
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
 
     _refuse_existing("--out", cfg.out)
+    executor = make_executor(cfg.executor, workers=cfg.workers, ray_address=cfg.ray_address)
     if cfg.sweep and cfg.out is not None:
         _refuse_existing("--out", pathlib.Path(cfg.out).with_suffix(".png"),
                          "its sweep plot exists already, not overwriting")
@@ -326,10 +362,11 @@ def cmd_eval(cfg: EvalConfig) -> int:
         return _eval_sweep(cfg, task, policy, pid)
     env = InsertionEnv(task, policy_modality(policy), robot=cfg.robot,
                        condition=cfg.condition, sensor_noise=cfg.sensor_noise)
+    setup = _episode_setup(cfg, modality=policy_modality(policy))
     with ProgressRenderer() as show:
         res = evaluate_policy(env, policy, episodes=cfg.episodes, seed=cfg.seed, policy_id=pid,
-                              log_dir=cfg.log_dir,
-                              progress=show, stage=f"eval {cfg.policy}")
+                              log_dir=cfg.log_dir, progress=show, stage=f"eval {cfg.policy}",
+                              executor=executor, setup=setup)
     print(results_table([res]))
     if cfg.out is not None:
         write_results(res, cfg.out)

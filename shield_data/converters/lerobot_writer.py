@@ -6,9 +6,13 @@ The dataset format itself (features, sidecar, the temp-dir swap-in and append jo
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
 
 from shield_data.converters.pipeline import Candidate, convert_episodes, file_sha256
 from shield_data.datasets.format import (
@@ -20,8 +24,10 @@ from shield_data.datasets.format import (
     recover_interrupted_append,
 )
 from shield_data.datasets.format import write_dataset as write_episodes
+from shield_data.episode import Episode
 from shield_data.errors import LogError
-from shield_data.progress import ProgressSink, tracked
+from shield_data.executors import Executor, in_process
+from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit, tracked
 
 __all__ = ["ConvertReport", "convert_logs", "dataset_features", "file_sha256", "image_key", "read_collect_records",
            "read_sidecar", "recover_interrupted_append", "write_episodes"]
@@ -48,14 +54,19 @@ def read_collect_records(log_dir: pathlib.Path) -> list[dict]:
 
 def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, include_incomplete: bool = False,
                  append: bool = False, progress: ProgressSink | None = None,
-                 command: str | None = None, image_mode: str = "video") -> ConvertReport:
+                 command: str | None = None, image_mode: str = "video",
+                 executor: Executor | None = None) -> ConvertReport:
     """Convert every ``*.mcap`` episode log under ``log_dir`` into one LeRobot dataset at ``root``.
 
     The output is refused first (an existing ``root`` unless ``append``). Each log is then read (lazily,
     so ``progress`` gets the ``read logs`` stage's events as they are read) and checked by the pipeline: logs with errors (a physics fault,
     NaN, broken flags) and, unless ``include_incomplete``, logs without a footer are skipped and reported.
-    Logs whose hash the dataset already holds are skipped as duplicates."""
-    from shield_data.logs import IncompleteLogError, list_episode_logs, read_episode
+    Logs whose hash the dataset already holds are skipped as duplicates.
+
+    With a worker ``executor`` the logs are hashed, read and decoded in parallel (each worker returns the
+    episode's arrays), and this process's one writer takes them in log order: the dataset is the same as a
+    single-process conversion's, with the same dedupe, sidecar and provenance."""
+    from shield_data.logs import list_episode_logs
 
     log_dir, root = pathlib.Path(log_dir), pathlib.Path(root)
     check_target(root, append=append)
@@ -63,16 +74,27 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
     collects = read_collect_records(log_dir)
     skipped: list[tuple[str, str]] = []
 
+    def read_all() -> Iterator[tuple[pathlib.Path, dict[str, Any]]]:
+        jobs = [{"path": str(p), "include_incomplete": include_incomplete} for p in paths]
+        if in_process(executor):
+            yield from ((p, _read_log(job)) for p, job in zip(tracked(paths, progress, "read logs", len(paths),
+                                                                       unit="log"), jobs, strict=True))
+            return
+        assert executor is not None
+        emit(progress, StageStarted("read logs", total=len(paths), unit="log"))
+        for i, r in executor.map(_no_state, _read_log_job, jobs, ordered=True, progress=progress):
+            yield paths[i], {**r, "episode": _episode_from_plain(r["episode"]) if "episode" in r else None}
+            emit(progress, StageAdvanced("read logs", done=i + 1, total=len(paths)))
+        emit(progress, StageFinished("read logs"))
+
     def candidates() -> Iterator[Candidate]:
-        for p in tracked(paths, progress, "read logs", len(paths), unit="log"):
-            digest = file_sha256(p)
-            try:
-                ep = read_episode(p, allow_incomplete=include_incomplete)
-            except IncompleteLogError as exc:  # a crash's footer-less log: skipped unless included
-                skipped.append((str(p), str(exc)))
+        for p, r in read_all():
+            if r["episode"] is None:  # a crash's footer-less log: skipped unless included
+                skipped.append((str(p), r["incomplete"]))
                 continue
+            ep = r["episode"]
             yield Candidate(episode=ep, where=str(p),
-                            provenance={"source_log": str(p.resolve()), "source_sha256": digest,
+                            provenance={"source_log": str(p.resolve()), "source_sha256": r["sha256"],
                                         "complete_log": ep.complete})
 
     def empty(skipped: list[tuple[str, str]]) -> LogError:
@@ -82,3 +104,45 @@ def convert_logs(log_dir: pathlib.Path, *, repo_id: str, root: pathlib.Path, inc
     return convert_episodes(candidates(), repo_id=repo_id, root=root, append=append, skipped=skipped,
                             provenance={"collect": collects, "convert_command": command}, image_mode=image_mode,
                             empty_error=empty)
+
+
+def _read_log(job: dict[str, Any]) -> dict[str, Any]:
+    """Hash and read one log: ``{"sha256", "episode"}``, the episode None (with ``"incomplete"``, the reason)
+    for a footer-less log that is not included."""
+    from shield_data.logs import IncompleteLogError, read_episode
+
+    p = pathlib.Path(job["path"])
+    digest = file_sha256(p)
+    try:
+        ep = read_episode(p, allow_incomplete=job["include_incomplete"])
+    except IncompleteLogError as exc:
+        return {"sha256": digest, "episode": None, "incomplete": str(exc)}
+    return {"sha256": digest, "episode": ep}
+
+
+def _no_state() -> None:
+    """A log reader's worker needs no state."""
+
+
+def _read_log_job(state: None, job: dict[str, Any]) -> dict[str, Any]:
+    """:func:`_read_log` in a worker: the episode as plain values (its metadata as JSON, its arrays)."""
+    r = _read_log(job)
+    if r["episode"] is None:
+        del r["episode"]
+    else:
+        r["episode"] = _episode_to_plain(r["episode"])
+    return r
+
+
+def _episode_to_plain(ep: Episode) -> dict[str, Any]:
+    out: dict[str, Any] = {f.name: getattr(ep, f.name) for f in dataclasses.fields(ep)
+                           if f.name not in ("meta", "images", "complete")}
+    out["meta_json"] = json.dumps(ep.meta)
+    out["complete"] = bool(ep.complete)
+    out["images"] = {name: np.asarray(frames) for name, frames in ep.images.items()}
+    return out
+
+
+def _episode_from_plain(d: dict[str, Any]) -> Episode:
+    kw = {k: v for k, v in d.items() if k != "meta_json"}
+    return Episode(meta=json.loads(d["meta_json"]), **kw)

@@ -8,6 +8,7 @@ import json
 import os
 import pathlib
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -15,11 +16,13 @@ import numpy as np
 from shield_data import schema
 from shield_data.episode import Episode
 from shield_data.errors import ConfigError, LogError, LogExistsError
+from shield_data.executors import Executor, InProcess, in_process
 from shield_data.logs import EpisodeBuffer, EpisodeSink, EpisodeWriter, FanOutSink
-from shield_data.progress import ProgressSink, tracked
+from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME
-from shield_data.sim_collect.policies import Policy
+from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, make_scripted_policy
+from shield_data.sim_collect.tasks import TaskSpec, get_task
 
 LOG_CHUNK_BYTES = 32 * 1024
 """MCAP chunk size of collected logs: about 30 control steps, the most a kill -9 can lose."""
@@ -45,6 +48,56 @@ class EpisodeResult:
     path: pathlib.Path | None
     episode: Episode | None = None
     insertion_time_s: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSetup:
+    """How a worker process builds a run's env and policy: plain values only, nothing live is sent to it.
+
+    It must describe the env and policy the caller built for itself (the CLI builds both from the same
+    fields), so that every episode runs the same wherever it runs.
+
+    Attributes:
+        task: task name (``sim_collect.tasks``).
+        policy: ``scripted`` | ``spiral`` | a training run directory.
+        epsilon: reset perturbation bound overriding the task's.
+        modality: the env's observation modality (None: the policy's, else the task's).
+        robot: the plug's robot.
+        condition: the test condition.
+        camera: the env's ``camera`` argument.
+        sensor_noise: the env's ``sensor_noise`` argument.
+        policy_loader: loads a policy that is not scripted, ``(spec, task) -> (policy, policy id)`` (e.g.
+            ``training.actor_policy.resolve_policy``); a module-level function, sent by reference.
+    """
+
+    task: str
+    policy: str
+    epsilon: tuple[float, float, float, float] | None = None
+    modality: str | None = None
+    robot: str = "iiwa"
+    condition: str = "perturbation"
+    camera: bool | None = None
+    sensor_noise: bool | None = True
+    policy_loader: Callable[[str, TaskSpec], tuple[Policy, str]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.policy_loader is None and self.policy not in SCRIPTED_POLICIES:
+            raise ConfigError("policy", self.policy, f"needs a policy_loader (not one of {SCRIPTED_POLICIES})")
+
+    def build(self) -> tuple[InsertionEnv, Policy]:
+        """The env and policy (called once in each worker process)."""
+        task = get_task(self.task)
+        if self.epsilon is not None:
+            task = task.replace(epsilon=tuple(self.epsilon))
+        if self.policy_loader is None:
+            policy = make_scripted_policy(self.policy, task)
+        else:
+            policy, _ = self.policy_loader(self.policy, task)
+        env = InsertionEnv(task, self.modality or getattr(policy, "modality", None), robot=self.robot,
+                           condition=self.condition, camera=self.camera, sensor_noise=self.sensor_noise)
+        return env, policy
+
+    __call__ = build
 
 
 def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
@@ -111,6 +164,40 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
                          insertion_time_s=end["insertion_time_s"])
 
 
+def _result_dict(r: EpisodeResult) -> dict[str, Any]:
+    """An EpisodeResult as plain values (what a worker sends back; no arrays)."""
+    return {f.name: getattr(r, f.name) for f in dataclasses.fields(r) if f.name not in ("episode", "path")} | {
+        "path": None if r.path is None else str(r.path)}
+
+
+def _result_from_dict(d: dict[str, Any]) -> EpisodeResult:
+    return EpisodeResult(**{**d, "path": None if d["path"] is None else pathlib.Path(d["path"])})
+
+
+def episode_runner(env: InsertionEnv, policy: Policy, executor: Executor | None,
+                   setup: EpisodeSetup | None) -> tuple[Executor, Callable[[], tuple[InsertionEnv, Policy]]]:
+    """The executor and what its workers build their state from: in this process, the caller's env and
+    policy themselves; in worker processes, ``setup`` (required)."""
+    if in_process(executor):
+        return InProcess(), lambda: (env, policy)
+    if setup is None:
+        raise ConfigError("setup", None, "a worker executor needs the EpisodeSetup its workers build from")
+    assert executor is not None
+    return executor, setup
+
+
+def _collect_job(state: tuple[InsertionEnv, Policy], job: dict[str, Any]) -> dict[str, Any]:
+    """One episode of :func:`collect`: keep its complete log if there is one, else run and log it."""
+    env, policy = state
+    path, seed_i, idx, pid = pathlib.Path(job["path"]), job["seed"], job["index"], job["policy_id"]
+    if path.exists():
+        kept = _resume_existing(path, seed=seed_i, policy_id=pid, task=env.spec_task.name,
+                                condition=getattr(env, "condition", "perturbation"))
+        if kept is not None:
+            return _result_dict(kept)
+    return _result_dict(run_episode(env, policy, seed=seed_i, index=idx, out_path=path, policy_id=pid))
+
+
 def episode_log_name(index: int) -> str:
     return f"episode_{index:06d}.mcap"
 
@@ -135,7 +222,8 @@ def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str
             return EpisodeResult(index=int(m.get("episode_index", 0)), seed=seed, success=ep.success,
                                  steps=ep.num_steps, duration_s=float(m.get("duration_s", 0.0)),
                                  terminated=bool(m.get("terminated")), truncated=bool(m.get("truncated")),
-                                 sim_fault=bool(m.get("sim_fault")), path=path)
+                                 sim_fault=bool(m.get("sim_fault")), path=path,
+                                 insertion_time_s=m.get("insertion_time_s"))
     aside = path.with_name(path.name + f".incomplete-{int(time.time())}")
     path.rename(aside)
     return None
@@ -143,30 +231,32 @@ def _resume_existing(path: pathlib.Path, *, seed: int, policy_id: str, task: str
 
 def collect(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, out_dir: pathlib.Path,
             policy_id: str | None = None, first_index: int = 0, command: str | None = None,
-            progress: ProgressSink | None = None) -> list[EpisodeResult]:
+            progress: ProgressSink | None = None, executor: Executor | None = None,
+            setup: EpisodeSetup | None = None) -> list[EpisodeResult]:
     """Run ``episodes`` episodes and write ``out_dir/episode_NNNNNN.mcap`` for each.
 
     Rerunning the same command after a crash resumes: complete logs of the same episodes are kept, an
     incomplete one is set aside as ``*.mcap.incomplete-<time>`` and collected again (the sim is
     deterministic, so the result equals an uninterrupted run). Logs of other episodes are never
-    overwritten (LogExistsError). ``progress`` gets the ``collect`` stage's events, one per episode."""
+    overwritten (LogExistsError). ``progress`` gets the ``collect`` stage's events, one per episode.
+
+    With a worker ``executor`` (``executors.make_executor``) the episodes run in parallel, each worker
+    building its own env and policy from ``setup`` and writing its episodes' logs itself; every episode
+    keeps its seed ``episode_seed(seed, index)``, so logs and results equal a single-process run's."""
     if episodes < 1:
         raise ConfigError("episodes", episodes, "must be >= 1")
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pid = policy_id or policy.name
-    results = []
-    for i in tracked(range(episodes), progress, "collect", episodes):
-        idx = first_index + i
-        path = out_dir / episode_log_name(idx)
-        seed_i = episode_seed(seed, idx)
-        if path.exists():
-            kept = _resume_existing(path, seed=seed_i, policy_id=pid, task=env.spec_task.name,
-                                    condition=getattr(env, "condition", "perturbation"))
-            if kept is not None:
-                results.append(kept)
-                continue
-        results.append(run_episode(env, policy, seed=seed_i, index=idx, out_path=path, policy_id=pid))
+    jobs = [{"index": first_index + i, "seed": episode_seed(seed, first_index + i), "policy_id": pid,
+             "path": str(out_dir / episode_log_name(first_index + i))} for i in range(episodes)]
+    executor, build = episode_runner(env, policy, executor, setup)
+    emit(progress, StageStarted("collect", total=episodes, unit="ep"))
+    results: list[EpisodeResult] = [None] * episodes  # type: ignore[list-item]  # filled by index
+    for done, (i, r) in enumerate(executor.map(build, _collect_job, jobs, progress=progress), 1):
+        results[i] = _result_from_dict(r)
+        emit(progress, StageAdvanced("collect", done=done, total=episodes))
+    emit(progress, StageFinished("collect"))
     summary = {"episodes": len(results), "successes": sum(r.success for r in results), "seed": seed,
                "policy": policy_id or policy.name, "task": env.spec_task.name,
                "condition": getattr(env, "condition", "perturbation"), "written": time.time(), "command": command,

@@ -11,9 +11,16 @@ from typing import Any
 import numpy as np
 
 from shield_data.errors import ConfigError
+from shield_data.executors import Executor, ExecutorKind, check_executor_fields
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.arm import ROBOTS
-from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
+from shield_data.sim_collect.collector import (
+    EpisodeSetup,
+    episode_log_name,
+    episode_runner,
+    episode_seed,
+    run_episode,
+)
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import Policy
 
@@ -47,6 +54,9 @@ class EvalConfig:
         sweep_attempts: the sweep's insertions per grid point (the protocol's 10).
         sweep_max_offset: the sweep also ends beyond this x/y ring (m), a safety bound.
         sensor_noise: apply the env's default sensor noise (``sim_collect.noise.SensorNoise``).
+        executor: where the episodes run: local (this machine's worker processes) | ray.
+        workers: parallel workers (default: this machine's cores; with ray, the CPUs of a Ray started here).
+        ray_address: with ``--executor ray``, the cluster to join: auto | HOST:PORT (default: start a Ray here).
     """
 
     policy: str
@@ -62,8 +72,12 @@ class EvalConfig:
     sweep_attempts: int = 10
     sweep_max_offset: float = 0.01
     sensor_noise: bool = True
+    executor: ExecutorKind = "local"
+    workers: int | None = None
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
+        check_executor_fields(self.executor, self.workers, self.ray_address, prefix="")
         if self.episodes < 1:
             raise ConfigError("episodes", self.episodes, "must be >= 1")
         if self.robot not in ROBOTS:
@@ -76,25 +90,29 @@ class EvalConfig:
 
 def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: int, policy_id: str,
                     log_dir: pathlib.Path | None = None, progress: ProgressSink | None = None,
-                    stage: str | None = None) -> dict[str, Any]:
+                    stage: str | None = None, executor: Executor | None = None,
+                    setup: EpisodeSetup | None = None) -> dict[str, Any]:
     """Run the episodes and summarise them (the RESULTS.json schema).
 
     ``progress`` gets ``StageStarted`` / ``StageAdvanced`` (per episode) / ``StageFinished`` events of the
-    stage ``stage`` (default ``eval <policy_id>``)."""
+    stage ``stage`` (default ``eval <policy_id>``). With a worker ``executor`` the episodes run in parallel,
+    each worker building its env and policy from ``setup`` (which must describe ``env`` and ``policy``);
+    episode i keeps its seed ``episode_seed(seed, i)`` and the summary is computed in episode order, so the
+    results equal a single-process run's exactly."""
     stage = stage or f"eval {policy_id}"
+    executor, build = episode_runner(env, policy, executor, setup)
+    jobs = [{"index": i, "seed": episode_seed(seed, i), "policy_id": policy_id,
+             "path": None if log_dir is None else str(pathlib.Path(log_dir) / episode_log_name(i))}
+            for i in range(episodes)]
+    if log_dir is not None:
+        pathlib.Path(log_dir).mkdir(parents=True, exist_ok=True)
     emit(progress, StageStarted(stage, total=episodes, unit="ep"))
-    succ_times, outcomes = [], []
-    for i in range(episodes):
-        path = None if log_dir is None else pathlib.Path(log_dir) / episode_log_name(i)
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        r = run_episode(env, policy, seed=episode_seed(seed, i), index=i, out_path=path, policy_id=policy_id)
-        outcomes.append({"seed": r.seed, "success": r.success, "steps": r.steps, "time_s": r.duration_s,
-                         "sim_fault": r.sim_fault})
-        if r.success:
-            succ_times.append(r.duration_s)
-        emit(progress, StageAdvanced(stage, done=i + 1, total=episodes))
+    outcomes: list[dict[str, Any]] = [{} for _ in range(episodes)]
+    for done, (i, o) in enumerate(executor.map(build, _eval_job, jobs, progress=progress), 1):
+        outcomes[i] = o
+        emit(progress, StageAdvanced(stage, done=done, total=episodes))
     emit(progress, StageFinished(stage))
+    succ_times = [o["time_s"] for o in outcomes if o["success"]]
     k = sum(o["success"] for o in outcomes)
     lo, hi = wilson_interval(k, episodes)
     return {
@@ -112,6 +130,15 @@ def evaluate_policy(env: InsertionEnv, policy: Policy, *, episodes: int, seed: i
         "sim_faults": sum(o["sim_fault"] for o in outcomes),
         "per_episode": outcomes,
     }
+
+
+def _eval_job(state: tuple[InsertionEnv, Policy], job: dict[str, Any]) -> dict[str, Any]:
+    """One evaluation episode (in whichever process runs it): its outcome as plain values."""
+    env, policy = state
+    path = None if job["path"] is None else pathlib.Path(job["path"])
+    r = run_episode(env, policy, seed=job["seed"], index=job["index"], out_path=path, policy_id=job["policy_id"])
+    return {"seed": r.seed, "success": r.success, "steps": r.steps, "time_s": r.duration_s,
+            "sim_fault": r.sim_fault}
 
 
 def results_table(results: list[dict[str, Any]]) -> str:
