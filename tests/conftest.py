@@ -119,6 +119,8 @@ def train_run(tmp_path_factory: pytest.TempPathFactory, dataset: Dataset) -> Run
             online_episodes=2,
             window=2,
             seed=0,
+            sync=True,
+            validation_episodes=0,
         )
     )
     return Run(dir=out, summary=summary, dataset=dataset)

@@ -3,8 +3,8 @@
 The learner knows nothing of demonstrations, environments or curricula: DDPGfD is this learner plus a
 replay that holds demonstrations as the agent's own data (see ``training.loop``). Usage::
 
-    learner = DDPGLearner(config, obs_dim_full, action_dim, indices, scale, seed=0)
-    learner.run(replay, rng, num_steps=1000)
+    learner = DDPGLearner(config, action_dim, indices, scale, seed=0)
+    learner.run(replay, num_steps=1000)
     learner.save(run_dir)
 """
 
@@ -17,12 +17,13 @@ import pathlib
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save, save_file
 from torch import nn
 
 from shield_data.errors import ConfigError
+from shield_data.schema import ActionSource
 from shield_data.training.networks import Actor, Critic, ObsEncoder
-from shield_data.training.replay import UniformReplay
+from shield_data.training.replay import Replay
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
 
 
@@ -40,7 +41,14 @@ class DDPGConfig:
         weight_decay: L2 regularisation (Adam weight decay) of both networks.
         tau: Polyak averaging rate of the target networks.
         batch_size: minibatch size.
-        exploration_noise: std of Gaussian action noise while acting; SHIELD uses none.
+        exploration_noise: std of Gaussian action noise while acting; SHIELD uses none (the paper found it
+            worse).
+        critic_layer_norm: LayerNorm in the critic's hidden layers (as in RLPD).
+        target_bounds: clamp the TD targets to this range; the sparse binary reward bounds every true Q to
+            [0, 1], and an unbounded bootstrap let the critic diverge at +-3 mm (Q ~ 113). None: unbounded.
+        grad_clip: clip the critic's and the actor's gradient norm to this (None: off).
+        bc_weight: weight of a behaviour-cloning loss on demonstration samples, Q-filtered (Nair et al.
+            2018: only where the critic rates the demo action above the actor's); 0: off, as in SHIELD.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -53,6 +61,10 @@ class DDPGConfig:
     tau: float = 0.005
     batch_size: int = 256
     exploration_noise: float = 0.0
+    critic_layer_norm: bool = True
+    target_bounds: tuple[float, float] | None = (0.0, 1.0)
+    grad_clip: float | None = None
+    bc_weight: float = 0.0
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -67,20 +79,32 @@ class DDPGConfig:
         for f in ("actor_lr", "critic_lr"):
             if not getattr(self, f) > 0:
                 raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be > 0")
-        for f in ("n_step_weight", "weight_decay", "exploration_noise"):
+        for f in ("n_step_weight", "weight_decay", "exploration_noise", "bc_weight"):
             if not getattr(self, f) >= 0:
                 raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be >= 0")
+        if self.target_bounds is not None:
+            lo, hi = (float(b) for b in self.target_bounds)
+            if not lo < hi:
+                raise ConfigError("ddpg.target_bounds", self.target_bounds, "needs low < high")
+            self.target_bounds = (lo, hi)
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ConfigError("ddpg.grad_clip", self.grad_clip, "must be > 0 (or None: off)")
 
 
 class DDPGLearner:
-    """Owns actor, critic, their targets and optimisers; ``step`` does one gradient update."""
+    """Owns actor, critic, their targets, optimisers and the minibatch generator.
+
+    ``step(batch)`` does one gradient update; ``run(replay, n)`` samples and steps n times; ``state_dict`` /
+    ``load_state_dict`` and ``save_state`` / ``restore_state`` carry its full state (networks, targets,
+    optimisers, step count, generators), so a restored learner continues bit-identically."""
 
     def __init__(self, config: DDPGConfig, action_dim: int, indices: list[int], scale: list[float],
                  *, seed: int = 0) -> None:
         self.cfg = config
         torch.manual_seed(seed)
         self.actor = Actor(ObsEncoder(indices, scale), action_dim, config.hidden)
-        self.critic = Critic(ObsEncoder(indices, scale), action_dim, config.hidden)
+        self.critic = Critic(ObsEncoder(indices, scale), action_dim, config.hidden,
+                             layer_norm=config.critic_layer_norm)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
@@ -89,10 +113,13 @@ class DDPGLearner:
                                            weight_decay=config.weight_decay, foreach=True)
         self._online = [p for net in (self.actor, self.critic) for p in net.parameters()]
         self._target = [p for net in (self.actor_t, self.critic_t) for p in net.parameters()]
+        self.rng = np.random.default_rng([seed, 7])
         self.steps = 0
         self.last_metrics: dict[str, float] = {}
 
     def step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One update of critic, actor and targets on ``batch`` (``UniformReplay.sample``'s fields; a
+        ``weight`` field, from a prioritised replay, weights the TD losses)."""
         cfg = self.cfg
         with torch.no_grad():  # one target pass over s' and s_{t+n} together
             both = torch.cat([batch["next_obs"], batch["nobs"]])
@@ -100,16 +127,34 @@ class DDPGLearner:
             b = batch["obs"].shape[0]
             y1 = batch["reward"] + batch["discount1"] * q_next[:b]
             yn = batch["nreturn"] + batch["ndiscount"] * q_next[b:]
+            if cfg.target_bounds is not None:
+                y1, yn = (y.clamp_(*cfg.target_bounds) for y in (y1, yn))
         q = self.critic(batch["obs"], batch["action"])
-        critic_loss = nn.functional.mse_loss(q, y1) + cfg.n_step_weight * nn.functional.mse_loss(q, yn)
+        td = (q - y1) ** 2 + cfg.n_step_weight * (q - yn) ** 2
+        weight = batch.get("weight")
+        critic_loss = td.mean() if weight is None else (weight * td).mean()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip, foreach=True)
         self.critic_opt.step()
 
         self.critic.requires_grad_(False)
-        actor_loss = -self.critic(batch["obs"], self.actor(batch["obs"])).mean()
+        pi = self.actor(batch["obs"])
+        q_pi = self.critic(batch["obs"], pi)
+        actor_loss = -q_pi.mean()
+        metrics = {}
+        if cfg.bc_weight > 0:  # Q-filtered behaviour cloning on the demonstration samples
+            demo = batch["source"] == int(ActionSource.DEMO)
+            better = (q.detach() > q_pi.detach()) & demo
+            bc = ((pi - batch["action"]) ** 2).sum(-1)
+            bc_loss = (bc * better).sum() / demo.sum().clamp(min=1)
+            actor_loss = actor_loss + cfg.bc_weight * bc_loss
+            metrics["bc_loss"] = float(bc_loss.detach())
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip, foreach=True)
         self.actor_opt.step()
         self.critic.requires_grad_(True)
 
@@ -117,17 +162,78 @@ class DDPGLearner:
             torch._foreach_lerp_(self._target, self._online, cfg.tau)
         self.steps += 1
         self.last_metrics = {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
-                             "q_mean": float(q.detach().mean())}
+                             "q_mean": float(q.detach().mean()), **metrics}
+        self._last_td = td.detach()
         return self.last_metrics
 
-    def run(self, replay: UniformReplay, rng: np.random.Generator, num_steps: int) -> dict[str, float]:
+    def run(self, replay: Replay, num_steps: int) -> dict[str, float]:
+        """``num_steps`` updates on minibatches drawn from ``replay`` with the learner's own generator."""
         for _ in range(num_steps):
-            self.step(replay.sample(rng, self.cfg.batch_size))
+            batch = replay.sample(self.rng, self.cfg.batch_size)
+            self.step(batch)
+            replay.update(batch, self._last_td)
         return self.last_metrics
 
     @torch.no_grad()
     def act(self, state: np.ndarray) -> np.ndarray:
         return self.actor(torch.from_numpy(np.asarray(state, np.float32))).numpy()
+
+    # ------------------------------------------------------------------------------------------ state
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """Every tensor of the learner's state (flat names) and the JSON rest (step count, generators,
+        optimiser hyper-parameters)."""
+        tensors: dict[str, torch.Tensor] = {}
+        for name in ("actor", "critic", "actor_t", "critic_t"):
+            for k, v in getattr(self, name).state_dict().items():
+                tensors[f"{name}/{k}"] = v.detach().clone().contiguous()
+        meta: dict = {"steps": self.steps, "rng": self.rng.bit_generator.state}
+        for name in ("actor_opt", "critic_opt"):
+            sd = getattr(self, name).state_dict()
+            for idx, st in sd["state"].items():
+                for k, v in st.items():
+                    tensors[f"{name}/{idx}/{k}"] = torch.as_tensor(v).clone().contiguous()
+            meta[name] = sd["param_groups"]
+        tensors["torch_rng"] = torch.get_rng_state()
+        return tensors, meta
+
+    def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        for name in ("actor", "critic", "actor_t", "critic_t"):
+            net = getattr(self, name)
+            pre = f"{name}/"
+            net.load_state_dict({k[len(pre):]: v for k, v in tensors.items() if k.startswith(pre)})
+        for name in ("actor_opt", "critic_opt"):
+            opt = getattr(self, name)
+            state: dict[int, dict] = {}
+            pre = f"{name}/"
+            for k, v in tensors.items():
+                if k.startswith(pre):
+                    idx, key = k[len(pre):].split("/", 1)
+                    state.setdefault(int(idx), {})[key] = v.clone()
+            opt.load_state_dict({"state": state, "param_groups": meta[name]})
+        torch.set_rng_state(tensors["torch_rng"])
+        self.steps = int(meta["steps"])
+        self.rng.bit_generator.state = meta["rng"]
+
+    def save_state(self, path: pathlib.Path) -> None:
+        """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
+        temp name and renamed, so a crash keeps the previous one."""
+        tensors, meta = self.state_dict()
+        path = pathlib.Path(path)
+        tmp = path.with_name(f".{path.name}.tmp")
+        save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
+        tmp.replace(path)
+
+    def restore_state(self, path: pathlib.Path) -> None:
+        from safetensors import safe_open
+
+        with safe_open(str(path), "pt") as fh:
+            meta = json.loads(fh.metadata()["learner"])
+        self.load_state_dict(load_file(str(path)), meta)
+
+    def actor_bytes(self) -> bytes:
+        """The actor's weights as safetensors bytes (what the learner publishes to actors)."""
+        return save({k: v.detach().contiguous() for k, v in self.actor.state_dict().items()},
+                    metadata={"learner_steps": str(self.steps)})
 
     # ------------------------------------------------------------------------------------ checkpoints
     def save(self, run_dir: pathlib.Path, extra: dict | None = None) -> None:

@@ -1,44 +1,39 @@
-"""DDPGfD, the SHIELD way: offline on a LeRobot dataset, then online in sim, one uniform never-evicting replay.
+"""``shield-data train``: DDPGfD, the SHIELD way: offline on a LeRobot dataset, then online in sim.
 
-Composition: ``DDPGLearner`` (learning) + ``UniformReplay`` seeded with the dataset's demonstrations as
-the agent's own data + an online actor with no exploration noise whose every episode is logged to MCAP
-and appended to the replay. Both kinds of episode take one road (``training.episodes``).
+``TrainConfig`` is the one config of the entry point; ``train`` composes the parts from it
+(``training.system``: learner, replay, demonstrations, curricula, corrector, actor) and runs the
+asynchronous actor/learner system, or the synchronous loop with ``--sync``. ``--resume RUN_DIR`` continues
+a killed or interrupted run from its last checkpoint.
 """
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import dataclasses
 import json
 import math
 import pathlib
 import shutil
-import time
 import warnings
 from typing import Any, TextIO
 
-import numpy as np
 import torch
 
 from shield_data import progress as progress_events
 from shield_data import schema
-from shield_data.datasets import load_dataset, load_replay
-from shield_data.errors import ConfigError, DatasetError
-from shield_data.progress import Event, Note, ProgressSink, StopReason, TrainFinished, TrainProgress, emit
+from shield_data.errors import ConfigError
+from shield_data.progress import Event, Note, ProgressSink, StopReason, TrainFinished, emit
 from shield_data.sim_collect.arm import ROBOTS
-from shield_data.sim_collect.collector import episode_log_name, episode_seed, run_episode
-from shield_data.sim_collect.env import InsertionEnv
-from shield_data.sim_collect.observation import CAMERA_NAME, get_modality
-from shield_data.sim_collect.tasks import CircleMotion, apply_condition, get_task
-from shield_data.training.actor_policy import ActorPolicy
-from shield_data.training.curriculum import CurriculumConfig, PerturbationCurriculum
-from shield_data.training.ddpg import DDPGConfig, DDPGLearner
-from shield_data.training.episodes import add_episodes, check_replay_tensors, dataset_episodes, from_episode
+from shield_data.sim_collect.observation import get_modality
+from shield_data.sim_collect.tasks import apply_condition, get_task
+from shield_data.training.actor import CORRECTORS
+from shield_data.training.curriculum import CurriculumConfig
+from shield_data.training.ddpg import DDPGConfig
+from shield_data.training.demos import DemoSource
 from shield_data.training.features import Featurizer
 from shield_data.training.model_card import write_model_card
-from shield_data.training.replay import UniformReplay
-from shield_data.training.vae import dataset_frames, load_vae
+from shield_data.training.system import AsyncLoop, Run, SyncLoop, build_parts, check_resumable
+from shield_data.training.vae import load_vae
 
 TRAIN_LOG = "train_log.jsonl"
 """Metrics of a run: one JSON line per offline chunk of updates and per online episode."""
@@ -47,14 +42,35 @@ PROGRESS_LOG = "progress.jsonl"
 
 
 @dataclasses.dataclass
+class ReplayConfig:
+    """The replay part.
+
+    Attributes:
+        prioritized: TD-error prioritised replay instead of the uniform never-evicting buffer (the paper
+            found it no better; off by default).
+        alpha: priority exponent of the prioritised replay.
+        beta: importance-weight exponent of the prioritised replay.
+    """
+
+    prioritized: bool = False
+    alpha: float = 0.6
+    beta: float = 0.4
+
+
+@dataclasses.dataclass
 class TrainConfig:
     """``shield-data train``: DDPGfD offline on a dataset, then online in sim.
 
     Attributes:
-        dataset: root directory of the LeRobot dataset with the demonstrations.
+        dataset: root directory of the LeRobot dataset with the demonstrations (None: ``repo_id`` in the
+            local Hugging Face / LeRobot cache).
         out: run directory (checkpoints, config, online MCAP logs, training log, progress events); must not
             exist (or be an empty directory).
         repo_id: the dataset's repo id (default ``local/<dataset dir name>``).
+        resume: continue the run in this directory from its last checkpoint (every other option is the
+            run's own).
+        feature_map: TOML mapping another tool's dataset features onto the observation spec
+            (``docs/feature-map.md``).
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
@@ -64,24 +80,39 @@ class TrainConfig:
         camera: the dataset camera those features are computed from.
         epsilon: reset perturbation bound (x, y, z m; rz rad) of the online phase; None keeps the task's.
         seed: seeds networks, minibatch sampling and online episodes.
+        sync: the synchronous loop (actor and learner alternate in one process; bit-reproducible) instead
+            of the asynchronous actor and learner processes.
+        actors: actor processes of the asynchronous system.
+        publish_every: learner updates between weight publications to the actors.
+        heartbeat_deadline_s: an actor whose heartbeat is older than this is restarted; an actor stops when
+            the learner's is.
+        corrector: on-policy corrections: none | scripted (the task's scripted corrector) | teleop.
+        correction_budget: the most corrector takeovers in a run.
         offline_steps: gradient updates on the dataset before acting.
         online_episodes: maximum online episodes.
         online_minutes: wall-clock budget of the online phase.
-        updates_per_step: gradient updates per online env step.
-        target_success: stop early when the last ``window`` online episodes reach this success rate.
+        updates_per_step: gradient updates per online env step (the synchronous loop).
+        target_success: stop when the last ``window`` online episodes reach this success rate and the
+            actor then passes ``validation_episodes`` held-out validation episodes at the same rate.
         window: episodes in the rolling success window.
-        log_online: write every online episode to ``out/online_logs`` as MCAP.
+        validation_episodes: held-out episodes (their own seeds) that check an actor before it is shipped;
+            0 ships the last weights unchecked.
+        log_online: write every online episode to ``out/online_logs`` as MCAP (the asynchronous system's
+            transport: always on there).
         sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).
         checkpoint_every: online episodes between checkpoints.
         torch_threads: torch intra-op threads of the learner.
         ddpg: learner hyper-parameters.
-        curriculum: task (perturbation) and action-space curriculum of the online phase; the stopping
-            window counts only episodes at the final level.
+        replay: replay options.
+        curriculum: task (perturbation) and action-space curricula of the online phase; the stopping
+            window counts only episodes at their final levels.
     """
 
-    dataset: pathlib.Path
-    out: pathlib.Path
+    dataset: pathlib.Path | None = None
+    out: pathlib.Path | None = None
     repo_id: str | None = None
+    resume: pathlib.Path | None = None
+    feature_map: pathlib.Path | None = None
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
@@ -90,45 +121,70 @@ class TrainConfig:
     camera: str = "wrist"
     epsilon: tuple[float, float, float, float] | None = None
     seed: int = 0
+    sync: bool = False
+    actors: int = 1
+    publish_every: int = 100
+    heartbeat_deadline_s: float = 30.0
+    corrector: str = "none"
+    correction_budget: int = 20
     offline_steps: int = 2000
     online_episodes: int = 600
     online_minutes: float = 8.0
     updates_per_step: float = 1.0
     target_success: float = 0.99
     window: int = 100
+    validation_episodes: int = 100
     log_online: bool = True
     sensor_noise: bool = True
     checkpoint_every: int = 10
     torch_threads: int = 1
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     curriculum: CurriculumConfig = dataclasses.field(default_factory=CurriculumConfig)
 
     def __post_init__(self) -> None:
-        self.dataset, self.out = pathlib.Path(self.dataset), pathlib.Path(self.out)
+        if self.resume is not None:
+            self.resume = pathlib.Path(self.resume)
+            return  # the run's own config is loaded by train()
+        if self.out is None:
+            raise ConfigError("--out", None, "give the run directory to create (or --resume RUN_DIR)")
+        if self.dataset is None and not self.repo_id:
+            raise ConfigError("--dataset", None, "give a dataset directory, or --repo-id of one in the local cache")
+        self.out = pathlib.Path(self.out)
+        self.dataset = None if self.dataset is None else pathlib.Path(self.dataset)
         spec = apply_condition(get_task(self.task), self.condition)
         if self.robot not in ROBOTS:
             raise ConfigError("robot", self.robot, f"unknown robot; known: {', '.join(ROBOTS)}")
+        if self.corrector not in CORRECTORS:
+            raise ConfigError("corrector", self.corrector, f"unknown corrector; known: {', '.join(CORRECTORS)}")
         if self.modality is None:
             self.modality = spec.modality
         image = get_modality(self.modality).image
         if self.vae is not None:
             self.vae = pathlib.Path(self.vae)
+        if self.feature_map is not None:
+            self.feature_map = pathlib.Path(self.feature_map)
         if image and self.vae is None:
             raise ConfigError("vae", None, f"modality {self.modality} observes the wrist camera: pass --vae "
                                            "VAE_DIR from shield-data pretrain-vae")
         if not image and self.vae is not None:
             raise ConfigError("vae", str(self.vae), f"modality {self.modality} observes no image")
-        for f in ("offline_steps", "online_episodes"):
+        for f in ("offline_steps", "online_episodes", "validation_episodes", "correction_budget"):
             if getattr(self, f) < 0:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")
         for f in ("online_minutes", "updates_per_step"):
             if not getattr(self, f) >= 0:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")
+        if not self.heartbeat_deadline_s > 0:
+            raise ConfigError("heartbeat_deadline_s", self.heartbeat_deadline_s, "must be > 0")
         if not 0 <= self.target_success <= 1:
             raise ConfigError("target_success", self.target_success, "must be in [0, 1]")
-        for f in ("window", "checkpoint_every", "torch_threads"):
+        for f in ("window", "checkpoint_every", "torch_threads", "actors", "publish_every"):
             if getattr(self, f) < 1:
                 raise ConfigError(f, getattr(self, f), "must be >= 1")
+        if not self.sync and not self.log_online:
+            raise ConfigError("log_online", False, "the asynchronous system moves every online episode through its "
+                                                   "MCAP log: keep --log-online, or train with --sync")
         if self.epsilon is not None:
             eps = tuple(float(e) for e in self.epsilon)
             if len(eps) != 4 or not all(math.isfinite(e) and e >= 0 for e in eps):
@@ -137,9 +193,22 @@ class TrainConfig:
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["ddpg"]["hidden"] = list(self.ddpg.hidden)
-        d["dataset"], d["out"] = str(self.dataset), str(self.out)
-        d["vae"] = None if self.vae is None else str(self.vae)
+        for k in ("dataset", "out", "vae", "resume", "feature_map"):
+            d[k] = None if getattr(self, k) is None else str(getattr(self, k))
         return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TrainConfig:
+        """The config a run recorded (``config.json["train"]``)."""
+        d = dict(d)
+        d["ddpg"] = DDPGConfig(**d["ddpg"])
+        d["replay"] = ReplayConfig(**d.get("replay", {}))
+        d["curriculum"] = CurriculumConfig(**d["curriculum"])
+        if d.get("epsilon") is not None:
+            d["epsilon"] = tuple(d["epsilon"])
+        d["resume"] = None
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
 
 
 class _RunLog:
@@ -147,16 +216,16 @@ class _RunLog:
     per offline chunk and online episode) and ``progress.jsonl`` (every progress event, ``progress.to_dict``,
     flushed per event so a parent process can follow it: ``population.py``)."""
 
-    def __init__(self, out: pathlib.Path, sink: ProgressSink | None) -> None:
-        self.out, self.sink = out, sink
+    def __init__(self, out: pathlib.Path, sink: ProgressSink | None, *, append: bool = False) -> None:
+        self.out, self.sink, self.mode = out, sink, "a" if append else "x"
         self._metrics: TextIO | None = None
         self._events: TextIO | None = None
         self._pending: list[Event] = []
 
     def __enter__(self) -> _RunLog:
         with contextlib.ExitStack() as stack:
-            self._metrics = stack.enter_context(open(self.out / TRAIN_LOG, "x"))
-            self._events = stack.enter_context(open(self.out / PROGRESS_LOG, "x"))
+            self._metrics = stack.enter_context(open(self.out / TRAIN_LOG, self.mode))
+            self._events = stack.enter_context(open(self.out / PROGRESS_LOG, self.mode))
             stack.pop_all()
         for event in self._pending:
             self._write_event(event)
@@ -207,142 +276,67 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     end; the same events go to ``cfg.out/progress.jsonl``. The summary records the seed and the typed stop
     reason (``summary["stop"]``, a ``StopReason`` value) beside the readable ``summary["stop_reason"]``.
     """
-    _check_out(cfg.out)
-    runlog = _RunLog(cfg.out, progress)
+    resuming = cfg.resume is not None
+    if resuming:
+        check_resumable(cfg.resume)
+        recorded = json.loads((cfg.resume / "config.json").read_text())
+        cfg = TrainConfig.from_json({**recorded["train"], "out": str(cfg.resume)})
+    else:
+        _check_out(cfg.out)
     torch.set_num_threads(cfg.torch_threads)
     torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
-    repo_id = cfg.repo_id or f"local/{cfg.dataset.name}"
-    ds = load_dataset(repo_id, cfg.dataset)  # opened once: the replay columns, and the frames if any
-    rt = load_replay(repo_id, cfg.dataset, dataset=ds)
-    check_replay_tensors(rt, cfg.dataset)
-    if rt.state_names and rt.state_names != schema.STATE_NAMES:
-        raise DatasetError(cfg.dataset, f"observation.state names {rt.state_names} differ from {schema.STATE_NAMES}")
+    featurizer_vae = load_vae(cfg.vae) if cfg.vae is not None and not resuming else None
+    if resuming and cfg.vae is not None:
+        featurizer_vae = load_vae(cfg.out / "vae")
+    featurizer = Featurizer(cfg.modality, featurizer_vae)
+    demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
+                            camera=cfg.camera if featurizer.image else None)
+    if cfg.feature_map is not None:
+        from shield_data.datasets.feature_map import FeatureMap, check_modality
+
+        check_modality(FeatureMap.load(cfg.feature_map), cfg.modality)
+        if demos.offline_only and cfg.online_episodes > 0:
+            raise ConfigError("--online-episodes", cfg.online_episodes,
+                              f"the feature map {cfg.feature_map} names no sim task (task = \"none\"): "
+                              "offline only, give --online-episodes 0")
+        if demos.task is not None and demos.task != cfg.task:
+            cfg = dataclasses.replace(cfg, task=demos.task)
     task = get_task(cfg.task)
     if cfg.epsilon is not None:
         task = task.replace(epsilon=tuple(float(e) for e in cfg.epsilon))
-    featurizer = Featurizer(cfg.modality, load_vae(cfg.vae) if cfg.vae is not None else None)
-    frames = None
-    if featurizer.image:
-        runlog.event(Note(f"vision: frozen beta-VAE features ({featurizer.latent}) of camera {cfg.camera!r}"))
-        frames = dataset_frames(cfg.dataset, cfg.camera, repo_id=repo_id, dataset=ds)
-        if len(frames) != len(rt):
-            raise DatasetError(cfg.dataset, f"camera {cfg.camera!r} has {len(frames)} frames for {len(rt)} steps")
-    indices, scale = featurizer.indices, featurizer.scale
-    action_dim = rt.action.shape[1]
-    learner = DDPGLearner(cfg.ddpg, action_dim, indices, scale, seed=cfg.seed)
-    replay = UniformReplay(featurizer.dim, action_dim, gamma=cfg.ddpg.gamma, n_step=cfg.ddpg.n_step)
-    add_episodes(replay, featurizer, dataset_episodes(rt, frames))
-    rng = np.random.default_rng([cfg.seed, 7])
+    parts = build_parts(cfg, demos, featurizer, task)
     cfg.out.mkdir(parents=True, exist_ok=True)
-    if cfg.vae is not None:  # the run carries its frozen encoder, so eval needs nothing else
+    if cfg.vae is not None and not resuming:  # the run carries its frozen encoder, so eval needs nothing else
         shutil.copytree(cfg.vae, cfg.out / "vae", ignore=shutil.ignore_patterns(".*"))
-    extra = {"task": cfg.task, "condition": cfg.condition, "modality": cfg.modality, "obs_indices": indices,
-             "obs_scale": scale, "obs_names": featurizer.names, "vae": "vae" if cfg.vae is not None else None,
-             "action_names": rt.action_names or schema.ACTION_NAMES_XYZRZ, "state_names": schema.STATE_NAMES,
-             "train": cfg.to_json()}
+    extra = {"task": cfg.task, "condition": cfg.condition, "modality": cfg.modality, "robot": cfg.robot,
+             "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "obs_names": featurizer.names,
+             "vae": "vae" if cfg.vae is not None else None, "action_names": demos.action_names,
+             "state_names": schema.STATE_NAMES, "demos": demos.describe(), "train": cfg.to_json()}
+    runlog = _RunLog(cfg.out, progress, append=resuming)
     with runlog:
-        return _train_run(cfg, task, featurizer, learner, replay, rng, extra, runlog)
-
-
-def _train_run(cfg: TrainConfig, task, featurizer: Featurizer, learner: DDPGLearner, replay: UniformReplay,
-               rng: np.random.Generator, extra: dict[str, Any], runlog: _RunLog) -> dict[str, Any]:
-    """The offline and online phases with the logs open."""
-    t0 = time.perf_counter()
-    budget_s = cfg.online_minutes * 60
-
-    def tick(phase: str, episode: int, rate: float = 0.0, level: int = 0,
-             budget_left: float | None = None) -> None:
-        runlog.event(TrainProgress(seed=cfg.seed, phase=phase, episode=episode, learner_steps=learner.steps,
-                                   recent_success=rate, curriculum_level=level,
-                                   elapsed_s=time.perf_counter() - t0, budget_left_s=budget_left,
-                                   replay=len(replay)))
-
-    runlog.event(Note(f"offline: {len(replay)} transitions from {replay.episodes} dataset episodes; "
-                      f"{cfg.offline_steps} updates"))
-    chunk = 500
-    done_steps = 0
-    while done_steps < cfg.offline_steps:
-        n = min(chunk, cfg.offline_steps - done_steps)
-        m = learner.run(replay, rng, n)
-        done_steps += n
-        runlog.metrics({"phase": "offline", "learner_steps": learner.steps, **m,
-                        "wall_s": time.perf_counter() - t0})
-        tick("offline", 0)
-    learner.save(cfg.out, extra)
-
-    env = InsertionEnv(task, cfg.modality, robot=cfg.robot, condition=cfg.condition, sensor_noise=cfg.sensor_noise)
-    policy = ActorPolicy(learner.actor, featurizer, name="ddpgfd", noise=cfg.ddpg.exploration_noise)
-    recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
-    circle = task.motion if isinstance(task.motion, CircleMotion) else None
-    curriculum = PerturbationCurriculum(task.epsilon, cfg.curriculum,
-                                        socket=None if circle is None else (circle.socket_range, circle.socket_speed))
-    online_dir = cfg.out / "online_logs"
-    camera = CAMERA_NAME if featurizer.image else None
-    t_online = time.perf_counter()
-    episodes = successes = 0
-    stop_reason = "online_episodes reached"
-    stop = StopReason.EPISODES if cfg.online_episodes > 0 else StopReason.OFFLINE_ONLY
-    # The actor has no exploration noise, so online episodes are on-policy evaluations: keep the weights
-    # of the best full rolling window and ship those if the last window is worse (DDPG can oscillate).
-    best_rate, best_state, best_at = -1.0, None, None
-    for i in range(cfg.online_episodes):
-        if time.perf_counter() - t_online > budget_s:
-            stop_reason, stop = "online_minutes reached", StopReason.TIME
-            break
-        path = online_dir / episode_log_name(i) if cfg.log_online else None
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        learner.actor.eval()
-        level = curriculum.level
-        r = run_episode(env, policy, seed=episode_seed(cfg.seed + 1_000_003, i), index=i, out_path=path,
-                        policy_id=f"ddpgfd:{cfg.out.name}", keep=True, options=curriculum.options(),
-                        extra_meta={"learner_steps": learner.steps, "phase": "online", "curriculum_level": level})
-        learner.actor.train()
-        assert r.episode is not None
-        if not r.sim_fault:  # a faulted episode is never used as data (it stays in its log, flagged)
-            add_episodes(replay, featurizer, [from_episode(r.episode, camera)])
-        m = learner.run(replay, rng, int(round(r.steps * cfg.updates_per_step)))
-        episodes += 1
-        successes += int(r.success)
-        at_final = curriculum.final
-        promoted = curriculum.update(r.success)
-        if at_final:
-            recent.append(r.success)
-        rate = sum(recent) / len(recent) if recent else 0.0
-        runlog.metrics({"phase": "online", "episode": i, "success": r.success, "steps": r.steps,
-                        "curriculum_level": level, "epsilon": list(curriculum.options()["epsilon"]),
-                        "learner_steps": learner.steps, "recent_success": rate, "replay": len(replay),
-                        **m, "wall_s": time.perf_counter() - t0}, flush=True)
-        tick("online", i + 1, rate, level, max(0.0, budget_s - (time.perf_counter() - t_online)))
-        if promoted:
-            runlog.event(Note(f"curriculum: level {curriculum.level} (epsilon "
-                              f"{[round(e, 5) for e in curriculum.options()['epsilon']]})"))
-        if len(recent) == cfg.window and rate > best_rate:
-            best_rate, best_at = rate, i
-            best_state = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
-        if (i + 1) % cfg.checkpoint_every == 0:
-            learner.save(cfg.out, extra)
-        if len(recent) == cfg.window and rate >= cfg.target_success:
-            stop_reason, stop = f"recent success {rate:.2f} >= {cfg.target_success}", StopReason.TARGET
-            break
-    final_rate = sum(recent) / len(recent) if recent else 0.0
-    selected, selected_success = "last", final_rate
-    if best_state is not None and best_rate > final_rate:
-        selected_success = best_rate
-        learner.actor.load_state_dict(best_state)
-        selected = f"best window (episodes {best_at - cfg.window + 1}..{best_at}, success {best_rate:.2f})"
-    summary = {"offline_steps": cfg.offline_steps, "online_episodes": episodes, "online_successes": successes,
-               "learner_steps": learner.steps, "replay_size": len(replay),
-               "replay_source_counts": dict(zip([s.label for s in schema.ActionSource],
-                                                replay.source_counts.tolist())),
-               "stop_reason": stop_reason, "stop": stop.value, "seed": cfg.seed,
-               "final_window_success": final_rate, "selected_actor": selected,
-               "selected_success": selected_success,
-               "wall_s": time.perf_counter() - t0}
-    extra["summary"] = summary
-    learner.save(cfg.out, extra)
-    write_model_card(cfg.out)
-    runlog.event(TrainFinished(seed=cfg.seed, stop_reason=stop, online_episodes=episodes,
-                               selected_success=selected_success))
+        if featurizer.image:
+            runlog.event(Note(f"vision: frozen beta-VAE features ({featurizer.latent}) of camera {cfg.camera!r}"))
+        run = Run(cfg, parts, runlog, extra)
+        if resuming:
+            run.restore()
+        else:
+            run.offline()
+            run.checkpoint()
+        if cfg.online_episodes == 0:
+            run.stop, run.stop_reason = StopReason.OFFLINE_ONLY, "offline only (online_episodes 0)"
+        run.start_online()
+        loop = SyncLoop(run) if cfg.sync else AsyncLoop(run)
+        try:
+            if not run.done():
+                loop.go()
+        except KeyboardInterrupt:
+            run.checkpoint()
+            runlog.event(Note(f"interrupted: checkpoint saved; continue with shield-data train --resume {cfg.out}"))
+            raise
+        summary = run.finish()
+        write_model_card(cfg.out)
+        runlog.event(TrainFinished(seed=cfg.seed, stop_reason=run.stop or StopReason.EPISODES,
+                                   online_episodes=summary["online_episodes"],
+                                   selected_success=summary["selected_success"]))
     return summary

@@ -6,11 +6,15 @@ import torch
 from torch import nn
 
 
-def mlp(sizes: list[int], out_act: nn.Module | None = None) -> nn.Sequential:
+def mlp(sizes: list[int], out_act: nn.Module | None = None, *, layer_norm: bool = False) -> nn.Sequential:
+    """Linear layers with ReLU between them; ``layer_norm`` puts a LayerNorm before each hidden ReLU (RLPD's
+    critic: it keeps Q estimates from running away when the data reaches beyond the demonstrations)."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         if i < len(sizes) - 2:
+            if layer_norm:
+                layers.append(nn.LayerNorm(sizes[i + 1]))
             layers.append(nn.ReLU())
     if out_act is not None:
         layers.append(out_act)
@@ -48,10 +52,11 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Q(state, action)."""
 
-    def __init__(self, encoder: ObsEncoder, action_dim: int, hidden: tuple[int, ...]) -> None:
+    def __init__(self, encoder: ObsEncoder, action_dim: int, hidden: tuple[int, ...], *,
+                 layer_norm: bool = False) -> None:
         super().__init__()
         self.encoder = encoder
-        self.net = mlp([encoder.dim + action_dim, *hidden, 1])
+        self.net = mlp([encoder.dim + action_dim, *hidden, 1], layer_norm=layer_norm)
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([self.encoder(state), action], dim=-1)).squeeze(-1)

@@ -8,10 +8,29 @@ state (1-step and n-step) is taken from the episode's T+1 state rows here, and n
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 import torch
 
 _FIELDS = ("obs", "action", "reward", "next_obs", "discount1", "nobs", "nreturn", "ndiscount", "source")
+
+
+class Replay(Protocol):
+    """What a learner needs of a replay: episodes in, minibatches out, and the TD errors of each batch back
+    (a prioritised replay re-weights by them; the uniform one ignores them)."""
+
+    episodes: int
+    source_counts: np.ndarray
+
+    def add_episode(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, terminated: bool,
+                    sources: np.ndarray, *, bootstrap_last: bool = True) -> None: ...
+
+    def __len__(self) -> int: ...
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]: ...
+
+    def update(self, batch: dict[str, torch.Tensor], td: torch.Tensor) -> None: ...
 
 
 class UniformReplay:
@@ -88,5 +107,53 @@ class UniformReplay:
         return self.size
 
     def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
-        idx = rng.integers(0, self.size, size=batch_size)
-        return {f: torch.from_numpy(self._data[f][idx]) for f in _FIELDS if f != "source"}
+        """A minibatch drawn uniformly (with replacement); ``source`` is each row's ``ActionSource``."""
+        return self._gather(rng.integers(0, self.size, size=batch_size))
+
+    def _gather(self, idx: np.ndarray) -> dict[str, torch.Tensor]:
+        return {f: torch.from_numpy(self._data[f][idx]) for f in _FIELDS}
+
+    def update(self, batch: dict[str, torch.Tensor], td: torch.Tensor) -> None:
+        """Uniform replay: the TD errors change nothing."""
+
+
+class PrioritizedReplay(UniformReplay):
+    """TD-error prioritised replay (Schaul et al. 2016), proportional variant: P(i) ~ p_i^alpha, importance
+    weights (N P(i))^-beta normalised by their max. Off by default: the paper found it no better than the
+    uniform buffer. New rows get the largest priority seen so far."""
+
+    def __init__(self, obs_dim: int, action_dim: int, *, gamma: float, n_step: int, alpha: float = 0.6,
+                 beta: float = 0.4, eps: float = 1e-3, capacity: int = 4096) -> None:
+        super().__init__(obs_dim, action_dim, gamma=gamma, n_step=n_step, capacity=capacity)
+        self.alpha, self.beta, self.eps = alpha, beta, eps
+        self._prio = np.zeros(capacity, np.float64)
+        self._max = 1.0
+
+    def _reserve(self, n: int) -> None:
+        super()._reserve(n)
+        if len(self._prio) < len(self._data["obs"]):
+            grown = np.zeros(len(self._data["obs"]), np.float64)
+            grown[: self.size] = self._prio[: self.size]
+            self._prio = grown
+
+    def add_episode(self, *args, **kwargs) -> None:
+        before = self.size
+        super().add_episode(*args, **kwargs)
+        self._prio[before:self.size] = self._max
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        p = self._prio[: self.size]
+        cdf = np.cumsum(p)
+        idx = np.minimum(np.searchsorted(cdf, rng.random(batch_size) * cdf[-1], side="right"), self.size - 1)
+        w = (self.size * p[idx] / cdf[-1]) ** -self.beta
+        batch = self._gather(idx)
+        batch["weight"] = torch.from_numpy((w / w.max()).astype(np.float32))
+        batch["index"] = torch.from_numpy(idx)
+        return batch
+
+    def update(self, batch: dict[str, torch.Tensor], td: torch.Tensor) -> None:
+        """New priorities |TD|^alpha (+ eps) for the rows of ``batch``."""
+        pr = (td.detach().abs().double().numpy() + self.eps) ** self.alpha
+        idx = batch["index"].numpy()
+        self._prio[idx] = pr
+        self._max = max(self._max, float(pr.max()))

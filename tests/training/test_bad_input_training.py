@@ -14,7 +14,7 @@ from shield_data.training.loop import TrainConfig, train
 
 
 def _cfg(dataset, out: pathlib.Path, root: pathlib.Path | None = None) -> TrainConfig:
-    return TrainConfig(dataset=root or dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=1,
+    return TrainConfig(sync=True, validation_episodes=0, dataset=root or dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=1,
                        online_episodes=0)
 
 

@@ -171,14 +171,14 @@ def test_learner_is_seeded(demo_replay) -> None:
     out = []
     for _ in range(2):
         learner = small_learner(seed=3)
-        learner.run(demo_replay, np.random.default_rng(2), 5)
+        learner.run(demo_replay, 5)
         out.append(learner.act(np.zeros(18, np.float32)))
     np.testing.assert_array_equal(out[0], out[1])
 
 
 def test_save_and_load_actor_round_trip(demo_replay, tmp_path) -> None:
     learner = small_learner()
-    learner.run(demo_replay, np.random.default_rng(0), 3)
+    learner.run(demo_replay, 3)
     idx = schema.state_indices("pose-ft")
     learner.save(
         tmp_path / "run",
@@ -241,6 +241,7 @@ def test_train_tiny_budget(train_run) -> None:
     assert sorted(p.name for p in run.iterdir()) == [
         "README.md",  # the model card
         "actor.safetensors",
+        "checkpoint",  # the full learner state and the run state: --resume
         "config.json",
         "critic.safetensors",
         "online_logs",

@@ -134,9 +134,9 @@ def test_vision_training_runs_and_its_run_evaluates(tmp_path, vision_dataset) ->
 
     root, vae_dir, frames = vision_dataset
     with pytest.raises(ConfigError, match="--vae"):
-        TrainConfig(dataset=root, out=tmp_path / "x", task="hdmi-moving")
+        TrainConfig(sync=True, validation_episodes=0, dataset=root, out=tmp_path / "x", task="hdmi-moving")
     out = tmp_path / "run"
-    summary = train(TrainConfig(dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
+    summary = train(TrainConfig(sync=True, validation_episodes=0, dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
                                 offline_steps=5, online_episodes=1, window=1,
                                 ddpg=DDPGConfig(hidden=(16,), batch_size=8)))
     cfg = json.loads((out / "config.json").read_text())
@@ -164,7 +164,7 @@ def test_a_run_missing_its_vae_is_a_policy_error(tmp_path, vision_dataset) -> No
 
     root, vae_dir, _ = vision_dataset
     out = tmp_path / "run"
-    train(TrainConfig(dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
+    train(TrainConfig(sync=True, validation_episodes=0, dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
                       offline_steps=1, online_episodes=0, ddpg=DDPGConfig(hidden=(8,), batch_size=4)))
     shutil.rmtree(out / "vae")
     with pytest.raises(PolicyError, match="VAE"):

@@ -31,7 +31,7 @@ def test_progress_log_of_a_run(train_run) -> None:
 
 def test_sink_gets_the_logged_events_and_the_target_stop(dataset, tmp_path) -> None:
     got: list = []
-    cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", offline_steps=2,
+    cfg = TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", offline_steps=2,
                       online_episodes=5, window=1, target_success=0.0, log_online=False, seed=4,
                       curriculum=CurriculumConfig(start_fraction=1.0))
     s = train(cfg, progress=got.append)
@@ -41,7 +41,7 @@ def test_sink_gets_the_logged_events_and_the_target_stop(dataset, tmp_path) -> N
 
 
 def test_offline_only_stop_reason(dataset, tmp_path) -> None:
-    s = train(TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", offline_steps=1,
+    s = train(TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", offline_steps=1,
                           online_episodes=0))
     assert s["stop"] == StopReason.OFFLINE_ONLY.value and s["online_episodes"] == 0
 
@@ -57,7 +57,7 @@ def test_a_crash_leaves_the_logs_closed_and_flushed(dataset, tmp_path) -> None:
 
     out = tmp_path / "run"
     with pytest.raises(_Boom) as exc:
-        train(TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=3,
+        train(TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=3,
                           online_episodes=3, log_online=False), progress=sink)
     # Read while the traceback (and so the crashed frames) is still alive: nothing may wait in a buffer.
     assert exc.value is not None

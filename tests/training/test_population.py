@@ -15,7 +15,7 @@ from shield_data.training import population
 
 if __name__ == "__main__":
     out = pathlib.Path(sys.argv[1])
-    cfg = TrainConfig(dataset=pathlib.Path(sys.argv[2]), repo_id=sys.argv[3], out=out, offline_steps=2,
+    cfg = TrainConfig(sync=True, validation_episodes=0, dataset=pathlib.Path(sys.argv[2]), repo_id=sys.argv[3], out=out, offline_steps=2,
                       online_episodes=10000, window=10000, online_minutes=5, log_online=False,
                       curriculum=CurriculumConfig(start_fraction=1.0))
     p = multiprocessing.get_context("spawn").Process(target=population._child, args=(cfg,), daemon=True)
@@ -72,7 +72,7 @@ def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dat
     from shield_data.training.population import train_population
 
     got: list = []
-    base = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "runs", offline_steps=2,
+    base = TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "runs", offline_steps=2,
                        online_episodes=3, window=1, target_success=0.0, log_online=False,
                        curriculum=CurriculumConfig(start_fraction=1.0))
     run, summaries = train_population(base, [5, 6], progress=got.append, poll_s=0.2)

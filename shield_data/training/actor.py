@@ -1,0 +1,90 @@
+"""The actor part: rolls out an actor network in sim, with an optional corrector, logging each episode.
+
+The same ``EpisodeActor`` runs inside the synchronous loop (sharing the learner's network) and inside each
+actor process of the asynchronous system (loading the weights the learner publishes). A corrector
+(``none`` | ``scripted`` | ``teleop``) wraps the network's policy; the steps it takes over are labelled
+``ActionSource.CORRECTION`` in the MCAP log, so they reach the dataset and the replay as such. Usage::
+
+    actor = EpisodeActor(env, network, featurizer, corrector=make_corrector("scripted", task))
+    result = actor.run(index=0, seed=123, out_path=path, options={"epsilon": ...}, takeovers_left=10)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Callable
+from typing import Any, Literal
+
+import torch
+
+from shield_data.errors import ConfigError
+from shield_data.sim_collect.collector import EpisodeResult, run_episode
+from shield_data.sim_collect.env import InsertionEnv
+from shield_data.sim_collect.policies import Policy
+from shield_data.training.actor_policy import ActorPolicy
+from shield_data.training.features import Featurizer
+
+CorrectorKind = Literal["none", "scripted", "teleop"]
+CORRECTORS: tuple[str, ...] = ("none", "scripted", "teleop")
+
+Wrap = Callable[[Policy, int | None], Policy]
+"""A corrector factory: (the agent's policy, takeovers allowed in this episode or None) -> the policy run."""
+
+
+def make_corrector(kind: str, task: Any, *, teleop_device: Any = None) -> Wrap | None:
+    """The corrector of ``--corrector KIND`` for a TaskSpec: None for ``none``; ``scripted`` is the task's
+    scripted corrector (``sim_collect.corrector``); ``teleop`` wraps a ``teleop.TeleopDevice`` (the
+    keyboard device on the MuJoCo viewer when none is given)."""
+    if kind == "none":
+        return None
+    if kind == "scripted":
+        from shield_data.sim_collect.corrector import make_corrector as scripted
+
+        return lambda policy, left: scripted(policy, task, max_takeovers=left)
+    if kind == "teleop":
+        from shield_data.sim_collect.teleop import KeyboardDevice, TeleopPolicy
+
+        device = teleop_device or KeyboardDevice(control_hz=task.control_hz)
+        return lambda policy, left: TeleopPolicy(device, policy)
+    raise ConfigError("corrector", kind, f"unknown corrector; known: {', '.join(CORRECTORS)}")
+
+
+@dataclasses.dataclass
+class ActorResult:
+    """An episode's result and what the corrector did in it."""
+
+    result: EpisodeResult
+    takeovers: int
+    correction_steps: int
+
+
+class EpisodeActor:
+    """Runs episodes of ``network`` (an ``Actor`` module) in ``env``; see the module doc."""
+
+    def __init__(self, env: InsertionEnv, network: torch.nn.Module, featurizer: Featurizer, *,
+                 corrector: Wrap | None = None, policy_id: str = "ddpgfd", noise: float = 0.0) -> None:
+        self.env, self.network, self.featurizer = env, network, featurizer
+        self.corrector, self.policy_id = corrector, policy_id
+        self.policy = ActorPolicy(network, featurizer, name="ddpgfd", noise=noise)
+
+    def load_weights(self, state: dict[str, torch.Tensor]) -> None:
+        self.network.load_state_dict(state)
+
+    def run(self, *, index: int, seed: int, out_path: pathlib.Path | None, options: dict[str, Any],
+            meta: dict[str, Any], takeovers_left: int | None = None) -> ActorResult:
+        """One episode from ``seed`` with reset ``options``; logged to ``out_path`` (MCAP) when given, kept
+        in memory (``result.episode``) for the replay."""
+        policy: Policy = self.policy
+        if self.corrector is not None and (takeovers_left is None or takeovers_left > 0):
+            policy = self.corrector(self.policy, takeovers_left)
+        was_training = self.network.training
+        self.network.eval()
+        try:
+            r = run_episode(self.env, policy, seed=seed, index=index, out_path=out_path,
+                            policy_id=self.policy_id, keep=True, options=options, extra_meta=meta)
+        finally:
+            self.network.train(was_training)
+        steps = int(getattr(policy, "corrected_steps", getattr(policy, "engaged_steps", 0)))
+        takeovers = int(getattr(policy, "takeovers", 1 if steps else 0))  # a teleop episode: one engagement
+        return ActorResult(r, takeovers, steps)

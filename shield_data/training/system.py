@@ -1,0 +1,632 @@
+"""The SHIELD learning system composed from its parts (paper Sec. III-IV, Fig. 1), in the Acme shape.
+
+Parts, each swappable and tested on its own: a ``DDPGLearner`` (``ddpg``), a replay (``replay``: uniform
+and never evicting by default), a demonstration source (``demos``), the curricula (``curriculum``), a
+corrector (``actor.make_corrector``) and the actor (``actor.EpisodeActor``). ``build_parts`` composes them
+from one ``TrainConfig``; two loops drive them:
+
+* ``SyncLoop`` (``--sync``): one process; the actor rolls an episode out with the learner's own network,
+  the learner then updates. Bit-reproducible for a seed.
+* ``AsyncLoop`` (the default): the learner updates continuously in this process and publishes weights
+  every ``publish_every`` updates; ``--actors N`` actor processes (``actor_process``) roll out the latest
+  weights, log each episode to MCAP and report it; the learner reads the logs into the replay. Heartbeats
+  and deadlines keep a dead or stalled actor from hanging the learner (it is restarted and rejoins); a
+  dead learner stops its actors; Ctrl-C stops everything and leaves a resumable run.
+
+Both share ``Run``: the bookkeeping of every received episode (replay, curricula, rolling window,
+corrections, checkpoints, the validation that decides what is shipped). ``Run.checkpoint`` saves the full
+learner state and the run state, so ``shield-data train --resume RUN_DIR`` continues after a kill -9,
+rebuilding the replay from the dataset plus every online log.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from shield_data import schema
+from shield_data.errors import ConfigError
+from shield_data.logs import read_episode
+from shield_data.progress import Note, StopReason, TrainProgress
+from shield_data.sim_collect.collector import episode_log_name, episode_seed
+from shield_data.training.actor import EpisodeActor
+from shield_data.training.actor_process import (
+    LEARNER_ALIVE,
+    SPEC,
+    WEIGHTS,
+    actor_alive,
+    actor_report,
+    build_actor,
+)
+from shield_data.training.curriculum import Curriculum
+from shield_data.training.ddpg import DDPGLearner
+from shield_data.training.demos import DemoSource
+from shield_data.training.episodes import add_episodes, from_episode
+from shield_data.training.features import Featurizer
+from shield_data.training.replay import PrioritizedReplay, Replay, UniformReplay
+from shield_data.training.transport import Heartbeat, ReportTail, WeightStore, read_reports
+
+CHECKPOINT_DIR = "checkpoint"
+STATE_FILE = "state.json"
+TRAIN_SEED_OFFSET = 1_000_003
+"""Online episode i of a run seeded s is seeded ``episode_seed(s + TRAIN_SEED_OFFSET, i)``."""
+VALIDATION_SEED_OFFSET = 2_000_003
+"""Validation episode j: ``episode_seed(s + VALIDATION_SEED_OFFSET, j)``; disjoint from the training
+stream and from evaluation seeds, which the caller chooses (``shield-data eval --seed``)."""
+
+
+# ------------------------------------------------------------------------------------------- composition
+@dataclasses.dataclass
+class Parts:
+    """The composed system: what ``build_parts`` makes from a ``TrainConfig``."""
+
+    learner: DDPGLearner
+    replay: Replay
+    demos: DemoSource
+    curriculum: Curriculum
+    featurizer: Featurizer
+    task: Any
+    actor_spec: dict[str, Any]
+
+
+def make_replay(cfg: Any, obs_dim: int, action_dim: int) -> Replay:
+    """The replay a config asks for: uniform (never evicting) by default, TD-prioritised with ``--replay.prioritized``."""
+    kw = {"gamma": cfg.ddpg.gamma, "n_step": cfg.ddpg.n_step}
+    if cfg.replay.prioritized:
+        return PrioritizedReplay(obs_dim, action_dim, alpha=cfg.replay.alpha, beta=cfg.replay.beta, **kw)
+    return UniformReplay(obs_dim, action_dim, **kw)
+
+
+def build_parts(cfg: Any, demos: DemoSource, featurizer: Featurizer, task: Any) -> Parts:
+    """Compose the parts of ``cfg`` (a ``loop.TrainConfig``) around an opened demonstration source."""
+    learner = DDPGLearner(cfg.ddpg, demos.action_dim, featurizer.indices, featurizer.scale, seed=cfg.seed)
+    replay = make_replay(cfg, featurizer.dim, demos.action_dim)
+    add_episodes(replay, featurizer, demos.episodes())
+    curriculum = Curriculum.for_task(task, cfg.curriculum)
+    spec = {"task": cfg.task, "epsilon": None if cfg.epsilon is None else list(cfg.epsilon),
+            "modality": cfg.modality, "robot": cfg.robot, "condition": cfg.condition,
+            "sensor_noise": cfg.sensor_noise, "vae": None if cfg.vae is None else str(cfg.out / "vae"),
+            "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "action_dim": demos.action_dim,
+            "hidden": list(cfg.ddpg.hidden), "corrector": cfg.corrector, "seed": cfg.seed,
+            "policy_id": f"ddpgfd:{cfg.out.name}", "noise": cfg.ddpg.exploration_noise, "actors": cfg.actors,
+            "deadline_s": cfg.heartbeat_deadline_s, "heartbeat_s": 0.5, "start_index": 0}
+    return Parts(learner, replay, demos, curriculum, featurizer, task, spec)
+
+
+# -------------------------------------------------------------------------------------------- run state
+@dataclasses.dataclass
+class RunState:
+    """What a checkpoint keeps besides the learner (JSON)."""
+
+    episodes: int = 0
+    successes: int = 0
+    env_steps: int = 0
+    takeovers: int = 0
+    correction_steps: int = 0
+    online_s: float = 0.0
+    version: int = 0
+    next_index: int = 0
+    recent: list[bool] = dataclasses.field(default_factory=list)
+    ingested: list[str] = dataclasses.field(default_factory=list)
+    best_rate: float = -1.0
+    best_at: int | None = None
+    validations: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    next_validation: int = 0
+    curriculum: dict[str, Any] = dataclasses.field(default_factory=dict)
+    actor_restarts: int = 0
+
+
+class Run:
+    """The shared bookkeeping of both loops; see the module doc."""
+
+    def __init__(self, cfg: Any, parts: Parts, runlog: Any, extra: dict[str, Any]) -> None:
+        self.cfg, self.parts, self.runlog, self.extra = cfg, parts, runlog, extra
+        self.state = RunState()
+        self.recent: collections.deque[bool] = collections.deque(maxlen=cfg.window)
+        self.t0 = time.perf_counter()
+        self.t_online: float | None = None
+        self.best_state: dict[str, torch.Tensor] | None = None
+        self.stop: StopReason | None = None
+        self.stop_reason = ""
+        self.shipped: dict[str, Any] = {}
+        self._validator: EpisodeActor | None = None
+
+    # ---------------------------------------------------------------------------------------- offline
+    def offline(self) -> None:
+        learner, cfg = self.parts.learner, self.cfg
+        self.runlog.event(Note(f"offline: {len(self.parts.replay)} transitions from {self.parts.replay.episodes} "
+                               f"dataset episodes; {cfg.offline_steps} updates"))
+        done = 0
+        while done < cfg.offline_steps:
+            n = min(500, cfg.offline_steps - done)
+            m = learner.run(self.parts.replay, n)
+            done += n
+            self.runlog.metrics({"phase": "offline", "learner_steps": learner.steps, **m, "wall_s": self.elapsed})
+            self.tick("offline", 0)
+        learner.save(cfg.out, self.extra)
+
+    # ---------------------------------------------------------------------------------------- helpers
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    @property
+    def online_s(self) -> float:
+        """Online wall time used, over every process of the run (a resumed run counts its earlier time)."""
+        if self.t_online is None:
+            return self.state.online_s
+        return self.state.online_s + time.perf_counter() - self.t_online
+
+    @property
+    def budget_left(self) -> float:
+        return max(0.0, self.cfg.online_minutes * 60 - self.online_s)
+
+    @property
+    def rate(self) -> float:
+        return sum(self.recent) / len(self.recent) if self.recent else 0.0
+
+    def tick(self, phase: str, episode: int) -> None:
+        self.runlog.event(TrainProgress(seed=self.cfg.seed, phase=phase, episode=episode,
+                                        learner_steps=self.parts.learner.steps, recent_success=self.rate,
+                                        curriculum_level=self.parts.curriculum.level, elapsed_s=self.elapsed,
+                                        budget_left_s=self.budget_left if phase == "online" else None,
+                                        replay=len(self.parts.replay)))
+
+    def control(self, stop: bool = False) -> dict[str, Any]:
+        """The control block published with the weights."""
+        left = None
+        if self.cfg.corrector != "none":
+            left = max(0, self.cfg.correction_budget - self.state.takeovers)
+        return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
+                "corrections_left": left, "stop": stop}
+
+    def source_counts(self) -> dict[str, int]:
+        return dict(zip([s.label for s in schema.ActionSource], self.parts.replay.source_counts.tolist()))
+
+    def start_online(self) -> None:
+        self.t_online = time.perf_counter()
+
+    def done(self) -> bool:
+        """Whether the online phase should stop (and why, in ``self.stop``)."""
+        if self.stop is not None:
+            return True
+        if self.state.episodes >= self.cfg.online_episodes:
+            self.stop, self.stop_reason = StopReason.EPISODES, "online_episodes reached"
+        elif self.online_s > self.cfg.online_minutes * 60:
+            self.stop, self.stop_reason = StopReason.TIME, "online_minutes reached"
+        return self.stop is not None
+
+    # ---------------------------------------------------------------------------------------- episodes
+    def receive(self, ep: Any, row: dict[str, Any]) -> None:
+        """One finished online episode (its Episode and its report row) into the replay and the books."""
+        st, cur = self.state, self.parts.curriculum
+        if not row["sim_fault"]:  # a faulted episode is never used as data (it stays in its log, flagged)
+            add_episodes(self.parts.replay, self.parts.featurizer, [from_episode(ep, self._camera)])
+        st.ingested.append(row["path"])
+        st.episodes += 1
+        st.successes += int(row["success"])
+        st.env_steps += int(row["steps"])
+        st.takeovers += int(row.get("takeovers", 0))
+        st.correction_steps += int(row.get("correction_steps", 0))
+        at_final = cur.final
+        for note in cur.update(row["success"]):
+            self.runlog.event(Note(f"curriculum: {note}"))
+        if at_final:
+            self.recent.append(bool(row["success"]))
+
+    @property
+    def _camera(self) -> str | None:
+        from shield_data.sim_collect.observation import CAMERA_NAME
+
+        return CAMERA_NAME if self.parts.featurizer.image else None
+
+    def after_episode(self, row: dict[str, Any], metrics: dict[str, float]) -> None:
+        """Metrics, progress, best-window snapshot, checkpoint cadence and the validated stop."""
+        st, learner, cfg = self.state, self.parts.learner, self.cfg
+        opts = self.parts.curriculum.options()
+        self.runlog.metrics({"phase": "online", "episode": row["index"], "success": row["success"],
+                             "steps": row["steps"], "curriculum_level": row.get("level", 0),
+                             "epsilon": list(row.get("options", opts)["epsilon"]),
+                             "action_scale": row.get("options", opts).get("action_scale", 1.0),
+                             "learner_steps": learner.steps, "recent_success": self.rate,
+                             "replay": len(self.parts.replay), "replay_sources": self.source_counts(),
+                             "env_steps": st.env_steps, "corrections": st.takeovers,
+                             "correction_steps": st.correction_steps, "actor_version": row.get("version", 0),
+                             "actor": row.get("actor", 0), "window_n": len(self.recent), **metrics,
+                             "wall_s": self.elapsed}, flush=True)
+        self.tick("online", st.episodes)
+        full = len(self.recent) == cfg.window
+        if full and self.rate > st.best_rate:
+            st.best_rate, st.best_at = self.rate, row["index"]
+            self.best_state = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
+        if st.episodes % cfg.checkpoint_every == 0:
+            self.checkpoint()
+        if full and self.rate >= cfg.target_success and st.episodes >= st.next_validation:
+            k, n = self.validate(learner.actor.state_dict(), early_stop=True)
+            if k >= math_ceil(cfg.target_success * cfg.validation_episodes):
+                self.ship(learner.actor.state_dict(), f"validated at episode {row['index']}: {k}/{n}", k / n)
+                self.stop = StopReason.TARGET
+                self.stop_reason = (f"recent success {self.rate:.2f} >= {cfg.target_success} and validation "
+                                    f"{k}/{n} on held-out seeds")
+            else:
+                st.next_validation = st.episodes + max(1, cfg.window // 2)
+
+    # -------------------------------------------------------------------------------------- validation
+    def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool) -> tuple[int, int]:
+        """Run ``weights`` without a corrector on the validation seeds at the final curriculum level; early
+        stop once more failures than the target allows. Returns (successes, episodes run)."""
+        cfg = self.cfg
+        n = cfg.validation_episodes
+        if n == 0:
+            return 1, 1
+        if self._validator is None:
+            spec = {**self.parts.actor_spec, "corrector": "none", "noise": 0.0}
+            self._validator = build_actor(spec)
+        v = self._validator
+        v.load_weights({k: t.detach().clone() for k, t in weights.items()})
+        final = {"epsilon": tuple(self.parts.curriculum.task.target), "action_scale": 1.0}
+        if self.parts.curriculum.task.socket is not None:
+            final["socket_range"], final["socket_speed"] = self.parts.curriculum.task.socket
+        need = math_ceil(cfg.target_success * n)
+        allowed = n - need
+        k = fails = ran = 0
+        t = time.perf_counter()
+        for j in range(n):
+            r = v.run(index=j, seed=episode_seed(cfg.seed + VALIDATION_SEED_OFFSET, j), out_path=None,
+                      options=final, meta={"phase": "validation"}).result
+            ran += 1
+            k += int(r.success)
+            fails += int(not r.success)
+            if early_stop and (fails > allowed or k >= need):
+                break
+        row = {"phase": "validation", "successes": k, "episodes": ran, "learner_steps": self.parts.learner.steps,
+               "passed": k >= need, "wall_s": self.elapsed,
+               "seconds": time.perf_counter() - t}
+        self.state.validations.append(row)
+        self.runlog.metrics(row, flush=True)
+        self.runlog.event(Note(f"validation: {k}/{ran} on held-out seeds ({'passed' if row['passed'] else 'failed'})"))
+        return k, ran
+
+    def ship(self, weights: dict[str, torch.Tensor], selected: str, success: float) -> None:
+        self.shipped = {"weights": {k: v.detach().clone() for k, v in weights.items()}, "selected": selected,
+                        "success": success}
+
+    def select(self) -> None:
+        """Without a validated stop: validate the best window's weights and the last, ship the better."""
+        if self.shipped:
+            return
+        learner = self.parts.learner
+        last = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
+        if self.state.episodes == 0 or self.cfg.validation_episodes == 0:
+            self.ship(last, "last", self.rate)
+            return
+        kl, nl = self.validate(last, early_stop=False)
+        choice = (last, f"last (validation {kl}/{nl})", kl / nl)
+        if self.best_state is not None:
+            kb, nb = self.validate(self.best_state, early_stop=False)
+            if kb > kl:
+                choice = (self.best_state, f"best window (ending at episode {self.state.best_at}, success "
+                                           f"{self.state.best_rate:.2f}; validation {kb}/{nb})", kb / nb)
+        self.ship(*choice)
+
+    # -------------------------------------------------------------------------------------- checkpoints
+    def checkpoint(self) -> None:
+        """Learner state + run state (+ the current actor, so the run dir is always evaluable)."""
+        ck = self.cfg.out / CHECKPOINT_DIR
+        ck.mkdir(parents=True, exist_ok=True)
+        learner = self.parts.learner
+        st = self.state
+        st.curriculum = self.parts.curriculum.state_dict()
+        st.recent = list(self.recent)
+        st.online_s = self.online_s
+        if self.t_online is not None:
+            self.t_online = time.perf_counter()
+        name = f"learner_{learner.steps:09d}.safetensors"
+        learner.save_state(ck / name)
+        if self.best_state is not None:
+            from safetensors.torch import save_file
+
+            save_file({k: v.contiguous() for k, v in self.best_state.items()}, str(ck / ".best.tmp"))
+            os.replace(ck / ".best.tmp", ck / "best_actor.safetensors")
+        tmp = ck / f".{STATE_FILE}.tmp"
+        tmp.write_text(json.dumps({"learner": name, **dataclasses.asdict(st)}))
+        os.replace(tmp, ck / STATE_FILE)
+        for old in ck.glob("learner_*.safetensors"):
+            if old.name != name:
+                old.unlink(missing_ok=True)
+        learner.save(self.cfg.out, self.extra)
+
+    def restore(self) -> None:
+        """Load the last checkpoint and put every online log into the replay: logs ingested before it only
+        into the replay, later ones (finished after the checkpoint, or torn by a kill) as newly received
+        episodes, so no logged interaction is lost."""
+        ck = self.cfg.out / CHECKPOINT_DIR
+        data = json.loads((ck / STATE_FILE).read_text())
+        name = data.pop("learner")
+        self.state = RunState(**data)
+        self.parts.learner.restore_state(ck / name)
+        self.parts.curriculum.load_state_dict(self.state.curriculum)
+        self.recent.extend(self.state.recent)
+        if (ck / "best_actor.safetensors").is_file():
+            from safetensors.torch import load_file
+
+            self.best_state = load_file(str(ck / "best_actor.safetensors"))
+        done = set(self.state.ingested)
+        fresh = []
+        for p in sorted((self.cfg.out / "online_logs").glob("episode_*.mcap")):
+            ep = read_episode(p, allow_incomplete=True)
+            if not ep.num_steps:
+                continue
+            if p.name in done:
+                if not ep.meta.get("sim_fault"):
+                    add_episodes(self.parts.replay, self.parts.featurizer, [from_episode(ep, self._camera)])
+            else:
+                fresh.append((ep, row_from_log(p, ep)))
+        self.runlog.event(Note(f"resumed at episode {self.state.episodes}, learner step {self.parts.learner.steps}; "
+                               f"{len(done)} logged episodes back in the replay, {len(fresh)} received anew"))
+        for ep, row in fresh:
+            self.receive(ep, row)
+            self.after_episode(row, self.parts.learner.last_metrics)
+        self.state.next_index = max([self.state.next_index, *[int(r["index"]) + 1 for _, r in fresh]])
+
+    def summary(self) -> dict[str, Any]:
+        st, learner = self.state, self.parts.learner
+        return {"offline_steps": self.cfg.offline_steps, "online_episodes": st.episodes,
+                "online_successes": st.successes, "env_steps": st.env_steps, "learner_steps": learner.steps,
+                "replay_size": len(self.parts.replay), "replay_source_counts": self.source_counts(),
+                "corrections": st.takeovers, "correction_steps": st.correction_steps,
+                "stop_reason": self.stop_reason, "stop": (self.stop or StopReason.EPISODES).value,
+                "seed": self.cfg.seed, "final_window_success": self.rate,
+                "selected_actor": self.shipped.get("selected", "last"),
+                "selected_success": self.shipped.get("success", self.rate),
+                "validations": st.validations, "mode": "sync" if self.cfg.sync else "async",
+                "actors": 0 if self.cfg.sync else self.cfg.actors, "actor_restarts": st.actor_restarts,
+                "wall_s": self.elapsed, "online_s": self.online_s}
+
+    def finish(self) -> dict[str, Any]:
+        """Select, save the shipped actor and the summary; returns the summary."""
+        self.select()
+        learner = self.parts.learner
+        self.checkpoint()  # the learner's own state, before the shipped weights replace its actor
+        live = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
+        learner.actor.load_state_dict(self.shipped["weights"])
+        summary = self.summary()
+        self.extra["summary"] = summary
+        learner.save(self.cfg.out, self.extra)
+        learner.actor.load_state_dict(live)
+        return summary
+
+
+def row_from_log(path: pathlib.Path, ep: Any) -> dict[str, Any]:
+    """The report row of an episode known only from its log (resume): what the actor would have sent."""
+    src = np.asarray(ep.source) == int(schema.ActionSource.CORRECTION)
+    starts = int(np.sum(src[1:] & ~src[:-1]) + (1 if src.size and src[0] else 0))
+    meta = ep.meta
+    opts = {"epsilon": list(meta.get("epsilon", [0, 0, 0, 0])), "action_scale": meta.get("action_scale", 1.0)}
+    return {"index": int(path.stem.split("_")[-1]), "seed": meta.get("seed"), "path": path.name,
+            "success": bool(ep.success and ep.complete), "steps": ep.num_steps,
+            "sim_fault": bool(meta.get("sim_fault", False)), "version": meta.get("weights_version", 0),
+            "takeovers": starts, "correction_steps": int(src.sum()), "level": meta.get("curriculum_level", 0),
+            "options": opts, "actor": meta.get("actor", 0)}
+
+
+def math_ceil(x: float) -> int:
+    """ceil with a tolerance, so 0.99 * 100 is 99."""
+    import math
+
+    return int(math.ceil(x - 1e-9))
+
+
+def episode_row(r: Any, index: int, *, takeovers: int, correction_steps: int, level: int,
+                options: dict[str, Any], version: int = 0) -> dict[str, Any]:
+    """The report row of an episode run in this process (the sync loop), as an actor process writes it."""
+    return {"index": index, "seed": r.seed, "path": episode_log_name(index), "success": r.success,
+            "steps": r.steps, "sim_fault": r.sim_fault, "version": version, "takeovers": takeovers,
+            "correction_steps": correction_steps, "level": level,
+            "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}, "actor": 0}
+
+
+# ------------------------------------------------------------------------------------------- the loops
+class SyncLoop:
+    """Actor and learner alternating in one process (bit-reproducible for a seed)."""
+
+    def __init__(self, run: Run) -> None:
+        self.run = run
+        p = run.parts
+        spec = p.actor_spec
+        self.actor = build_actor(spec)
+        self.actor.network = p.learner.actor  # the learner's own network acts
+        self.actor.policy.actor = p.learner.actor
+
+    def go(self) -> None:
+        run, cfg, learner = self.run, self.run.cfg, self.run.parts.learner
+        logs = cfg.out / "online_logs"
+        while not run.done():
+            i = run.state.next_index
+            path = logs / episode_log_name(i) if cfg.log_online else None
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                if path.exists():  # a resumed run: never overwrite a log
+                    run.state.next_index += 1
+                    continue
+            ctl = run.control()
+            meta = {"learner_steps": learner.steps, "phase": "online", "curriculum_level": ctl["level"],
+                    "actor": 0, "weights_version": learner.steps}
+            out = self.actor.run(index=i, seed=episode_seed(cfg.seed + TRAIN_SEED_OFFSET, i), out_path=path,
+                                 options=ctl["options"], meta=meta, takeovers_left=ctl["corrections_left"])
+            run.state.next_index += 1
+            r = out.result
+            row = episode_row(r, i, takeovers=out.takeovers, correction_steps=out.correction_steps,
+                              level=ctl["level"], options=ctl["options"], version=learner.steps)
+            run.receive(r.episode, row)
+            m = learner.run(run.parts.replay, int(round(r.steps * cfg.updates_per_step)))
+            run.after_episode(row, m)
+
+
+@dataclasses.dataclass
+class _ActorProc:
+    actor_id: int
+    proc: subprocess.Popen
+    tail: ReportTail
+    started: float
+
+
+class AsyncLoop:
+    """The learner here, ``cfg.actors`` actor processes; see the module doc."""
+
+    POLL_UPDATES = 20
+    """Learner updates between looks at the actors' reports."""
+
+    def __init__(self, run: Run) -> None:
+        self.run = run
+        self.store = WeightStore(run.cfg.out / WEIGHTS)
+        self.actors: dict[int, _ActorProc] = {}
+        self.heartbeat = Heartbeat(run.cfg.out / LEARNER_ALIVE, period_s=0.5)
+        self._last_pub = -1
+        self._last_check = 0.0
+
+    def publish(self, stop: bool = False) -> None:
+        learner = self.run.parts.learner
+        self.run.state.version += 1
+        self.store.publish(learner.actor.state_dict(), version=self.run.state.version,
+                           learner_steps=learner.steps, control=self.run.control(stop=stop))
+        self._last_pub = learner.steps
+
+    def spawn(self, actor_id: int) -> None:
+        out = self.run.cfg.out
+        log = open(out / "actors" / f"actor_{actor_id}.log", "ab")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "shield_data.training.actor_process", str(out), str(actor_id)],
+                                stdout=log, stderr=subprocess.STDOUT, env=env)
+        log.close()
+        old = self.actors.get(actor_id)
+        tail = old.tail if old is not None else ReportTail(actor_report(out, actor_id))
+        self.actors[actor_id] = _ActorProc(actor_id, proc, tail, time.monotonic())
+
+    def check_actors(self) -> None:
+        """Restart an actor that died or whose heartbeat is older than the deadline (killing it first)."""
+        now = time.monotonic()
+        if now - self._last_check < 0.5:
+            return
+        self._last_check = now
+        deadline = self.run.cfg.heartbeat_deadline_s
+        for a in list(self.actors.values()):
+            dead = a.proc.poll() is not None
+            age = Heartbeat.age(actor_alive(self.run.cfg.out, a.actor_id))
+            stalled = not dead and now - a.started > deadline and age > deadline
+            if dead or stalled:
+                if stalled:
+                    a.proc.kill()
+                    a.proc.wait()
+                why = (f"exited with code {a.proc.returncode}" if dead else f"stalled: no heartbeat for {age:.0f} s")
+                self.run.runlog.event(Note(f"actor {a.actor_id} {why}; restarting it"))
+                self.run.state.actor_restarts += 1
+                self.drain(a)
+                self.spawn(a.actor_id)
+
+    def drain(self, a: _ActorProc) -> int:
+        """Receive the episodes an actor has reported since the last look."""
+        run = self.run
+        n = 0
+        for row in a.tail.read():
+            path = run.cfg.out / "online_logs" / row["path"]
+            ep = read_episode(path)
+            run.receive(ep, row)
+            run.after_episode(row, run.parts.learner.last_metrics)
+            n += 1
+            if run.done():
+                break
+        return n
+
+    def go(self) -> None:
+        run, cfg = self.run, self.run.cfg
+        learner = run.parts.learner
+        (cfg.out / "actors").mkdir(parents=True, exist_ok=True)
+        (cfg.out / "online_logs").mkdir(parents=True, exist_ok=True)
+        spec = {**run.parts.actor_spec, "start_index": run.state.next_index}
+        tmp = cfg.out / f".{pathlib.Path(SPEC).name}.tmp"
+        (cfg.out / SPEC).parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(spec))
+        os.replace(tmp, cfg.out / SPEC)
+        self.publish()
+        for i in range(cfg.actors):
+            self.spawn(i)
+        try:
+            while not run.done():
+                self.heartbeat.beat()
+                for a in self.actors.values():
+                    self.drain(a)
+                    if run.done():
+                        break
+                if run.done():
+                    break
+                self.check_actors()
+                learner.run(run.parts.replay, self.POLL_UPDATES)
+                if learner.steps - self._last_pub >= cfg.publish_every:
+                    self.publish()
+        finally:
+            self.shutdown()
+
+    def shutdown(self) -> None:
+        """Publish the stop flag, give the actors a moment to finish, then end them; take what they sent."""
+        try:
+            self.store.publish_control({"stop": True})
+        except OSError:
+            pass
+        t = time.monotonic()
+        for a in self.actors.values():
+            while a.proc.poll() is None and time.monotonic() - t < 10:
+                time.sleep(0.02)
+            if a.proc.poll() is None:
+                a.proc.terminate()
+                try:
+                    a.proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    a.proc.kill()
+                    a.proc.wait()
+        # the episodes they finished meanwhile are logged and reported: into the books (not past the stop)
+        run = self.run
+        stopping = run.stop
+        for a in self.actors.values():
+            for row in a.tail.read():
+                path = run.cfg.out / "online_logs" / row["path"]
+                try:
+                    ep = read_episode(path)
+                except Exception:  # noqa: BLE001 - a log torn by the kill stays for resume
+                    continue
+                run.receive(ep, row)
+        run.stop = stopping
+        run.state.next_index = max([run.state.next_index, *[int(r["index"]) + 1 for r in self._all_reports()]])
+
+    def _all_reports(self) -> list[dict[str, Any]]:
+        rows: list[dict[str, Any]] = []
+        for p in sorted((self.run.cfg.out / "actors").glob("actor_*.jsonl")):
+            rows.extend(read_reports(p))
+        return rows
+
+
+def check_resumable(run_dir: pathlib.Path) -> None:
+    """Refuse ``--resume`` of a directory that holds no checkpoint of a run."""
+    if not (run_dir / CHECKPOINT_DIR / STATE_FILE).is_file() or not (run_dir / "config.json").is_file():
+        raise ConfigError("--resume", str(run_dir), "holds no checkpoint of a training run (checkpoint/state.json "
+                                                    "and config.json)")
+
+
+def seeds_disjoint(seed: int, n: int) -> bool:
+    """Whether the first ``n`` training and validation episode seeds of a run share no value."""
+    a = {episode_seed(seed + TRAIN_SEED_OFFSET, i) for i in range(n)}
+    b = {episode_seed(seed + VALIDATION_SEED_OFFSET, i) for i in range(n)}
+    return not (a & b)
+
+
+__all__ = ["AsyncLoop", "Parts", "Run", "SyncLoop", "build_parts", "check_resumable", "make_replay"]
