@@ -91,6 +91,8 @@ class TrainConfig:
         offline_steps: gradient updates on the dataset before acting.
         online_episodes: maximum online episodes.
         online_minutes: wall-clock budget of the online phase.
+        cpu_minutes: CPU-time budget of the whole run (learner and actor processes, offline phase and
+            validation included); None: no CPU budget.
         updates_per_step: gradient updates per online env step (the synchronous loop).
         target_success: stop when the last ``window`` online episodes reach this success rate and the
             actor then passes ``validation_episodes`` held-out validation episodes at the same rate.
@@ -130,6 +132,7 @@ class TrainConfig:
     offline_steps: int = 2000
     online_episodes: int = 600
     online_minutes: float = 8.0
+    cpu_minutes: float | None = None
     updates_per_step: float = 1.0
     target_success: float = 0.99
     window: int = 100

@@ -124,6 +124,7 @@ class RunState:
     next_validation: int = 0
     curriculum: dict[str, Any] = dataclasses.field(default_factory=dict)
     actor_restarts: int = 0
+    cpu_s: float = 0.0
 
 
 class Run:
@@ -140,6 +141,8 @@ class Run:
         self.stop_reason = ""
         self.shipped: dict[str, Any] = {}
         self._validator: EpisodeActor | None = None
+        self.loop: Any = None
+        self._cpu0 = cpu_seconds()
 
     # ---------------------------------------------------------------------------------------- offline
     def offline(self) -> None:
@@ -204,7 +207,17 @@ class Run:
             self.stop, self.stop_reason = StopReason.EPISODES, "online_episodes reached"
         elif self.online_s > self.cfg.online_minutes * 60:
             self.stop, self.stop_reason = StopReason.TIME, "online_minutes reached"
+        elif self.cfg.cpu_minutes is not None and self.cpu_s() > self.cfg.cpu_minutes * 60:
+            self.stop, self.stop_reason = StopReason.TIME, "cpu_minutes reached"
         return self.stop is not None
+
+    def cpu_s(self) -> float:
+        """CPU seconds of the run so far: this process, its finished children and its live actors, plus
+        what a resumed run had used before."""
+        return self.state.cpu_s + cpu_seconds() + sum(proc_cpu_seconds(pid) for pid in self.live_pids()) - self._cpu0
+
+    def live_pids(self) -> list[int]:
+        return [] if self.loop is None else self.loop.live_pids()
 
     # ---------------------------------------------------------------------------------------- episodes
     def receive(self, ep: Any, row: dict[str, Any]) -> None:
@@ -242,7 +255,7 @@ class Run:
                              "replay": len(self.parts.replay), "replay_sources": self.source_counts(),
                              "env_steps": st.env_steps, "corrections": st.takeovers,
                              "correction_steps": st.correction_steps, "actor_version": row.get("version", 0),
-                             "actor": row.get("actor", 0), "window_n": len(self.recent), **metrics,
+                             "actor": row.get("actor", 0), "window_n": len(self.recent), "cpu_s": self.cpu_s(), **metrics,
                              "wall_s": self.elapsed}, flush=True)
         self.tick("online", st.episodes)
         full = len(self.recent) == cfg.window
@@ -331,6 +344,9 @@ class Run:
         st.online_s = self.online_s
         if self.t_online is not None:
             self.t_online = time.perf_counter()
+        now = cpu_seconds() + sum(proc_cpu_seconds(pid) for pid in self.live_pids())
+        st.cpu_s += now - self._cpu0
+        self._cpu0 = now
         name = f"learner_{learner.steps:09d}.safetensors"
         learner.save_state(ck / name)
         if self.best_state is not None:
@@ -391,7 +407,7 @@ class Run:
                 "selected_success": self.shipped.get("success", self.rate),
                 "validations": st.validations, "mode": "sync" if self.cfg.sync else "async",
                 "actors": 0 if self.cfg.sync else self.cfg.actors, "actor_restarts": st.actor_restarts,
-                "wall_s": self.elapsed, "online_s": self.online_s}
+                "wall_s": self.elapsed, "online_s": self.online_s, "cpu_s": self.cpu_s()}
 
     def finish(self) -> dict[str, Any]:
         """Select, save the shipped actor and the summary; returns the summary."""
@@ -420,6 +436,23 @@ def row_from_log(path: pathlib.Path, ep: Any) -> dict[str, Any]:
             "options": opts, "actor": meta.get("actor", 0)}
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process and of its waited-for children (the actor processes) so far."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def proc_cpu_seconds(pid: int) -> float:
+    """CPU seconds (user + system) of a live process from /proc (0 where unavailable)."""
+    try:
+        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def math_ceil(x: float) -> int:
     """ceil with a tolerance, so 0.99 * 100 is 99."""
     import math
@@ -442,6 +475,7 @@ class SyncLoop:
 
     def __init__(self, run: Run) -> None:
         self.run = run
+        run.loop = self
         p = run.parts
         spec = p.actor_spec
         self.actor = build_actor(spec)
@@ -472,6 +506,9 @@ class SyncLoop:
             m = learner.run(run.parts.replay, int(round(r.steps * cfg.updates_per_step)))
             run.after_episode(row, m)
 
+    def live_pids(self) -> list[int]:
+        return []
+
 
 @dataclasses.dataclass
 class _ActorProc:
@@ -489,11 +526,15 @@ class AsyncLoop:
 
     def __init__(self, run: Run) -> None:
         self.run = run
+        run.loop = self
         self.store = WeightStore(run.cfg.out / WEIGHTS)
         self.actors: dict[int, _ActorProc] = {}
         self.heartbeat = Heartbeat(run.cfg.out / LEARNER_ALIVE, period_s=0.5)
         self._last_pub = -1
         self._last_check = 0.0
+
+    def live_pids(self) -> list[int]:
+        return [a.proc.pid for a in self.actors.values() if a.proc.poll() is None]
 
     def publish(self, stop: bool = False) -> None:
         learner = self.run.parts.learner
