@@ -1,0 +1,325 @@
+"""Learner speed: DDPGLearner against a bare PyTorch loop, and the actor's env rate beside a running learner.
+
+* ``learner_ratio``: updates/s of ``DDPGLearner.run`` on a replay filled from real scripted nist-usb
+  episodes ÷ a bare, CleanRL-style PyTorch loop written here with the same ``Actor``/``Critic`` modules and
+  sizes, batch size, Adam optimisers (same learning rates and weight decay), 1-step + n-step TD losses with
+  the same target bounds and Polyak update, sampling its minibatches from the same numpy arrays (target
+  >= 0.85). The two are timed in turn (A, B, A, B, ...) in this process and the medians divided.
+* ``actor_ratio``: env steps/s of an ``EpisodeActor`` (the async system's actor: MCAP log per episode,
+  ``keep=True``) on the same episode seeds while a learner process runs ``DDPGLearner`` updates
+  continuously (multiprocessing spawn, one thread each) ÷ the same actor with the learner process idle
+  (target >= 0.8; needs two free cores). Alone and beside the learner are timed in turn; medians.
+  ``actor_cpu_ratio`` divides env steps per CPU second of the actor process instead: near 1 when the
+  learner slows the actor only by taking a core that was not free (a loaded machine), below 1 when it
+  interferes otherwise (caches, memory bandwidth, the logging disk).
+* ``--time-to-target`` (off by default; ~10+ minutes): the demo preset (25 scripted demos, floating plug,
+  no sensor noise, epsilon (1.5, 1.5, 1) mm) trained to 99% success, asynchronous vs ``--sync``, the same
+  seed, in wall seconds and env steps.
+
+Every process uses ``torch.set_num_threads(1)``. Prints ``name: value`` lines and ends with the headline
+``ratio: R`` (the learner ratio).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import multiprocessing as mp
+import os
+import pathlib
+import shutil
+import statistics
+import tempfile
+import time
+import warnings
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+TASK = "nist-usb"
+MODALITY = "pose-ft"
+
+
+def _torch_setup() -> None:
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as train() does
+    warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
+
+
+def _env():
+    from shield_data.sim_collect.env import InsertionEnv
+
+    return InsertionEnv(TASK, MODALITY, robot="floating", sensor_noise=False)
+
+
+def collect_episodes(n: int, seed: int = 0) -> list:
+    """``n`` scripted nist-usb episodes as ``EpisodeData`` (what the replay takes)."""
+    from shield_data.sim_collect.collector import episode_seed, run_episode
+    from shield_data.sim_collect.policies import make_scripted_policy
+    from shield_data.training.episodes import from_episode
+
+    env = _env()
+    pol = make_scripted_policy("scripted", env.spec_task)
+    return [from_episode(run_episode(env, pol, seed=episode_seed(seed, i), index=i, keep=True).episode)
+            for i in range(n)]
+
+
+def build_learner(episodes: list, seed: int = 0):
+    """(featurizer, replay, learner) with the default configs, the replay holding ``episodes``."""
+    from shield_data import schema
+    from shield_data.training.ddpg import DDPGConfig, DDPGLearner
+    from shield_data.training.episodes import add_episodes
+    from shield_data.training.features import Featurizer
+    from shield_data.training.replay import UniformReplay
+
+    cfg = DDPGConfig()
+    feat = Featurizer(MODALITY)
+    action_dim = len(schema.ACTION_NAMES_XYZRZ)
+    replay = UniformReplay(feat.dim, action_dim, gamma=cfg.gamma, n_step=cfg.n_step)
+    add_episodes(replay, feat, episodes)
+    learner = DDPGLearner(cfg, action_dim, feat.indices, feat.scale, seed=seed)
+    return feat, replay, learner
+
+
+# --------------------------------------------------------------------------------------- bare PyTorch
+class BareDDPG:
+    """The plain loop, CleanRL's ``ddpg_continuous_action.py`` shape, on the learner's own module classes."""
+
+    def __init__(self, learner, replay, seed: int = 0) -> None:
+        from shield_data.training.networks import Actor, Critic, ObsEncoder
+
+        cfg = learner.cfg
+        self.cfg = cfg
+        enc = learner.actor.encoder
+        indices, scale = enc.indices.tolist(), (1.0 / enc.inv_scale).tolist()
+        action_dim = learner.actor.net[-2].out_features
+        torch.manual_seed(seed)
+        self.actor = Actor(ObsEncoder(indices, scale), action_dim, cfg.hidden)
+        self.qf = Critic(ObsEncoder(indices, scale), action_dim, cfg.hidden, layer_norm=cfg.critic_layer_norm)
+        self.actor_t = copy.deepcopy(self.actor)
+        self.qf_t = copy.deepcopy(self.qf)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, weight_decay=cfg.weight_decay)
+        self.q_opt = torch.optim.Adam(self.qf.parameters(), lr=cfg.critic_lr, weight_decay=cfg.weight_decay)
+        self.data = replay._data  # the very arrays the learner samples from
+        self.size = replay.size
+        self.rng = np.random.default_rng([seed, 7])
+
+    def run(self, num_steps: int) -> None:
+        cfg, d = self.cfg, self.data
+        for _ in range(num_steps):
+            idx = self.rng.integers(0, self.size, size=cfg.batch_size)
+            obs = torch.from_numpy(d["obs"][idx])
+            act = torch.from_numpy(d["action"][idx])
+            rew = torch.from_numpy(d["reward"][idx])
+            nxt = torch.from_numpy(d["next_obs"][idx])
+            disc1 = torch.from_numpy(d["discount1"][idx])
+            nobs = torch.from_numpy(d["nobs"][idx])
+            nret = torch.from_numpy(d["nreturn"][idx])
+            ndisc = torch.from_numpy(d["ndiscount"][idx])
+            with torch.no_grad():
+                y1 = rew + disc1 * self.qf_t(nxt, self.actor_t(nxt))
+                yn = nret + ndisc * self.qf_t(nobs, self.actor_t(nobs))
+                if cfg.target_bounds is not None:
+                    y1 = y1.clamp(*cfg.target_bounds)
+                    yn = yn.clamp(*cfg.target_bounds)
+            q = self.qf(obs, act)
+            qf_loss = F.mse_loss(q, y1) + cfg.n_step_weight * F.mse_loss(q, yn)
+            self.q_opt.zero_grad()
+            qf_loss.backward()
+            self.q_opt.step()
+
+            actor_loss = -self.qf(obs, self.actor(obs)).mean()
+            self.actor_opt.zero_grad()
+            actor_loss.backward()
+            self.actor_opt.step()
+
+            with torch.no_grad():
+                for p, tp in zip(self.actor.parameters(), self.actor_t.parameters()):
+                    tp.data.copy_(cfg.tau * p.data + (1 - cfg.tau) * tp.data)
+                for p, tp in zip(self.qf.parameters(), self.qf_t.parameters()):
+                    tp.data.copy_(cfg.tau * p.data + (1 - cfg.tau) * tp.data)
+
+
+def bench_learner(episodes: list, steps: int, repeats: int) -> dict[str, float]:
+    _, replay, learner = build_learner(episodes)
+    bare = BareDDPG(learner, replay)
+    learner.run(replay, 50)  # warm up both
+    bare.run(50)
+    a, b = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        learner.run(replay, steps)
+        a.append(steps / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        bare.run(steps)
+        b.append(steps / (time.perf_counter() - t0))
+    ratios = [x / y for x, y in zip(a, b)]
+    return {"replay_transitions": len(replay), "batch_size": learner.cfg.batch_size,
+            "learner_steps_per_s": statistics.median(a), "bare_torch_steps_per_s": statistics.median(b),
+            "learner_ratio_pairwise_median": statistics.median(ratios),
+            "learner_ratio": statistics.median(a) / statistics.median(b)}
+
+
+# ---------------------------------------------------------------------------------- actor + learner
+def _learner_proc(episodes: list, ready, go, stop, queue) -> None:
+    """Runs learner updates while ``go`` is set; reports (updates, seconds) of each busy period."""
+    _torch_setup()
+    _, replay, learner = build_learner(episodes, seed=1)
+    learner.run(replay, 20)
+    ready.set()
+    while not stop.is_set():
+        if not go.wait(0.05):
+            continue
+        n, t0 = 0, time.perf_counter()
+        while go.is_set() and not stop.is_set():
+            learner.run(replay, 20)
+            n += 20
+        queue.put((n, time.perf_counter() - t0))
+
+
+def _actor_pass(actor, seeds: list[int], out_dir: pathlib.Path) -> tuple[int, float, float]:
+    """The episodes of ``seeds``, each logged to a fresh MCAP file as the async actor does; returns (env
+    steps, wall seconds, this process's CPU seconds)."""
+    steps, t0, c0 = 0, time.perf_counter(), time.process_time()
+    for i, seed in enumerate(seeds):
+        path = out_dir / f"episode_{len(list(out_dir.iterdir())):06d}.mcap"
+        r = actor.run(index=i, seed=seed, out_path=path, options={}, meta={})
+        steps += r.result.steps
+    return steps, time.perf_counter() - t0, time.process_time() - c0
+
+
+def bench_actor(episodes: list, n_episodes: int, repeats: int) -> dict[str, float]:
+    from shield_data import schema
+    from shield_data.sim_collect.collector import episode_seed
+    from shield_data.training.actor import EpisodeActor
+    from shield_data.training.ddpg import DDPGConfig
+    from shield_data.training.features import Featurizer
+    from shield_data.training.networks import Actor, ObsEncoder
+
+    feat = Featurizer(MODALITY)
+    torch.manual_seed(0)
+    net = Actor(ObsEncoder(feat.indices, feat.scale), len(schema.ACTION_NAMES_XYZRZ), DDPGConfig().hidden)
+    actor = EpisodeActor(_env(), net, feat)
+    seeds = [episode_seed(1_000_003, i) for i in range(n_episodes)]
+    out_dir = pathlib.Path(tempfile.mkdtemp(prefix="shield-learner-speed-"))
+
+    ctx = mp.get_context("spawn")
+    ready, go, stop, queue = ctx.Event(), ctx.Event(), ctx.Event(), ctx.Queue()
+    proc = ctx.Process(target=_learner_proc, args=(episodes, ready, go, stop, queue), daemon=True)
+    proc.start()
+    try:
+        if not ready.wait(300):
+            raise RuntimeError("the learner process did not start")
+        _actor_pass(actor, seeds[:1], out_dir)  # warm up
+        alone, beside, lrates, cpu_alone, cpu_beside = [], [], [], [], []
+        for _ in range(repeats):
+            n, t, c = _actor_pass(actor, seeds, out_dir)
+            alone.append(n / t)
+            cpu_alone.append(n / c)
+            go.set()
+            time.sleep(0.2)  # the learner is busy before the actor starts
+            n, t, c = _actor_pass(actor, seeds, out_dir)
+            go.clear()
+            beside.append(n / t)
+            cpu_beside.append(n / c)
+            k, s = queue.get(timeout=60)
+            lrates.append(k / s)
+    finally:
+        stop.set()
+        go.clear()
+        proc.join(10)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join()
+        shutil.rmtree(out_dir, ignore_errors=True)
+    ratios = [x / y for x, y in zip(beside, alone)]
+    return {"actor_episodes_per_pass": n_episodes, "actor_env_steps_per_pass": n,
+            "env_steps_per_s_alone": statistics.median(alone),
+            "actor_env_steps_per_s_with_learner": statistics.median(beside),
+            "learner_steps_per_s_beside_actor": statistics.median(lrates),
+            "env_steps_per_cpu_s_alone": statistics.median(cpu_alone),
+            "env_steps_per_cpu_s_with_learner": statistics.median(cpu_beside),
+            "actor_cpu_ratio": statistics.median(cpu_beside) / statistics.median(cpu_alone),
+            "actor_ratio_pairwise_median": statistics.median(ratios),
+            "actor_ratio": statistics.median(beside) / statistics.median(alone)}
+
+
+# ------------------------------------------------------------------------------------ time to target
+def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
+    """The demo preset's pipeline (``shield_data.demo.run_demo``): 25 scripted demos -> MCAP -> LeRobot,
+    then one training run to 99% success each asynchronous and synchronous, the same seed."""
+    from shield_data.converters import convert_logs
+    from shield_data.demo import DemoConfig
+    from shield_data.sim_collect.collector import collect
+    from shield_data.sim_collect.env import InsertionEnv
+    from shield_data.sim_collect.policies import make_scripted_policy
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.loop import TrainConfig, train
+
+    dc = DemoConfig(seed=seed)
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="shield-ttt-"))
+    task = get_task(TASK).replace(epsilon=tuple(dc.epsilon))
+    if not dc.yaw_alignment:
+        task = task.replace(demo=tuple(kv for kv in task.demo if kv[0] != "yaw_gain"))
+    env = InsertionEnv(task, MODALITY, robot=dc.robot, sensor_noise=dc.sensor_noise)
+    collect(env, make_scripted_policy("scripted", task), episodes=dc.demos, seed=dc.seed, out_dir=tmp / "logs",
+            policy_id="scripted")
+    repo_id = "local/nist-usb-demos"
+    convert_logs(tmp / "logs", repo_id=repo_id, root=tmp / "dataset")
+    out: dict[str, float] = {}
+    for mode, sync in (("async", False), ("sync", True)):
+        cfg = TrainConfig(dataset=tmp / "dataset", repo_id=repo_id, out=tmp / f"run_{mode}", task=task.name,
+                          modality=MODALITY, seed=dc.seed, offline_steps=dc.offline_steps,
+                          online_minutes=online_minutes, robot=dc.robot, epsilon=tuple(dc.epsilon),
+                          sensor_noise=dc.sensor_noise, sync=sync)
+        s = train(cfg)
+        out[f"{mode}_wall_s"] = s["wall_s"]
+        out[f"{mode}_online_s"] = s["online_s"]
+        out[f"{mode}_env_steps"] = s["env_steps"]
+        out[f"{mode}_online_episodes"] = s["online_episodes"]
+        out[f"{mode}_learner_steps"] = s["learner_steps"]
+        out[f"{mode}_final_window_success"] = s["final_window_success"]
+        out[f"{mode}_stop"] = s["stop"]
+    out["async_over_sync_wall"] = out["async_wall_s"] / out["sync_wall_s"]
+    out["async_over_sync_env_steps"] = out["async_env_steps"] / max(1, out["sync_env_steps"])
+    return out
+
+
+def _print(d: dict) -> None:
+    for k, v in d.items():
+        print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=25, help="scripted episodes filling the replay")
+    ap.add_argument("--steps", type=int, default=300, help="updates per timed learner/bare repeat")
+    ap.add_argument("--repeats", type=int, default=7, help="interleaved repeats of each measurement")
+    ap.add_argument("--actor-episodes", type=int, default=8, help="episodes per timed actor pass")
+    ap.add_argument("--actor-repeats", type=int, default=5)
+    ap.add_argument("--no-actor", action="store_true", help="skip the actor-beside-learner measurement")
+    ap.add_argument("--time-to-target", action="store_true", help="also train the demo preset to 99%% async and "
+                                                                  "sync (long: ~10+ minutes)")
+    ap.add_argument("--online-minutes", type=float, default=11.0, help="online budget of each time-to-target run")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    _torch_setup()
+    episodes = collect_episodes(args.episodes)
+    print(f"cpu_count: {os.cpu_count()}")
+    print(f"torch_threads: {torch.get_num_threads()}")
+    lr = bench_learner(episodes, args.steps, args.repeats)
+    _print(lr)
+    ar = None
+    if not args.no_actor:
+        ar = bench_actor(episodes, args.actor_episodes, args.actor_repeats)
+        _print(ar)
+    if args.time_to_target:
+        _print(time_to_target(args.seed, args.online_minutes))
+    print(f"ratio: {lr['learner_ratio']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
