@@ -223,6 +223,14 @@ class SpiralConfig:
         yaw_search: amplitude (rad) of a sinusoidal yaw target about the reset yaw during the spiral, for
             keyed connectors whose key must find its slot (0: none; needs ``yaw_spring`` > 0).
         yaw_search_hz: frequency of that yaw oscillation (Hz).
+        hold_compliance: during a hold after a drop (``drop_depth``), the spiral stops servoing to its held
+            point and the plug yields to the lateral contact force instead, at this normalised board-plane
+            velocity per N, so the lead-in centres it where it dropped (0: servo to the held spiral point,
+            which drags a plug that lags its target out of the lead-in; see docs/baseline.md).
+        stall_force: a lateral contact force (N) above which the plug is caught on an edge of the lead-in: the
+            spiral then stops advancing and the plug yields to that force at ``hold_compliance`` until it
+            falls below, instead of winding its target up to the gap limit and jumping past the hole when
+            the edge lets go (None: never).
         tare: zero the F/T reading at the pre-contact pose (the reset), as integrators bias the sensor before
             a search, which removes the per-episode sensor bias too; False tares only the plug's weight.
     """
@@ -246,6 +254,8 @@ class SpiralConfig:
     yaw_search: float = 0.0
     yaw_search_hz: float = 0.5
     tare: bool = False
+    hold_compliance: float = 0.0
+    stall_force: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("approach_speed", "contact_force", "target_force", "pitch", "spiral_speed", "insert_travel",
@@ -254,10 +264,12 @@ class SpiralConfig:
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"spiral.{name}", v, "must be a positive number")
         for name in ("force_gain", "torque_gain", "lateral_compliance", "dwell_s", "contact_dwell_s",
-                     "yaw_spring", "yaw_search", "yaw_search_hz"):
+                     "yaw_spring", "yaw_search", "yaw_search_hz", "hold_compliance"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"spiral.{name}", v, "must be a non-negative number")
+        if self.stall_force is not None and not (math.isfinite(self.stall_force) and self.stall_force > 0):
+            raise ConfigError("spiral.stall_force", self.stall_force, "must be a positive number or None")
         if self.drop_depth is not None and not 0 < self.drop_depth < self.insert_travel:
             raise ConfigError("spiral.drop_depth", self.drop_depth, f"must be in (0, insert_travel={self.insert_travel})")
 
@@ -303,25 +315,30 @@ class SpiralSearch:
         elif self.phase == "spiral":
             travel = self.z_contact - p[2]
             hold = c.drop_depth is not None and travel > c.drop_depth and self.held < c.dwell_s * c.control_hz
+            # The board's push on the plug is minus the F/T reading; the reading is in the plug frame.
+            cz, sz = math.cos(s[5]), math.sin(s[5])
+            wx, wy = s[12] - z[0], s[13] - z[1]
+            fx, fy = cz * wx - sz * wy, sz * wx + cz * wy
+            stall = (c.stall_force is not None and self.settle == 0 and not hold
+                     and math.hypot(fx, fy) > c.stall_force)
             r = c.pitch * self.theta / (2 * math.pi)
             if self.settle > 0:
                 self.settle -= 1
             elif hold:
                 self.held += 1
-            else:
+            elif not stall:
                 if r > c.max_radius:
                     self.theta, r = 0.0, 0.0
                 self.theta += c.spiral_speed / c.control_hz / max(r, c.pitch)
                 if c.drop_depth is not None and travel <= c.drop_depth:
                     self.held = 0
             goal = self.center + r * np.array([math.cos(self.theta), math.sin(self.theta)])
-            a[:2] = _servo(goal, p[:2], c.control_hz, c.max_lin_speed)
-            if c.lateral_compliance > 0:
-                # The board's push on the plug is minus the F/T reading; the reading is in the plug frame.
-                cz, sz = math.cos(s[5]), math.sin(s[5])
-                wx, wy = s[12] - z[0], s[13] - z[1]
-                fx, fy = cz * wx - sz * wy, sz * wx + cz * wy
-                a[:2] -= c.lateral_compliance * np.array([fx, fy])
+            yielding = (hold or stall) and c.hold_compliance > 0 and self.settle == 0
+            if not yielding:
+                a[:2] = _servo(goal, p[:2], c.control_hz, c.max_lin_speed)
+            if c.lateral_compliance > 0 or yielding:
+                gain = c.hold_compliance if yielding else c.lateral_compliance
+                a[:2] -= gain * np.array([fx, fy])
             a[2] = np.clip(-c.force_gain * (c.target_force - press), -1.0, 1.0)
             if travel > c.insert_travel:
                 self.phase = "insert"

@@ -376,13 +376,14 @@ def _nist(name: str, mount: str, description: str, demo: tuple = (), **kw: objec
 TASKS: dict[str, TaskSpec] = {
     "nist-usb": _nist("nist-usb", "usb-a",
                       "Insert the grasped USB-A plug into the NIST board's USB socket.",
-                      spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0003),
-                              ("dwell_s", 1.5), ("tare", True))),
+                      spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0002),
+                              ("dwell_s", 1.5), ("hold_compliance", 0.1), ("tare", True))),
     "nist-dsub": _nist("nist-dsub", "dsub",
                        "Insert the grasped D-sub plug into the NIST board's D-sub socket.", ccd_tolerance=1e-9,
                        demo=(("search_max_radius", 0.0015),),  # restart the search: 500/500 with sensor noise
-                       spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0003),
-                               ("dwell_s", 2.0), ("pitch", 0.0004), ("tare", True))),
+                       spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0002),
+                               ("dwell_s", 2.0), ("pitch", 0.0004), ("hold_compliance", 0.1),
+                               ("stall_force", 5.0), ("tare", True))),
     "nist-waterproof": _nist("nist-waterproof", "waterproof",
                              "Insert the grasped keyed waterproof plug into the NIST board's round socket.",
                              ccd_tolerance=1e-9, demo=(("settle_depth", 0.0002), ("settle_wiggle", 0.00015),

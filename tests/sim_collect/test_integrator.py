@@ -195,3 +195,41 @@ def test_spiral_config_validation() -> None:
         SpiralConfig(drop_depth=0.002)
     with pytest.raises(ConfigError, match="spiral.yaw_spring"):
         SpiralConfig(yaw_spring=-1.0)
+    with pytest.raises(ConfigError, match="spiral.hold_compliance"):
+        SpiralConfig(hold_compliance=-0.1)
+    with pytest.raises(ConfigError, match="spiral.stall_force"):
+        SpiralConfig(stall_force=0.0)
+
+
+def _spiral_in_contact(policy: SpiralSearch, lateral: tuple[float, float], depth: float = 0.0):
+    """Put ``policy`` in its spiral phase at the origin (no settle) and act once on a state whose tip is
+    ``depth`` below the contact height and whose F/T reads ``lateral`` (N) in x/y; returns (action, policy)."""
+    state = np.zeros(18)
+    state[14] = -10.0  # pressing at the target force
+    policy.reset(np.random.default_rng(0), {"state": state})
+    policy.phase, policy.center, policy.z_contact, policy.settle, policy.theta = "spiral", np.zeros(2), 0.0, 0, 3.0
+    state = state.copy()
+    state[2] = -depth
+    state[12], state[13] = lateral
+    a, _ = policy.act(state.astype(np.float32), {"state": state})
+    return a, policy
+
+
+def test_a_hold_yields_to_the_lead_in_instead_of_servoing_to_the_spiral_point() -> None:
+    """After a drop the plug moves with the board's lateral push (minus the F/T reading), not to the goal."""
+    a, p = _spiral_in_contact(tuned(), (2.0, -1.0), depth=0.00025)
+    assert p.theta == 3.0 and p.held == 1
+    assert a[0] == pytest.approx(-0.2, abs=1e-6) and a[1] == pytest.approx(0.1, abs=1e-6)
+    a, p = _spiral_in_contact(tuned(hold_compliance=0.0), (2.0, -1.0), depth=0.00025)
+    goal = p.cfg.pitch * 3.0 / (2 * math.pi) * np.array([math.cos(3.0), math.sin(3.0)])
+    assert np.allclose(a[:2], np.clip(goal * p.cfg.control_hz / p.cfg.max_lin_speed, -1, 1), atol=1e-6)
+
+
+def test_a_catch_on_an_edge_pauses_the_spiral_and_yields() -> None:
+    """Above ``stall_force`` of lateral force the spiral stops advancing and the plug yields; below, it goes on."""
+    a, p = _spiral_in_contact(tuned(stall_force=5.0), (4.0, -4.0))
+    assert p.theta == 3.0 and a[0] < 0 < a[1]
+    _, p = _spiral_in_contact(tuned(stall_force=5.0), (3.0, -3.0))
+    assert p.theta > 3.0
+    _, p = _spiral_in_contact(tuned(), (4.0, -4.0))  # USB's tuning has no stall rule
+    assert p.theta > 3.0
