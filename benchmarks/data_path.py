@@ -7,18 +7,53 @@ and generic CDR encoder (``mcap_ros2.writer.Writer``), the alternative to our pr
 
 Every ratio compares two runs in this process on the same data. Prints ``name: value`` lines and ends
 with the headline ``ratio: R`` (bulk replay loading speed-up over lerobot's ReplayBuffer; target >= 100).
+
+The size sweep (``replay_<size>_*``, ``--sizes``, default 7k, 80k and 3.6M transitions: the paper's 50 hours
+at 20 Hz) loads each size in a fresh process and reports the load from disk (opening the dataset
+included), the bulk load of an open dataset, lerobot's ``ReplayBuffer.from_lerobot_dataset`` on the same
+open dataset (at the largest size timed on a sample of its episodes and extrapolated by transitions), their
+ratio (target >= 100 at every size) and the process's peak memory (target: 3.6M in < 60 s within 4 GB).
+The 7k set is the collected one (150 spiral episodes); 80k is made by lerobot's own ``aggregate_datasets``
+from copies of it and 3.6M from copies of the 80k one, cached in ``~/.cache/shield-data/bench`` (or
+``$SHIELD_BENCH_CACHE``); the 3.6M one is skipped, with a line that says so, when the disk has too little room.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
+import os
 import pathlib
+import resource
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 
 import numpy as np
 
+SIZES = {"7k": 7_000, "80k": 80_000, "3.6M": 3_600_000}
+BIG_DATASET_FREE_BYTES = 4 << 30
+"""Disk the 3.6M dataset needs where it is cached (its parquet files, with room to spare)."""
+LEROBOT_SAMPLE = 100_000
+"""At most this many transitions go through lerobot's ReplayBuffer; a larger size is extrapolated from them."""
+
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated subset of {', '.join(SIZES)}"
+                                                             f" ('' skips the sweep)")
+    ap.add_argument("--measure", nargs=2, metavar=("ROOT", "LEROBOT_EPISODES"), help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.measure:  # the sweep's child process: one size, its own peak memory
+        print(json.dumps(_measure(pathlib.Path(a.measure[0]), int(a.measure[1]))))
+        return
+    sizes = [x for x in a.sizes.split(",") if x]
+    unknown = set(sizes) - set(SIZES)
+    if unknown:
+        raise SystemExit(f"--sizes: unknown {sorted(unknown)}; known: {', '.join(SIZES)}")
     import datasets as hf_datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.rl.buffer import ReplayBuffer
@@ -114,7 +149,123 @@ def main() -> None:
     print(f"bulk_replay_from_disk_transitions_per_s: {len(rt) / t_disk:.0f}")
     print(f"bulk_replay_transitions_per_s: {len(rt) / t_bulk:.0f}")
     print(f"lerobot_replaybuffer_transitions_per_s: {len(rt) / t_lerobot:.0f}")
+    del rt, rb, lds
+    _sweep(sizes, tmp / "ours")
     print(f"ratio: {t_lerobot / t_bulk:.1f}")
+
+
+def _frames(root: pathlib.Path) -> int:
+    return int(json.loads((root / "meta" / "info.json").read_text())["total_frames"])
+
+
+def _episodes(root: pathlib.Path) -> int:
+    return int(json.loads((root / "meta" / "info.json").read_text())["total_episodes"])
+
+
+def _sweep(sizes: list[str], base: pathlib.Path) -> None:
+    """The size sweep: find (or build) each size's dataset, then load it in a fresh process."""
+    prev = base
+    largest = max(list(SIZES).index(s) for s in sizes) if sizes else -1
+    for size, want in list(SIZES.items())[:largest + 1]:  # increasing: each set is made of copies of the one before
+        root = base if _frames(base) >= 0.9 * want else _big_dataset(prev, want, size)
+        if root is None:
+            return
+        prev = root
+        if size not in sizes:
+            continue
+        n = _frames(root)
+        sample = _episodes(root)
+        if n > LEROBOT_SAMPLE:  # lerobot on the first episodes only, extrapolated by transitions
+            sample = max(1, int(_episodes(root) * LEROBOT_SAMPLE / n))
+        out = subprocess.run([sys.executable, __file__, "--measure", str(root), str(sample)], check=True,
+                             capture_output=True, text=True).stdout
+        m = json.loads(out.strip().splitlines()[-1])
+        t_lerobot = m["t_lerobot_s"] * m["transitions"] / m["lerobot_transitions"]
+        print(f"replay_{size}_transitions: {m['transitions']}")
+        print(f"replay_{size}_load_from_disk_s: {m['t_disk_s']:.2f}")
+        print(f"replay_{size}_bulk_load_s: {m['t_bulk_s']:.3f}")
+        extrapolated = m["lerobot_transitions"] < m["transitions"]
+        note = (f"  # extrapolated from {m['lerobot_transitions']} transitions ({m['t_lerobot_s']:.1f} s)"
+                if extrapolated else "")
+        print(f"replay_{size}_lerobot_replaybuffer_s: {t_lerobot:.1f}{note}")
+        print(f"replay_{size}_ratio: {t_lerobot / m['t_bulk_s']:.1f}")
+        print(f"replay_{size}_peak_rss_mb: {m['peak_rss_mb']:.0f}  # the loading process, interpreter and "
+              f"imports included ({m['imports_rss_mb']:.0f} MB before loading)")
+
+
+def _cache_dir() -> pathlib.Path:
+    return pathlib.Path(os.environ.get("SHIELD_BENCH_CACHE") or pathlib.Path.home() / ".cache" / "shield-data"
+                        / "bench")
+
+
+def _big_dataset(base: pathlib.Path, want: int, size: str) -> pathlib.Path | None:
+    """``want`` transitions or more: copies of ``base`` aggregated by lerobot, with the sidecar tiled to match
+    (episode indices shifted); cached by the base's size. None (and a line saying so) if the disk is short.
+    The copies repeat the same episodes: a load's time and memory depend on the sizes, not on the values."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    from shield_data import schema
+    from shield_data.datasets.format import read_sidecar, write_sidecar
+
+    n_base = _frames(base)
+    copies = math.ceil(want / n_base)
+    cache = _cache_dir()
+    root = cache / f"replay-{size}-{copies}x{n_base}"
+    if (root / schema.SHIELD_EPISODES_FILE).is_file():
+        return root
+    cache.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(cache).free
+    if free < BIG_DATASET_FREE_BYTES:
+        print(f"replay_{size}: skipped  # needs {BIG_DATASET_FREE_BYTES >> 30} GB free in {cache}, "
+              f"has {free / (1 << 30):.1f} GB")
+        return None
+    shutil.rmtree(root, ignore_errors=True)  # a cut build
+    t0 = time.perf_counter()
+    aggregate_datasets(["local/base"] * copies, f"local/replay-{size}", roots=[base] * copies, aggr_root=root)
+    rows, per = [], _episodes(base)
+    side = read_sidecar(base)
+    for c in range(copies):
+        rows += [{**r, "episode_index": int(r["episode_index"]) + c * per} for r in side]
+    write_sidecar(root, rows)
+    print(f"replay_{size}_build_s: {time.perf_counter() - t0:.1f}  # {copies} copies of a {n_base}-transition set "
+          f"by lerobot's aggregate_datasets, cached in {root}")
+    return root
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def _measure(root: pathlib.Path, lerobot_episodes: int) -> dict:
+    """In a fresh process: our load from disk, our bulk load and lerobot's ReplayBuffer (on the first
+    ``lerobot_episodes`` episodes) of the same open dataset, and the peak memory of our loads."""
+    import datasets as hf_datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.rl.buffer import ReplayBuffer
+
+    from shield_data import schema
+    from shield_data.datasets import load_replay
+
+    hf_datasets.disable_progress_bars()
+    imports = _rss_mb()
+    t0 = time.perf_counter()
+    rt = load_replay("local/x", root)
+    t_disk = time.perf_counter() - t0
+    n = len(rt)
+    del rt
+    lds = LeRobotDataset("local/x", root=root)
+    t0 = time.perf_counter()
+    rt = load_replay("local/x", root, dataset=lds)
+    t_bulk = time.perf_counter() - t0
+    peak = _rss_mb()
+    del rt
+    if lerobot_episodes < lds.meta.total_episodes:
+        lds = LeRobotDataset("local/x", root=root, episodes=list(range(lerobot_episodes)))
+    t0 = time.perf_counter()
+    rb = ReplayBuffer.from_lerobot_dataset(lds, device="cpu", state_keys=[schema.OBS_STATE], use_drq=False)
+    t_lerobot = time.perf_counter() - t0
+    return {"transitions": n, "t_disk_s": t_disk, "t_bulk_s": t_bulk, "t_lerobot_s": t_lerobot,
+            "lerobot_transitions": len(rb), "peak_rss_mb": peak, "imports_rss_mb": imports}
 
 
 def _mcap_ros2_write(eps: list, out: pathlib.Path) -> tuple[int, float]:
