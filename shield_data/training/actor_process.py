@@ -94,6 +94,7 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
     control: dict[str, Any] | None = None
     version = -1
     learner_steps = 0
+    sent = 0  # env steps this actor produced since the weights it holds were published
     try:
         while True:
             heartbeat.beat()
@@ -102,6 +103,7 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
                 state, meta = got
                 actor.load_weights(state)
                 control, version, learner_steps = meta["control"], meta["version"], meta["learner_steps"]
+                sent = 0
             if control is not None and control.get("stop"):
                 return 0
             if os.getppid() != ppid or Heartbeat.age(run_dir / LEARNER_ALIVE) > deadline:
@@ -109,6 +111,10 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
                 return 0
             if control is None:  # no weights yet
                 time.sleep(0.05)
+                continue
+            allowed = control.get("allowed_env_steps")
+            if allowed is not None and control["env_steps"] + sent > allowed:  # the learner is behind: wait
+                time.sleep(0.005)
                 continue
             while (logs / episode_log_name(index)).exists():
                 index += n_actors
@@ -125,6 +131,7 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
                            "options": {k: list(v) if isinstance(v, tuple) else v
                                        for k, v in control["options"].items()},
                            "actor": actor_id, "t": time.time()})
+            sent += r.steps
             index += n_actors
     except KeyboardInterrupt:
         return 0

@@ -312,7 +312,7 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     cfg.out.mkdir(parents=True, exist_ok=True)
     if cfg.vae is not None and not resuming:  # the run carries its frozen encoder, so eval needs nothing else
         shutil.copytree(cfg.vae, cfg.out / "vae", ignore=shutil.ignore_patterns(".*"))
-    extra = {"task": cfg.task, "condition": cfg.condition, "modality": cfg.modality, "robot": cfg.robot,
+    extra = {"task": None if demos.offline_only else cfg.task, "condition": cfg.condition, "modality": cfg.modality, "robot": cfg.robot,
              "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "obs_names": featurizer.names,
              "vae": "vae" if cfg.vae is not None else None, "action_names": demos.action_names,
              "state_names": schema.STATE_NAMES, "demos": demos.describe(), "train": cfg.to_json()}

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from shield_data import schema
-from shield_data.errors import ConfigError
+from shield_data.errors import ConfigError, LogError
 from shield_data.logs import read_episode
 from shield_data.progress import Note, StopReason, TrainProgress
 from shield_data.sim_collect.collector import episode_log_name, episode_seed
@@ -188,10 +188,15 @@ class Run:
     def control(self, stop: bool = False) -> dict[str, Any]:
         """The control block published with the weights."""
         left = None
-        if self.cfg.corrector != "none":
-            left = max(0, self.cfg.correction_budget - self.state.takeovers)
+        if self.cfg.corrector != "none":  # at most one takeover per episode, within the run's budget
+            left = min(1, max(0, self.cfg.correction_budget - self.state.takeovers))
+        allowed = None  # the rate limiter: actors wait while the learner is behind updates_per_step
+        if self.cfg.updates_per_step > 0:
+            behind = (self.parts.learner.steps - self.cfg.offline_steps) / self.cfg.updates_per_step
+            allowed = int(behind) + self.cfg.actors * self.parts.task.max_steps
         return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
-                "corrections_left": left, "stop": stop}
+                "corrections_left": left, "stop": stop, "env_steps": self.state.env_steps,
+                "allowed_env_steps": allowed}
 
     def source_counts(self) -> dict[str, int]:
         return dict(zip([s.label for s in schema.ActionSource], self.parts.replay.source_counts.tolist()))
@@ -380,7 +385,11 @@ class Run:
         done = set(self.state.ingested)
         fresh = []
         for p in sorted((self.cfg.out / "online_logs").glob("episode_*.mcap")):
-            ep = read_episode(p, allow_incomplete=True)
+            try:
+                ep = read_episode(p, allow_incomplete=True)
+            except LogError as exc:  # killed before one whole step was written: nothing to recover
+                self.runlog.event(Note(f"resume: skipping {p.name}: {exc}"))
+                continue
             if not ep.num_steps:
                 continue
             if p.name in done:
@@ -523,6 +532,9 @@ class AsyncLoop:
 
     POLL_UPDATES = 20
     """Learner updates between looks at the actors' reports."""
+    STARTUP_S = 60.0
+    """Seconds a spawned actor may take to its first heartbeat (on a busy machine its imports alone can take
+    longer than a short ``heartbeat_deadline_s``, which would restart it for ever)."""
 
     def __init__(self, run: Run) -> None:
         self.run = run
@@ -531,6 +543,7 @@ class AsyncLoop:
         self.actors: dict[int, _ActorProc] = {}
         self.heartbeat = Heartbeat(run.cfg.out / LEARNER_ALIVE, period_s=0.5)
         self._last_pub = -1
+        self._control: dict[str, Any] = {}
         self._last_check = 0.0
 
     def live_pids(self) -> list[int]:
@@ -539,9 +552,15 @@ class AsyncLoop:
     def publish(self, stop: bool = False) -> None:
         learner = self.run.parts.learner
         self.run.state.version += 1
+        self._control = self.run.control(stop=stop)
         self.store.publish(learner.actor.state_dict(), version=self.run.state.version,
-                           learner_steps=learner.steps, control=self.run.control(stop=stop))
+                           learner_steps=learner.steps, control=self._control)
         self._last_pub = learner.steps
+
+    def _changed(self, control: dict[str, Any]) -> bool:
+        """Whether what an episode starts from (reset options, level, corrections left) changed since the
+        last publication; the rate limiter's counts change every update and wait for ``publish_every``."""
+        return any(control.get(k) != self._control.get(k) for k in ("options", "level", "corrections_left"))
 
     def spawn(self, actor_id: int) -> None:
         out = self.run.cfg.out
@@ -564,7 +583,10 @@ class AsyncLoop:
         for a in list(self.actors.values()):
             dead = a.proc.poll() is not None
             age = Heartbeat.age(actor_alive(self.run.cfg.out, a.actor_id))
-            stalled = not dead and now - a.started > deadline and age > deadline
+            up = now - a.started
+            # no beat since it was spawned: still starting (imports, sim), given the longer STARTUP_S
+            limit = max(deadline, self.STARTUP_S) if age >= up else deadline
+            stalled = not dead and up > limit and age > limit
             if dead or stalled:
                 if stalled:
                     a.proc.kill()
@@ -580,13 +602,15 @@ class AsyncLoop:
         run = self.run
         n = 0
         for row in a.tail.read():
+            if row["path"] in run.state.ingested:  # a resumed run's report files hold the episodes it has
+                continue
             path = run.cfg.out / "online_logs" / row["path"]
             ep = read_episode(path)
+            stopped = run.done()
             run.receive(ep, row)
-            run.after_episode(row, run.parts.learner.last_metrics)
+            if not stopped:  # past the stop an episode only goes into the books, as in shutdown
+                run.after_episode(row, run.parts.learner.last_metrics)
             n += 1
-            if run.done():
-                break
         return n
 
     def go(self) -> None:
@@ -613,7 +637,8 @@ class AsyncLoop:
                     break
                 self.check_actors()
                 learner.run(run.parts.replay, self.POLL_UPDATES)
-                if learner.steps - self._last_pub >= cfg.publish_every:
+                # a changed control block (corrections left, curriculum) goes out at once, not k updates later
+                if learner.steps - self._last_pub >= cfg.publish_every or self._changed(run.control()):
                     self.publish()
         finally:
             self.shutdown()
@@ -640,6 +665,8 @@ class AsyncLoop:
         stopping = run.stop
         for a in self.actors.values():
             for row in a.tail.read():
+                if row["path"] in run.state.ingested:
+                    continue
                 path = run.cfg.out / "online_logs" / row["path"]
                 try:
                     ep = read_episode(path)
