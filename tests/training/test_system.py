@@ -298,7 +298,7 @@ def test_liveness_then_resume_after_kill_9(dataset, tmp_path) -> None:
         assert proc.poll() is None, out.read_text()
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-        wait_for(lambda: not actor_pids(run), 20, "the actors to stop after the learner died")
+        wait_for(lambda: not actor_pids(run), 10, "the actors to stop after the learner died")
     finally:
         end(proc)
         for p in actor_pids(run):
