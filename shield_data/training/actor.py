@@ -11,6 +11,7 @@ actor process of the asynchronous system (loading the weights the learner publis
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import pathlib
 from collections.abc import Callable
@@ -48,6 +49,15 @@ def make_corrector(kind: str, task: Any, *, teleop_device: Any = None) -> Wrap |
         device = teleop_device or KeyboardDevice(control_hz=task.control_hz)
         return lambda policy, left: TeleopPolicy(device, policy)
     raise ConfigError("corrector", kind, f"unknown corrector; known: {', '.join(CORRECTORS)}")
+
+
+def open_teleop(actor: EpisodeActor, stack: contextlib.ExitStack) -> None:
+    """For ``--corrector teleop``: open the MuJoCo passive viewer on the actor's env (needs a display) and
+    let its keyboard device correct the agent; the viewer stays open until ``stack`` closes."""
+    from shield_data.sim_collect.teleop import TeleopPolicy, keyboard_teleop
+
+    device = stack.enter_context(keyboard_teleop(actor.env)).device
+    actor.corrector = lambda policy, left: TeleopPolicy(device, policy)
 
 
 @dataclasses.dataclass

@@ -10,6 +10,7 @@ learner's heartbeat goes stale (a dead learner), or on SIGINT/SIGTERM, finishing
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -85,6 +86,11 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
     heartbeat = Heartbeat(actor_alive(run_dir, actor_id), period_s=float(spec.get("heartbeat_s", 0.5)))
     actor = build_actor(spec)
     actor.policy = _Beating(actor.policy, heartbeat)
+    stack = contextlib.ExitStack()
+    if spec.get("corrector") == "teleop":  # a person at this actor's viewer corrects it
+        from shield_data.training.actor import open_teleop
+
+        open_teleop(actor, stack)
     store = WeightStore(run_dir / WEIGHTS)
     reports = ReportWriter(actor_report(run_dir, actor_id))
     logs = run_dir / "online_logs"
@@ -137,6 +143,7 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
         return 0
     finally:
         reports.close()
+        stack.close()
 
 
 def main(argv: list[str] | None = None) -> int:

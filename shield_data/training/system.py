@@ -22,6 +22,7 @@ rebuilding the replay from the dataset plus every online log.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import os
@@ -39,7 +40,7 @@ from shield_data.errors import ConfigError, LogError
 from shield_data.logs import read_episode
 from shield_data.progress import Note, StopReason, TrainProgress
 from shield_data.sim_collect.collector import episode_log_name, episode_seed
-from shield_data.training.actor import EpisodeActor
+from shield_data.training.actor import EpisodeActor, open_teleop
 from shield_data.training.actor_process import (
     LEARNER_ALIVE,
     SPEC,
@@ -490,8 +491,15 @@ class SyncLoop:
         self.actor = build_actor(spec)
         self.actor.network = p.learner.actor  # the learner's own network acts
         self.actor.policy.actor = p.learner.actor
+        self.stack = contextlib.ExitStack()
+        if spec.get("corrector") == "teleop":
+            open_teleop(self.actor, self.stack)
 
     def go(self) -> None:
+        with self.stack:
+            self._go()
+
+    def _go(self) -> None:
         run, cfg, learner = self.run, self.run.cfg, self.run.parts.learner
         logs = cfg.out / "online_logs"
         while not run.done():
