@@ -304,6 +304,8 @@ class Run:
             r = v.run(index=j, seed=episode_seed(cfg.seed + VALIDATION_SEED_OFFSET, j), out_path=None,
                       options=final, meta={"phase": "validation"}).result
             ran += 1
+            if self.loop is not None:  # actors must not take a long validation for a dead learner
+                self.loop.keepalive()
             k += int(r.success)
             fails += int(not r.success)
             if early_stop and (fails > allowed or k >= need):
@@ -526,6 +528,9 @@ class SyncLoop:
     def live_pids(self) -> list[int]:
         return []
 
+    def keepalive(self) -> None:
+        """Nothing waits on this process."""
+
 
 @dataclasses.dataclass
 class _ActorProc:
@@ -556,6 +561,10 @@ class AsyncLoop:
 
     def live_pids(self) -> list[int]:
         return [a.proc.pid for a in self.actors.values() if a.proc.poll() is None]
+
+    def keepalive(self) -> None:
+        """Tell the actors the learner is alive (during work that is not the update loop)."""
+        self.heartbeat.beat()
 
     def publish(self, stop: bool = False) -> None:
         learner = self.run.parts.learner
