@@ -308,16 +308,22 @@ class InsertionTask:
 
     def insertion(self, qpos, board_q: np.ndarray | None = None) -> tuple[float, bool]:
         """(depth of the tip below the socket mouth, tip inside the hole's outline)."""
-        x, y, z = (qpos.tolist() if isinstance(qpos, np.ndarray) else qpos)[:3]
-        hx, hy, hz = self._hole_w0_list
+        q = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
+        return self.depth(q), self.inside(q, board_q)
+
+    def depth(self, q: list[float]) -> float:
+        """Depth of the tip below the socket mouth (m), from the plug's joints as floats."""
+        return -(q[2] - self._hole_w0_list[2])
+
+    def inside(self, q: list[float], board_q=None) -> bool:
+        """Whether the tip lies inside the hole's outline (in the board plane), joints as floats."""
+        hx, hy, _ = self._hole_w0_list
         if board_q is not None and self.motion is not None:
             bx, by = board_q.tolist() if isinstance(board_q, np.ndarray) else board_q
             hx, hy = hx + bx, hy + by
-        depth = -(z - hz)
-        dx, dy = x - hx, y - hy
+        dx, dy = q[0] - hx, q[1] - hy
         c, s = self._sc, self._ss
-        inside = self.spec.socket.contains(c * dx + s * dy, -s * dx + c * dy)
-        return depth, inside
+        return self.spec.socket.contains(c * dx + s * dy, -s * dx + c * dy)
 
 
 class InsertionEnv(gym.Env):
@@ -424,6 +430,7 @@ class InsertionEnv(gym.Env):
                               o.socket_range if o.socket_range is not None else o.socket_speed,
                               f"task {self.spec_task.name} ({self.condition}) has no circling socket")
         q = self.task.sample_reset(self.np_random, self.options)
+        self._hole_yaw_rel = float(self.task.nominal[3] - self.task.reset_q[3])
         noise_rng = self._noise_streams.generator(seed)  # its own stream: the reset above is unchanged
         self._noise = (self.sensor_noise.start(noise_rng, self.spec_task.control_hz)
                        if o.noise and self.sensor_noise.enabled else None)
@@ -442,7 +449,7 @@ class InsertionEnv(gym.Env):
         ctrl, self._last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
         if ph.moving:  # the board's drive: reach the trajectory's next point in one period
             hz = self.spec_task.control_hz
-            (bx, by), (ax, ay) = task.board_target((self._t + 1) / hz), ph.data.act[6:8].tolist()
+            (bx, by), (ax, ay) = task.board_target((self._t + 1) / hz), ph.board_lists()[1]
             ctrl = [*ctrl, (bx - ax) * hz, (by - ay) * hz]
         self._wrench = ph.step(ctrl, self.nstep)
         self._t += 1
@@ -451,9 +458,9 @@ class InsertionEnv(gym.Env):
         reason = ph.fault(w, q, v)
         fault = bool(reason)
         self._update_state(q, v)
-        board = ph.board_qpos.tolist() if ph.moving else None
-        depth, inside = task.insertion(q, board)
-        success = (not fault) and inside and depth >= task.success_depth
+        board = ph.board_lists()[0] if ph.moving else None
+        # The outline test only at depth (it is the costly half on the polygon sockets, e.g. HDMI).
+        success = (not fault) and task.depth(q) >= task.success_depth and task.inside(q, board)
         out = task.outside(q)
         fx, fy, fz, tx, ty, tz = w
         over = math.sqrt(fx * fx + fy * fy + fz * fz) > self.spec_task.force_limit or (
@@ -533,7 +540,7 @@ class InsertionEnv(gym.Env):
         info = {"state": self._state.copy(), "step": self._t, "success": success, "sim_fault": bool(fault),
                 "true_state": (self._state if self._noise is None else self._true_state).copy(),
                 "hole_rel": self.task.hole_rel(board), "is_success": success,
-                "hole_yaw_rel": float(self.task.nominal[3] - self.task.reset_q[3]),
+                "hole_yaw_rel": self._hole_yaw_rel,
                 "insertion_time_s": (self._success_step / self.spec_task.control_hz
                                      if self._success_step is not None else None)}
         if fault:

@@ -62,7 +62,9 @@ class PlugPhysics:
     def _ft_mean(self) -> list[float]:
         """The wrench (6 floats) averaged over the last control period's physics steps: the mean needs no
         ordering of the circular buffers, every slot of force and torque is summed."""
-        np.add.reduce(self._ft_samples, axis=1, out=self._mean23)
+        # einsum sums each slot's samples in order, as np.add.reduce does here (bit-identical, tested),
+        # with less set-up on this strided view: about 2 us against 4.5 us per control step.
+        np.einsum("ijk->ik", self._ft_samples, out=self._mean23)
         inv = self._inv_n
         return [x * inv for x in self._mean.tolist()]
 
@@ -89,6 +91,15 @@ class PlugPhysics:
         """Board displacement (x, y) from its rest pose, in the base frame (zeros for a static board)."""
         return self.data.qpos[self._bq] if self.moving else np.zeros(2)
 
+    def board_lists(self) -> tuple[list[float], list[float]]:
+        """A moving board's displacement and its drive's set point (act 6-7), x and y each, as floats (the
+        env's step; views kept, MjData's arrays never move)."""
+        try:
+            qv, av = self._board_views
+        except AttributeError:
+            qv, av = self._board_views = (self.data.qpos[self._bq], self.data.act[6:8])
+        return qv.tolist(), av.tolist()
+
     def tcp_pose_abs(self) -> np.ndarray:
         """TCP pose in the base frame: x, y, z, qw, qx, qy, qz."""
         d = self.data
@@ -105,7 +116,7 @@ class PlugPhysics:
 
     def max_penetration(self) -> float:
         d = self.data
-        return float(-d.contact.dist.min()) if d.ncon else 0.0
+        return -min(d.contact.dist.tolist()) if d.ncon else 0.0
 
     def _warnings(self) -> np.ndarray:
         return self._warn_view.copy()
@@ -139,6 +150,7 @@ class PlugPhysics:
         if not (abs(vx) <= lin and abs(vy) <= lin and abs(vz) <= lin
                 and abs(wz) <= ang and abs(wy) <= ang and abs(wx) <= ang):
             return "divergence"
-        if d.ncon and -d.contact.dist.min() > self.penetration_limit:
+        # min over a list: the few contacts' distances cost less as floats than as a numpy reduction.
+        if d.ncon and -min(d.contact.dist.tolist()) > self.penetration_limit:
             return "penetration"
         return ""

@@ -248,6 +248,38 @@ def test_control_period_is_mj_step_and_wrench_is_its_average(make_env) -> None:
     assert np.abs(wrench[:3]).max() > 1.0
 
 
+def test_wrench_mean_is_the_in_order_sum_of_the_history_bit_for_bit(make_env) -> None:
+    """The per-step F/T mean (an einsum over the history view, for speed) equals summing each slot's samples
+    in order then scaling by 1/n, bit for bit, as the golden trajectory needs."""
+    env = make_env()
+    env.reset(seed=2)
+    ph = env.physics
+    for a in action_sequence(30, seed=3):
+        env.step(a)
+        samples = ph._ft_samples
+        want = []
+        for sensor in range(2):
+            for k in range(3):
+                acc = 0.0
+                for i in range(samples.shape[1]):
+                    acc += float(samples[sensor, i, k])
+                want.append(acc * ph._inv_n)
+        assert env._wrench == want
+        assert env._wrench == [x * ph._inv_n for x in np.add.reduce(samples, axis=1).ravel().tolist()]
+    assert ph.data.ncon > 0
+
+
+def test_moving_board_float_views_match_mjdata() -> None:
+    env = InsertionEnv("hdmi-moving", "pose-ft", sensor_noise=False)
+    env.reset(seed=0)
+    ph = env.physics
+    for _ in range(3):
+        env.step(np.zeros(4, np.float32))
+        q, act = ph.board_lists()
+        assert q == ph.data.qpos[ph._bq].tolist() == ph.board_qpos.tolist()
+        assert act == ph.data.act[6:8].tolist()
+
+
 def test_ft_reads_the_plug_weight_at_rest(make_env) -> None:
     """The baselines tare the F/T by the plug's weight; at rest the tared press force is zero."""
     env = make_env()
