@@ -83,6 +83,10 @@ class TrainConfig:
         sync: the synchronous loop (actor and learner alternate in one process; bit-reproducible) instead
             of the asynchronous actor and learner processes.
         actors: actor processes of the asynchronous system.
+        executor: where the actors run: local (subprocesses of this process) | ray (Ray actors on a Ray
+            cluster; the learner stays here; docs/scale.md).
+        ray_address: with executor ray, the cluster to join: auto | HOST:PORT (default: start a Ray on this
+            machine). On a cluster the run directory must be on a filesystem every node sees.
         publish_every: learner updates between weight publications to the actors.
         heartbeat_deadline_s: an actor whose heartbeat is older than this is restarted; an actor stops when
             the learner's is.
@@ -94,11 +98,14 @@ class TrainConfig:
         cpu_minutes: CPU-time budget of the whole run (learner and actor processes, offline phase and
             validation included); None: no CPU budget.
         updates_per_step: gradient updates per online env step (the synchronous loop).
-        target_success: stop when the last ``window`` online episodes reach this success rate and the
-            actor then passes ``validation_episodes`` held-out validation episodes at the same rate.
+        target_success: the success rate the actor must reach on the ``validation_episodes`` held-out
+            validation episodes to ship and stop the run.
         window: episodes in the rolling success window.
         validation_episodes: held-out episodes (their own seeds) that check an actor before it is shipped;
             0 ships the last weights unchecked.
+        validate_at: rolling success (full window, final curriculum level) at which the current weights are
+            validated; they ship, and the run stops, when they pass ``target_success`` on the validation
+            episodes (with ``validation_episodes`` 0 the rolling window itself must reach the target).
         log_online: write every online episode to ``out/online_logs`` as MCAP (the asynchronous system's
             transport: always on there).
         sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).
@@ -125,6 +132,8 @@ class TrainConfig:
     seed: int = 0
     sync: bool = False
     actors: int = 1
+    executor: str = "local"
+    ray_address: str | None = None
     publish_every: int = 100
     heartbeat_deadline_s: float = 30.0
     corrector: str = "none"
@@ -137,6 +146,7 @@ class TrainConfig:
     target_success: float = 0.99
     window: int = 100
     validation_episodes: int = 100
+    validate_at: float = 0.9
     log_online: bool = True
     sensor_noise: bool = True
     checkpoint_every: int = 10
@@ -180,11 +190,23 @@ class TrainConfig:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")
         if not self.heartbeat_deadline_s > 0:
             raise ConfigError("heartbeat_deadline_s", self.heartbeat_deadline_s, "must be > 0")
-        if not 0 <= self.target_success <= 1:
-            raise ConfigError("target_success", self.target_success, "must be in [0, 1]")
+        for f in ("target_success", "validate_at"):
+            if not 0 <= getattr(self, f) <= 1:
+                raise ConfigError(f, getattr(self, f), "must be in [0, 1]")
         for f in ("window", "checkpoint_every", "torch_threads", "actors", "publish_every"):
             if getattr(self, f) < 1:
                 raise ConfigError(f, getattr(self, f), "must be >= 1")
+        from shield_data.executors import _import_ray, check_executor_fields
+
+        check_executor_fields(self.executor, None, self.ray_address, prefix="")
+        if self.executor == "ray":
+            if self.sync:
+                raise ConfigError("executor", "ray", "--sync runs in one process: train without --sync to put "
+                                                     "the actors on Ray")
+            if self.corrector == "teleop":
+                raise ConfigError("executor", "ray", "--corrector teleop needs the actor's viewer on this machine: "
+                                                     "use --executor local")
+            _import_ray()  # without the extra: the one-line error that names it
         if not self.sync and not self.log_online:
             raise ConfigError("log_online", False, "the asynchronous system moves every online episode through its "
                                                    "MCAP log: keep --log-online, or train with --sync")

@@ -28,7 +28,6 @@ import json
 import os
 import pathlib
 import subprocess
-import sys
 import time
 from typing import Any
 
@@ -270,15 +269,18 @@ class Run:
             self.best_state = {k: v.detach().clone() for k, v in learner.actor.state_dict().items()}
         if st.episodes % cfg.checkpoint_every == 0:
             self.checkpoint()
-        if full and self.rate >= cfg.target_success and st.episodes >= st.next_validation:
+        # The rolling window mixes the weights of many updates; once it is close to the target, the current
+        # weights are checked on their own held-out validation seeds, and only a pass ships them.
+        trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
+        if full and self.rate >= trigger and st.episodes >= st.next_validation:
             k, n = self.validate(learner.actor.state_dict(), early_stop=True)
             if k >= math_ceil(cfg.target_success * cfg.validation_episodes):
                 self.ship(learner.actor.state_dict(), f"validated at episode {row['index']}: {k}/{n}", k / n)
                 self.stop = StopReason.TARGET
-                self.stop_reason = (f"recent success {self.rate:.2f} >= {cfg.target_success} and validation "
-                                    f"{k}/{n} on held-out seeds")
+                self.stop_reason = (f"recent success {self.rate:.2f} >= {trigger} and validation "
+                                    f"{k}/{n} >= {cfg.target_success} on held-out seeds")
             else:
-                st.next_validation = st.episodes + max(1, cfg.window // 2)
+                st.next_validation = st.episodes + max(1, cfg.window // 5)
 
     # -------------------------------------------------------------------------------------- validation
     def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool) -> tuple[int, int]:
@@ -535,7 +537,7 @@ class SyncLoop:
 @dataclasses.dataclass
 class _ActorProc:
     actor_id: int
-    proc: subprocess.Popen
+    proc: subprocess.Popen | Any  # a launcher's handle (launchers.ActorHandle: a Popen, or a Ray actor's run)
     tail: ReportTail
     started: float
 
@@ -553,6 +555,7 @@ class AsyncLoop:
         self.run = run
         run.loop = self
         self.store = WeightStore(run.cfg.out / WEIGHTS)
+        self.launcher: Any = None  # launchers.SubprocessLauncher, or RayLauncher (--executor ray); made by go()
         self.actors: dict[int, _ActorProc] = {}
         self.heartbeat = Heartbeat(run.cfg.out / LEARNER_ALIVE, period_s=0.5)
         self._last_pub = -1
@@ -560,7 +563,8 @@ class AsyncLoop:
         self._last_check = 0.0
 
     def live_pids(self) -> list[int]:
-        return [a.proc.pid for a in self.actors.values() if a.proc.poll() is None]
+        # a Ray actor's pid is None (its worker may be on another node): its CPU time is not counted
+        return [a.proc.pid for a in self.actors.values() if a.proc.pid is not None and a.proc.poll() is None]
 
     def keepalive(self) -> None:
         """Tell the actors the learner is alive (during work that is not the update loop)."""
@@ -581,11 +585,7 @@ class AsyncLoop:
 
     def spawn(self, actor_id: int) -> None:
         out = self.run.cfg.out
-        log = open(out / "actors" / f"actor_{actor_id}.log", "ab")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "shield_data.training.actor_process", str(out), str(actor_id)],
-                                stdout=log, stderr=subprocess.STDOUT, env=env)
-        log.close()
+        proc = self.launcher.start(actor_id)  # launchers.SubprocessLauncher or RayLauncher
         old = self.actors.get(actor_id)
         tail = old.tail if old is not None else ReportTail(actor_report(out, actor_id))
         self.actors[actor_id] = _ActorProc(actor_id, proc, tail, time.monotonic())
@@ -609,6 +609,8 @@ class AsyncLoop:
                     a.proc.kill()
                     a.proc.wait()
                 why = (f"exited with code {a.proc.returncode}" if dead else f"stalled: no heartbeat for {age:.0f} s")
+                if dead and getattr(a.proc, "error", None):  # a Ray actor: what ended it
+                    why += f" ({a.proc.error})"
                 self.run.runlog.event(Note(f"actor {a.actor_id} {why}; restarting it"))
                 self.run.state.actor_restarts += 1
                 self.drain(a)
@@ -641,6 +643,9 @@ class AsyncLoop:
         tmp.write_text(json.dumps(spec))
         os.replace(tmp, cfg.out / SPEC)
         self.publish()
+        from shield_data.training.launchers import make_launcher
+
+        self.launcher = make_launcher(cfg)
         for i in range(cfg.actors):
             self.spawn(i)
         try:
@@ -677,6 +682,8 @@ class AsyncLoop:
                 except subprocess.TimeoutExpired:
                     a.proc.kill()
                     a.proc.wait()
+        if self.launcher is not None:
+            self.launcher.close()
         # the episodes they finished meanwhile are logged and reported: into the books (not past the stop)
         run = self.run
         stopping = run.stop
