@@ -223,6 +223,9 @@ class SpiralConfig:
         yaw_search: amplitude (rad) of a sinusoidal yaw target about the reset yaw during the spiral, for
             keyed connectors whose key must find its slot (0: none; needs ``yaw_spring`` > 0).
         yaw_search_hz: frequency of that yaw oscillation (Hz).
+        yaw_search_ff: also command the yaw target's own rate (feed-forward, at ``max_rot_speed`` per unit
+            action), so the plug follows the oscillation instead of lagging it through the weak yaw spring
+            (whose 2 s time constant leaves about a third of the amplitude at 0.2 Hz; see docs/baseline.md).
         hold_compliance: during a hold after a drop (``drop_depth``), the spiral stops servoing to its held
             point and the plug yields to the lateral contact force instead, at this normalised board-plane
             velocity per N, so the lead-in centres it where it dropped (0: servo to the held spiral point,
@@ -253,13 +256,15 @@ class SpiralConfig:
     yaw_spring: float = 0.0
     yaw_search: float = 0.0
     yaw_search_hz: float = 0.5
+    yaw_search_ff: bool = False
+    max_rot_speed: float = 0.05
     tare: bool = False
     hold_compliance: float = 0.0
     stall_force: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("approach_speed", "contact_force", "target_force", "pitch", "spiral_speed", "insert_travel",
-                     "max_radius", "max_lin_speed", "control_hz"):
+                     "max_radius", "max_lin_speed", "control_hz", "max_rot_speed"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"spiral.{name}", v, "must be a positive number")
@@ -344,11 +349,14 @@ class SpiralSearch:
                 self.phase = "insert"
         else:
             a[2] = -1.0
-        yaw_goal = 0.0
+        yaw_goal, yaw_ff = 0.0, 0.0
         if c.yaw_search > 0 and self.phase == "spiral":
             self.t_search += 1
-            yaw_goal = c.yaw_search * math.sin(2 * math.pi * c.yaw_search_hz * self.t_search / c.control_hz)
-        a[3] = np.clip(-c.torque_gain * tz - c.yaw_spring * (s[5] - yaw_goal), -1.0, 1.0)
+            w = 2 * math.pi * c.yaw_search_hz
+            yaw_goal = c.yaw_search * math.sin(w * self.t_search / c.control_hz)
+            if c.yaw_search_ff:
+                yaw_ff = c.yaw_search * w * math.cos(w * self.t_search / c.control_hz) / c.max_rot_speed
+        a[3] = np.clip(-c.torque_gain * tz - c.yaw_spring * (s[5] - yaw_goal) + yaw_ff, -1.0, 1.0)
         return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.AGENT
 
 
@@ -370,5 +378,5 @@ def make_scripted_policy(name: str, task_spec: Any) -> Policy:
     if name == "spiral":
         over = dict(getattr(task_spec, "spiral", ()))
         return SpiralSearch(SpiralConfig(max_lin_speed=task_spec.max_lin_speed, control_hz=task_spec.control_hz,
-                                         **over))
+                                         max_rot_speed=task_spec.max_rot_speed, **over))
     raise KeyError(name)

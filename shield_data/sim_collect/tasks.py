@@ -389,9 +389,10 @@ TASKS: dict[str, TaskSpec] = {
                              ccd_tolerance=1e-9, demo=(("settle_depth", 0.0002), ("settle_wiggle", 0.00015),
                                                        ("search_max_radius", 0.0015),
                                                        ("lead", 1.3)),  # moving: lead the arm's lag
-                             spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0003),
-                                     ("dwell_s", 1.5), ("pitch", 0.0003), ("yaw_search", 0.035),
-                                     ("yaw_search_hz", 1.0), ("tare", True))),
+                             spiral=(("target_force", 10.0), ("yaw_spring", 10.0), ("drop_depth", 0.0002),
+                                     ("dwell_s", 1.5), ("pitch", 0.0003), ("hold_compliance", 0.1),
+                                     ("stall_force", 5.0), ("yaw_search", 0.04), ("yaw_search_hz", 0.15),
+                                     ("yaw_search_ff", True), ("tare", True))),
     "hdmi-moving": TaskSpec(
         name="hdmi-moving", gym_id=ENV_IDS["hdmi-moving"],
         description="Insert the grasped HDMI plug into a socket moving on a random circle.",

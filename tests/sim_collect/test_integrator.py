@@ -233,3 +233,19 @@ def test_a_catch_on_an_edge_pauses_the_spiral_and_yields() -> None:
     assert p.theta > 3.0
     _, p = _spiral_in_contact(tuned(), (4.0, -4.0))  # USB's tuning has no stall rule
     assert p.theta > 3.0
+
+
+def test_the_yaw_search_feed_forward_commands_the_yaw_targets_rate() -> None:
+    """With ``yaw_search_ff`` the rz action adds the oscillation's rate (at ``max_rot_speed`` per unit action),
+    so the plug sweeps the whole amplitude instead of a third of it through the yaw spring's lag."""
+    cfg = dict(yaw_search=0.04, yaw_search_hz=0.15, yaw_spring=10.0, torque_gain=0.0, max_rot_speed=0.05)
+    a_ff, p = _spiral_in_contact(tuned(**cfg, yaw_search_ff=True), (0.0, 0.0))
+    a_no, _ = _spiral_in_contact(tuned(**cfg), (0.0, 0.0))
+    w = 2 * math.pi * 0.15
+    t = p.t_search / p.cfg.control_hz
+    assert a_no[3] == pytest.approx(10.0 * 0.04 * math.sin(w * t), abs=1e-6)
+    assert a_ff[3] - a_no[3] == pytest.approx(0.04 * w * math.cos(w * t) / 0.05, abs=1e-6)
+    assert make_scripted_policy("spiral", get_task("nist-waterproof")).cfg.max_rot_speed == get_task(
+        "nist-waterproof").max_rot_speed
+    with pytest.raises(ConfigError, match="spiral.max_rot_speed"):
+        SpiralConfig(max_rot_speed=0.0)
