@@ -78,7 +78,10 @@ def build_actor(spec: dict[str, Any]):
                         noise=spec.get("noise", 0.0))
 
 
-def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
+def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True) -> int:
+    """Actor ``actor_id`` of ``run_dir`` until the stop flag or a stale learner heartbeat; ``watch_parent``
+    also stops it when its parent process changes (a subprocess of the learner; off in a Ray worker, whose
+    parent is Ray's: there the heartbeat and the stop flag alone end it)."""
     run_dir = pathlib.Path(run_dir)
     spec = json.loads((run_dir / SPEC).read_text())
     torch.set_num_threads(1)
@@ -112,7 +115,7 @@ def run_actor(run_dir: pathlib.Path, actor_id: int) -> int:
                 sent = 0
             if control is not None and control.get("stop"):
                 return 0
-            if os.getppid() != ppid or Heartbeat.age(run_dir / LEARNER_ALIVE) > deadline:
+            if (watch_parent and os.getppid() != ppid) or Heartbeat.age(run_dir / LEARNER_ALIVE) > deadline:
                 print(f"actor {actor_id}: the learner is gone; stopping", file=sys.stderr)
                 return 0
             if control is None:  # no weights yet

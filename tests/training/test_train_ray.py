@@ -1,0 +1,163 @@
+"""``train --executor ray``: the actors as Ray actors feeding the learner in this process.
+
+A local Ray is started inside the module (2 CPUs, loopback only, no dashboard) and shared by the tests; the
+launcher joins it rather than starting its own. Weights, episodes and reports move through the run directory
+as with subprocess actors (``test_system.py``), so the same checks on the logs and the books apply.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import sys
+import threading
+import time
+
+import pytest
+
+from shield_data.errors import ConfigError, LogError, ShieldDataError
+from shield_data.logs import read_episode
+from shield_data.training import launchers
+from shield_data.training.curriculum import CurriculumConfig
+from shield_data.training.ddpg import DDPGConfig
+from shield_data.training.loop import TrainConfig, train
+from shield_data.training.transport import read_reports
+
+
+# the small-run helpers of test_system.py (a test module is not imported from another)
+def small(dataset, out: pathlib.Path, **kw) -> dict:
+    """A tiny run's TrainConfig arguments: tiny networks, the floating plug, no sensor noise."""
+    base = {"dataset": str(dataset.root), "repo_id": dataset.repo_id, "out": str(out), "robot": "floating",
+            "sensor_noise": False, "offline_steps": 10, "online_episodes": 3, "window": 2,
+            "validation_episodes": 0, "checkpoint_every": 1, "seed": 0,
+            "ddpg": {"hidden": (16, 16), "batch_size": 16}, "curriculum": {"start_fraction": 1.0}}
+    base.update(kw)
+    return base
+
+
+def config(kw: dict) -> TrainConfig:
+    kw = dict(kw)
+    kw["ddpg"] = DDPGConfig(**kw["ddpg"])
+    kw["curriculum"] = CurriculumConfig(**kw["curriculum"])
+    return TrainConfig(**kw)
+
+
+def reports(run_dir: pathlib.Path) -> list[dict]:
+    return [row for p in sorted((run_dir / "actors").glob("actor_*.jsonl")) for row in read_reports(p)]
+
+
+def readable_logs(run_dir: pathlib.Path):
+    for p in sorted((run_dir / "online_logs").glob("episode_*.mcap")):
+        try:
+            ep = read_episode(p, allow_incomplete=True)
+        except LogError:  # killed before a whole step was written
+            continue
+        yield p, ep
+
+
+def assert_books_match_the_logs(run_dir: pathlib.Path, summary: dict) -> None:
+    """Every online log with a step was received exactly once (none twice, none lost)."""
+    final = json.loads((run_dir / "checkpoint" / "state.json").read_text())
+    assert len(final["ingested"]) == len(set(final["ingested"])) == summary["online_episodes"]
+    assert set(final["ingested"]) == {p.name for p, ep in readable_logs(run_dir) if ep.num_steps}
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
+             configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
+def _cpus_back(ray, n: float, timeout: float = 20.0) -> bool:
+    """Whether the cluster's CPUs are all free again (every Ray actor of the run ended) within ``timeout``."""
+    t = time.monotonic()
+    while time.monotonic() - t < timeout:
+        if ray.available_resources().get("CPU", 0) >= n:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_two_ray_actors_feed_the_learner(ray_cluster, dataset, tmp_path) -> None:
+    out = tmp_path / "ray2"
+    summary = train(config(small(dataset, out, actors=2, executor="ray", online_episodes=6, validation_episodes=0)))
+    assert summary["mode"] == "async" and summary["actors"] == 2 and summary["actor_restarts"] == 0
+    logs = list(readable_logs(out))
+    rows = reports(out)
+    assert len(logs) == len(rows) == summary["online_episodes"] >= 6
+    assert {ep.meta["actor"] for _, ep in logs} == {r["actor"] for r in rows} == {0, 1}
+    for _, ep in logs:
+        assert ep.complete and ep.meta["weights_version"] >= 1 and ep.meta["actor"] == ep.meta["episode_index"] % 2
+    assert summary["replay_size"] == dataset.logs.steps + sum(ep.num_steps for _, ep in logs)
+    assert_books_match_the_logs(out, summary)
+    assert "Ray worker pid" in (out / "actors" / "actor_1.log").read_text()  # the actor's output, in the run dir
+    assert _cpus_back(ray_cluster, 2), "the run's Ray actors still hold CPUs after it ended"
+
+
+def test_a_killed_ray_actor_is_replaced(ray_cluster, dataset, tmp_path, monkeypatch) -> None:
+    out = tmp_path / "ray_kill"
+    handles: list[launchers.RayActorHandle] = []
+    start = launchers.RayLauncher.start
+
+    def recording_start(self, actor_id):
+        h = start(self, actor_id)
+        handles.append(h)
+        return h
+
+    monkeypatch.setattr(launchers.RayLauncher, "start", recording_start)
+    killed: dict[str, float | int] = {}
+
+    def killer() -> None:  # once actor 0 has reported an episode, SIGKILL its Ray worker
+        t = time.monotonic()
+        while time.monotonic() - t < 120:
+            if handles and any(r["actor"] == 0 for r in reports(out)):
+                pid = handles[0].worker_pid()
+                killed["t"], killed["pid"] = time.time(), pid
+                os.kill(pid, signal.SIGKILL)
+                return
+            time.sleep(0.05)
+
+    th = threading.Thread(target=killer, daemon=True)
+    th.start()
+    summary = train(config(small(dataset, out, actors=1, executor="ray", online_episodes=5, validation_episodes=0,
+                                 checkpoint_every=5)))
+    th.join(5)
+    assert killed, "actor 0 never reported an episode"
+    assert summary["actor_restarts"] >= 1 and summary["online_episodes"] >= 5  # and what came in during the stop
+    after = [r for r in reports(out) if r["t"] > killed["t"]]
+    assert after, "no episode came after the kill"
+    assert len(handles) >= 2 and handles[-1].actor is handles[0].actor  # Ray restarted the same actor
+    assert handles[-1].worker_pid() != killed["pid"]
+    notes = (out / "progress.jsonl").read_text()
+    assert "actor 0 exited" in notes and "restarting it" in notes
+    assert_books_match_the_logs(out, summary)
+    assert _cpus_back(ray_cluster, 2)
+
+
+def test_the_executor_is_checked(dataset, tmp_path, monkeypatch) -> None:
+    with pytest.raises(ConfigError, match="executor"):
+        config(small(dataset, tmp_path / "a", executor="slurm"))
+    with pytest.raises(ConfigError, match="needs --executor ray"):
+        config(small(dataset, tmp_path / "b", ray_address="auto"))
+    with pytest.raises(ConfigError, match="--sync"):
+        config(small(dataset, tmp_path / "c", executor="ray", sync=True))
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(ShieldDataError, match=r"pip install 'shield-data\[ray\]'"):
+        config(small(dataset, tmp_path / "d", executor="ray"))
+
+
+def test_without_ray_the_cli_says_which_extra(dataset, tmp_path, monkeypatch, capsys) -> None:
+    from shield_data.cli import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    argv = ["train", "--dataset", str(dataset.root), "--repo-id", dataset.repo_id, "--out", str(tmp_path / "r"),
+            "--executor", "ray"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "shield-data[ray]" in err
+    assert not (tmp_path / "r").exists()
