@@ -76,3 +76,27 @@ def test_train_config_fields_are_validated(tmp_path, field, value) -> None:
 
     with pytest.raises(ConfigError, match=f"^{field}="):
         TrainConfig(dataset=tmp_path, out=tmp_path / "run", **{field: value})
+
+
+def test_validation_decides_what_ships(dataset, tmp_path) -> None:
+    """A validation pass ships the current weights and stops the run; a failed one waits window // 5 episodes
+    before the next; at the end without a pass the best window's and the last weights are both validated."""
+    base = dict(sync=True, dataset=dataset.root, repo_id=dataset.repo_id, offline_steps=2, window=5,
+                validation_episodes=2, validate_at=0.0, curriculum=CurriculumConfig(start_fraction=1.0), seed=1,
+                robot="floating", sensor_noise=False)
+    s = train(TrainConfig(out=tmp_path / "pass", online_episodes=20, target_success=0.0, **base))
+    assert s["stop"] == StopReason.TARGET.value and s["online_episodes"] == 5  # the first full window
+    assert s["selected_actor"].startswith("validated at episode 4") and len(s["validations"]) == 1
+    log = [json.loads(line) for line in (tmp_path / "pass" / TRAIN_LOG).read_text().splitlines()]
+    assert [r["phase"] for r in log].count("validation") == 1 and log[-1]["phase"] == "validation"
+    s = train(TrainConfig(out=tmp_path / "strict", online_episodes=7, target_success=1.0, **base))
+    vals = s["validations"]
+    for v in vals:
+        assert v["passed"] == (v["successes"] == 2)
+    if s["stop"] == StopReason.TARGET.value:
+        assert vals[-1]["passed"] and s["selected_actor"].startswith("validated")
+    else:  # one validation at each of episodes 5, 6, 7, each ended by its first failure (2 of 2 needed);
+        # then the last and the best window's weights, each over all validation episodes
+        assert s["online_episodes"] == 7 and len(vals) == 3 + 2 and not any(v["passed"] for v in vals[:3])
+        assert [v["episodes"] for v in vals] == [v["successes"] + 1 for v in vals[:3]] + [2, 2]
+        assert s["selected_actor"].startswith(("last (validation", "best window"))
