@@ -30,8 +30,10 @@ class DemoConfig:
     offline_steps: int = 2000
     """offline gradient updates on the demonstrations."""
     train_seeds: int = 2
-    """training seeds run in parallel processes; the best by on-policy success is evaluated (worth it with
-    >= 2 free cores)."""
+    """training seeds run in parallel, each an asynchronous learner process and actor process; the first
+    whose actor passes validation is evaluated, else the best by validation success."""
+    validation_episodes: int = 100
+    """held-out validation episodes an actor must pass (at 99 %) before it is shipped and evaluated."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
     robot: str = "floating"
@@ -97,7 +99,8 @@ def run_demo(cfg: DemoConfig) -> int:
     run_root = out / "run"
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
                        seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
-                       epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise)
+                       epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise,
+                       validation_episodes=cfg.validation_episodes)
     with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)
     summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own
@@ -130,8 +133,9 @@ def run_demo(cfg: DemoConfig) -> int:
     from shield_data.logs import list_episode_logs, read_episode
 
     rrd_demo = record_episode(read_episode(list_episode_logs(logs)[0]), out / "demo_episode.rrd")
-    online = list_episode_logs(run / "online_logs")
-    rrd_online = record_episode(read_episode(online[-1]), out / "last_online_episode.rrd")
+    online = sorted((run / "online_logs").glob("*.mcap"))
+    rrd_online = (record_episode(read_episode(online[-1], allow_incomplete=True), out / "last_online_episode.rrd")
+                  if online else "(no online episode: the budget ended first)")
     total = time.perf_counter() - t0
     (out / "summary.json").write_text(json.dumps({"train": summary, "results": [
         {k: v for k, v in r.items() if k != "per_episode"} for r in results], "wall_s": total}, indent=1))

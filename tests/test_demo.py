@@ -9,8 +9,8 @@ from shield_data.demo import DemoConfig, run_demo
 
 def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
     out = tmp_path / "demo"
-    rc = run_demo(DemoConfig(out=out, demos=2, eval_episodes=2, online_minutes=0.02, offline_steps=10,
-                             train_seeds=1))
+    rc = run_demo(DemoConfig(out=out, demos=2, eval_episodes=2, online_minutes=0.3, offline_steps=10,
+                             train_seeds=1, validation_episodes=2))
     assert rc == 0
     captured = capsys.readouterr()
     printed = captured.out
