@@ -116,7 +116,7 @@ def test_readme_flags_as_written(tmp_path) -> None:
     _, c2 = parse_args(["collect", "--task", "nist-usb", "--policy", "spiral", "--episodes", "2", "--out", "l",
                         "--epsilon", "0.003", "0.003", "0.001", "-0.1"])
     assert c2.epsilon == (0.003, 0.003, 0.001, -0.1)
-    _, t = parse_args(["train", "--dataset", "ds", "--out", "run", "--no-log-online", "--camera", "wrist",
+    _, t = parse_args(["train", "--dataset", "ds", "--out", "run", "--no-log-online", "--sync", "--camera", "wrist",
                        "--epsilon", "0.003,0.003,0.001,0"])
     assert t.log_online is False and t.camera == "wrist" and t.epsilon == (0.003, 0.003, 0.001, 0.0)
     _, v = parse_args(["convert", "logs", "--repo-id", "local/x", "--root", "ds", "--include-incomplete",
