@@ -32,7 +32,7 @@ class DemoConfig:
     train_seeds: int = 2
     """training seeds run in parallel, each an asynchronous learner process and actor process; the first
     whose actor passes validation is evaluated, else the best by validation success."""
-    validation_episodes: int = 100
+    validation_episodes: int = 200
     """held-out validation episodes an actor must pass (at 99 %) before it is shipped and evaluated."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""

@@ -106,10 +106,13 @@ def test_collect_convert_train_eval(tmp_path, capsys) -> None:
         1,
         "--updates-per-step",
         0.25,
+        "--validation-episodes",
+        2,
     )
     summary = json.loads(out[: out.rindex("}") + 1])
-    assert summary["online_episodes"] == 2 and summary["replay_size"] > frames
-    assert (run_dir / "actor.safetensors").is_file() and len(list_episode_logs(run_dir / "online_logs")) == 2
+    assert summary["mode"] == "async" and summary["online_episodes"] == 2
+    assert summary["replay_size"] > frames and (run_dir / "actor.safetensors").is_file()
+    assert len(list_episode_logs(run_dir / "online_logs")) == summary["online_episodes"]
 
     results = tmp_path / "RESULTS_run.json"
     out = ok(capsys, "eval", "--policy", run_dir, "--episodes", 3, "--out", results)
@@ -148,7 +151,8 @@ def test_every_task_runs_collect_convert_train_eval(task, condition, tmp_path, c
         assert "beta-VAE on" in out
         extra = ["--vae", tmp_path / "vae"]
     out = ok(capsys, "train", "--dataset", ds, "--task", task, "--condition", condition, "--out", run_dir,
-             "--offline-steps", 3, "--online-episodes", 1, "--updates-per-step", 0.05, *extra)
+             "--offline-steps", 3, "--online-episodes", 1, "--updates-per-step", 0.05, "--sync",
+             "--validation-episodes", 0, *extra)
     assert json.loads(out[: out.rindex("}") + 1])["online_episodes"] == 1
     cfg = json.loads((run_dir / "config.json").read_text())
     assert cfg["task"] == task and cfg["condition"] == condition

@@ -127,6 +127,9 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
                 continue
             while (logs / episode_log_name(index)).exists():
                 index += n_actors
+            if index >= control.get("max_episodes", float("inf")):  # the run's last episode is taken: wait
+                time.sleep(0.05)
+                continue
             seed = episode_seed(int(spec["seed"]) + 1_000_003, index)
             meta = {"learner_steps": learner_steps, "phase": "online", "curriculum_level": control["level"],
                     "actor": actor_id, "weights_version": version}

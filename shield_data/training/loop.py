@@ -93,7 +93,7 @@ class TrainConfig:
         corrector: on-policy corrections: none | scripted (the task's scripted corrector) | teleop.
         correction_budget: the most corrector takeovers in a run.
         offline_steps: gradient updates on the dataset before acting.
-        online_episodes: maximum online episodes.
+        online_episodes: maximum online episodes (episode indices 0 .. online_episodes - 1, over all actors).
         online_minutes: wall-clock budget of the online phase.
         cpu_minutes: CPU-time budget of the whole run (learner and actor processes, offline phase and
             validation included); None: no CPU budget.
@@ -145,7 +145,7 @@ class TrainConfig:
     updates_per_step: float = 1.0
     target_success: float = 0.99
     window: int = 100
-    validation_episodes: int = 100
+    validation_episodes: int = 200
     validate_at: float = 0.9
     log_online: bool = True
     sensor_noise: bool = True

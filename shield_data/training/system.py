@@ -196,7 +196,7 @@ class Run:
             allowed = int(behind) + self.cfg.actors * self.parts.task.max_steps
         return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
                 "corrections_left": left, "stop": stop, "env_steps": self.state.env_steps,
-                "allowed_env_steps": allowed}
+                "allowed_env_steps": allowed, "max_episodes": self.cfg.online_episodes}
 
     def source_counts(self) -> dict[str, int]:
         return dict(zip([s.label for s in schema.ActionSource], self.parts.replay.source_counts.tolist()))
@@ -393,9 +393,13 @@ class Run:
             try:
                 ep = read_episode(p, allow_incomplete=True)
             except LogError as exc:  # killed before one whole step was written: nothing to recover
-                self.runlog.event(Note(f"resume: skipping {p.name}: {exc}"))
-                continue
-            if not ep.num_steps:
+                self.runlog.event(Note(f"resume: {p.name} holds no whole step ({exc})"))
+                ep = None
+            if ep is None or not ep.num_steps:  # its index is spent all the same
+                if p.name not in done:
+                    self.state.ingested.append(p.name)
+                    self.state.episodes += 1
+                    self.state.next_index = max(self.state.next_index, int(p.stem.split("_")[-1]) + 1)
                 continue
             if p.name in done:
                 if not ep.meta.get("sim_fault"):
@@ -614,7 +618,33 @@ class AsyncLoop:
                 self.run.runlog.event(Note(f"actor {a.actor_id} {why}; restarting it"))
                 self.run.state.actor_restarts += 1
                 self.drain(a)
+                self.take_torn(a.actor_id)
                 self.spawn(a.actor_id)
+
+    def take_torn(self, actor_id: int) -> None:
+        """The log a dead actor left mid-episode (unreported) into the books as what it recorded, so no
+        logged interaction is lost and the episode count reaches ``online_episodes``."""
+        run, n = self.run, self.run.cfg.actors
+        done = set(run.state.ingested)
+        for p in sorted((run.cfg.out / "online_logs").glob("episode_*.mcap")):
+            index = int(p.stem.split("_")[-1])
+            if p.name in done or index < self._start or (index - self._start) % n != actor_id:
+                continue
+            try:
+                ep = read_episode(p, allow_incomplete=True)
+            except LogError as exc:  # killed before one whole step was written: nothing to recover
+                run.runlog.event(Note(f"{p.name}: nothing recoverable ({exc})"))
+                run.state.ingested.append(p.name)
+                run.state.episodes += 1
+                continue
+            if not ep.num_steps:
+                run.state.ingested.append(p.name)
+                run.state.episodes += 1
+                continue
+            row = row_from_log(p, ep)
+            run.receive(ep, row)
+            if not run.done():
+                run.after_episode(row, run.parts.learner.last_metrics)
 
     def drain(self, a: _ActorProc) -> int:
         """Receive the episodes an actor has reported since the last look."""
@@ -638,6 +668,7 @@ class AsyncLoop:
         (cfg.out / "actors").mkdir(parents=True, exist_ok=True)
         (cfg.out / "online_logs").mkdir(parents=True, exist_ok=True)
         spec = {**run.parts.actor_spec, "start_index": run.state.next_index}
+        self._start = run.state.next_index
         tmp = cfg.out / f".{pathlib.Path(SPEC).name}.tmp"
         (cfg.out / SPEC).parent.mkdir(parents=True, exist_ok=True)
         tmp.write_text(json.dumps(spec))

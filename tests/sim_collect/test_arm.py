@@ -244,7 +244,7 @@ def test_cli_collect_convert_train_eval_view_on_the_arm(tmp_path, capsys) -> Non
     ok("convert", logs, "--repo-id", "local/arm", "--root", ds)
     assert json.loads((ds / "meta" / "info.json").read_text())["robot_type"] == "kuka_lbr_iiwa_14_r820"
     ok("train", "--dataset", ds, "--repo-id", "local/arm", "--out", run_dir, "--robot", "iiwa", "--offline-steps",
-       5, "--online-episodes", 1, "--online-minutes", 1, "--updates-per-step", 0.1)
+       5, "--online-episodes", 1, "--online-minutes", 1, "--updates-per-step", 0.1, "--validation-episodes", 2)
     assert json.loads((run_dir / "config.json").read_text())["train"]["robot"] == "iiwa"
     online = list_episode_logs(run_dir / "online_logs")
     assert online and read_episode(online[0]).meta["robot"] == "iiwa"

@@ -131,10 +131,12 @@ def logged_steps(run_dir: pathlib.Path) -> int:
 
 
 def assert_books_match_the_logs(run_dir: pathlib.Path, summary: dict) -> None:
-    """Every online log with a step was received exactly once (none twice, none lost)."""
+    """Every online log was received exactly once (none twice, none lost); one a kill left without a whole
+    step still spends its episode index, so the run's count reaches ``online_episodes``."""
     final = json.loads((run_dir / "checkpoint" / "state.json").read_text())
     assert len(final["ingested"]) == len(set(final["ingested"])) == summary["online_episodes"]
-    assert set(final["ingested"]) == {p.name for p, ep in readable_logs(run_dir) if ep.num_steps}
+    assert set(final["ingested"]) == {p.name for p in (run_dir / "online_logs").glob("episode_*.mcap")}
+    assert {p.name for p, ep in readable_logs(run_dir) if ep.num_steps} <= set(final["ingested"])
 
 
 def train_rows(run_dir: pathlib.Path) -> list[dict]:
@@ -315,7 +317,7 @@ def test_liveness_then_resume_after_kill_9(dataset, tmp_path) -> None:
     rows_before = (run / TRAIN_LOG).read_text()
 
     summary = train(TrainConfig(resume=run))
-    assert summary["online_episodes"] >= 7 > done_at_kill
+    assert summary["online_episodes"] == 7 > done_at_kill  # indices 0..6, however many actors died
     assert summary["mode"] == "async" and summary["actor_restarts"] >= state["actor_restarts"]
     after = log_files(run)
     for name, stat in killed.items():
@@ -349,7 +351,7 @@ def test_ctrl_c_leaves_a_resumable_run(dataset, tmp_path) -> None:
     rows_before = (run / TRAIN_LOG).read_text()
 
     summary = train(TrainConfig(resume=run))
-    assert summary["online_episodes"] >= 5 > state["episodes"]
+    assert summary["online_episodes"] == 5 > state["episodes"]
     after = log_files(run)
     assert len(after) > len(logs_before)
     for name, stat in logs_before.items():

@@ -58,10 +58,12 @@ def readable_logs(run_dir: pathlib.Path):
 
 
 def assert_books_match_the_logs(run_dir: pathlib.Path, summary: dict) -> None:
-    """Every online log with a step was received exactly once (none twice, none lost)."""
+    """Every online log was received exactly once (none twice, none lost); one a kill left without a whole
+    step still spends its episode index."""
     final = json.loads((run_dir / "checkpoint" / "state.json").read_text())
     assert len(final["ingested"]) == len(set(final["ingested"])) == summary["online_episodes"]
-    assert set(final["ingested"]) == {p.name for p, ep in readable_logs(run_dir) if ep.num_steps}
+    assert set(final["ingested"]) == {p.name for p in (run_dir / "online_logs").glob("episode_*.mcap")}
+    assert {p.name for p, ep in readable_logs(run_dir) if ep.num_steps} <= set(final["ingested"])
 
 
 @pytest.fixture(scope="module")
