@@ -59,8 +59,8 @@ def main() -> int:
     out = args.out.expanduser()
     out.mkdir(parents=True, exist_ok=True)
     eps = ",".join(str(e) for e in EPSILON)
-    common = ["--task", "nist-usb", "--robot", "floating", "--no-sensor-noise", "--modality", "pose-ft",
-              "--epsilon", eps]
+    common = ["--task", "nist-usb", "--robot", "floating", "--no-sensor-noise", "--epsilon", eps]
+    modality = ["--modality", "pose-ft"]  # collect and train (eval takes the run's own)
     worst = 1.0
     for seed in args.seeds:
         res_path = out / f"seed_{seed}.json"
@@ -68,12 +68,12 @@ def main() -> int:
             logs, ds, run, ev = (out / f"{n}_{seed}" for n in ("demo_logs", "dataset", "run", "eval"))
             if not ds.exists():
                 assert cli(["collect", "--policy", args.demo_policy, "--episodes", str(args.demos), "--seed",
-                            str(10_000 + seed), "--out", str(logs), *common]) == 0
+                            str(10_000 + seed), "--out", str(logs), *common, *modality]) == 0
                 assert cli(["convert", str(logs), "--repo-id", f"local/usb3-{seed}", "--root", str(ds)]) == 0
             if not (run / "config.json").exists() or "summary" not in json.loads((run / "config.json").read_text()):
                 argv = ["train", "--dataset", str(ds), "--repo-id", f"local/usb3-{seed}", "--seed", str(seed),
                         "--cpu-minutes", str(args.cpu_minutes), "--online-minutes", "600", "--online-episodes",
-                        "1000000", "--corrector", args.corrector, *common, *args.extra]
+                        "1000000", "--corrector", args.corrector, *common, *modality, *args.extra]
                 if run.exists() and (run / "checkpoint" / "state.json").exists():
                     argv = ["train", "--resume", str(run)]
                 else:
