@@ -33,7 +33,10 @@ class DemoConfig:
     """training seeds run in parallel, each an asynchronous learner process and actor process; the first
     whose actor passes validation is evaluated, else the best by validation success."""
     validation_episodes: int = 200
-    """held-out validation episodes an actor must pass (at 99 %) before it is shipped and evaluated."""
+    """held-out validation episodes an actor must pass before it is shipped and evaluated."""
+    validation_target: float = 0.995
+    """the success rate it must reach on them (199/200: stricter than the 99 % it is evaluated at, since the
+    weights are validated again and again while they train, and a 98 % policy passes 198/200 by chance)."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
     robot: str = "floating"
@@ -100,7 +103,7 @@ def run_demo(cfg: DemoConfig) -> int:
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
                        seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
                        epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise,
-                       validation_episodes=cfg.validation_episodes)
+                       validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target)
     with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)
     summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own
