@@ -28,5 +28,6 @@ def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
     assert [r["policy"] for r in summary["results"]][1:] == ["scripted", "spiral"]
     # off a terminal (as in `make demo > log`) the training phase still shows each seed's progress in lines
     train_lines = [ln for ln in captured.err.splitlines() if ln.startswith("train seed 0: ")]
-    assert train_lines and "stopped (" in train_lines[-1] and "elapsed" in train_lines[-1], captured.err
+    assert train_lines and "stopped (" in train_lines[-1], captured.err
+    assert any("elapsed" in ln for ln in train_lines[:-1]), captured.err
     assert summary["train"]["seed"] == 0 and "selected seed 0" in captured.err
