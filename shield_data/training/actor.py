@@ -14,13 +14,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import pathlib
+import time
 from collections.abc import Callable
 from typing import Any, Literal
 
 import torch
 
 from shield_data.errors import ConfigError
-from shield_data.sim_collect.collector import EpisodeResult, run_episode
+from shield_data.sim_collect.collector import EpisodeResult, episode_log_name, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import Policy
 from shield_data.training.actor_policy import ActorPolicy
@@ -67,6 +68,17 @@ class ActorResult:
     result: EpisodeResult
     takeovers: int
     correction_steps: int
+
+    def report_row(self, *, level: int, options: dict[str, Any], version: int, learner_steps: int,
+                   actor: int) -> dict[str, Any]:
+        """The episode's report row: what an actor process sends the learner, and what the synchronous
+        loop hands its books."""
+        r = self.result
+        return {"index": r.index, "seed": r.seed, "path": episode_log_name(r.index), "success": r.success,
+                "steps": r.steps, "sim_fault": r.sim_fault, "version": version, "learner_steps": learner_steps,
+                "takeovers": self.takeovers, "correction_steps": self.correction_steps, "level": level,
+                "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()},
+                "actor": actor, "t": time.time()}
 
 
 class EpisodeActor:

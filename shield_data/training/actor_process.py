@@ -135,15 +135,9 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
                     "actor": actor_id, "weights_version": version}
             out = actor.run(index=index, seed=seed, out_path=logs / episode_log_name(index),
                             options=control["options"], meta=meta, takeovers_left=control.get("corrections_left"))
-            r = out.result
-            reports.write({"index": index, "seed": seed, "path": str(r.path.name), "success": r.success,
-                           "steps": r.steps, "sim_fault": r.sim_fault, "version": version,
-                           "learner_steps": learner_steps, "takeovers": out.takeovers,
-                           "correction_steps": out.correction_steps, "level": control["level"],
-                           "options": {k: list(v) if isinstance(v, tuple) else v
-                                       for k, v in control["options"].items()},
-                           "actor": actor_id, "t": time.time()})
-            sent += r.steps
+            reports.write(out.report_row(level=control["level"], options=control["options"], version=version,
+                                         learner_steps=learner_steps, actor=actor_id))
+            sent += out.result.steps
             index += n_actors
     except KeyboardInterrupt:
         return 0

@@ -40,20 +40,25 @@ class DemoSource:
 
     @classmethod
     def open(cls, *, dataset: pathlib.Path | None, repo_id: str | None, feature_map: pathlib.Path | None = None,
-             camera: str | None = None) -> DemoSource:
+             camera: str | None = None, modality: str | None = None) -> DemoSource:
         """A dataset directory, or with ``dataset=None`` the repo id in the Hugging Face / LeRobot cache.
 
-        ``camera``: load that camera's frames too (image modalities)."""
+        ``camera``: load that camera's frames too (image modalities). ``modality``: with a feature map, the
+        observation spec whose state components the map must provide (checked before the data is read)."""
         if dataset is None and not repo_id:
             raise DatasetError("--dataset", "give a dataset directory or a --repo-id in the local cache")
         repo_id = repo_id or f"local/{pathlib.Path(dataset).name}"
         where = str(dataset or repo_id)
-        ds = load_dataset(repo_id, dataset)  # opened once: the replay columns, and the frames if any
-        task, offline_only = None, False
-        if feature_map is not None:
-            from shield_data.datasets.feature_map import FeatureMap, load_mapped_replay
+        fmap = None
+        if feature_map is not None:  # the map is checked before the dataset is opened
+            from shield_data.datasets.feature_map import FeatureMap, check_modality, load_mapped_replay
 
             fmap = FeatureMap.load(feature_map)
+            if modality is not None:
+                check_modality(fmap, modality)
+        ds = load_dataset(repo_id, dataset)  # opened once: the replay columns, and the frames if any
+        task, offline_only = None, False
+        if fmap is not None:
             rt = load_mapped_replay(dataset, fmap, repo_id=repo_id, dataset=ds)
             task = fmap.task
             offline_only = task is None

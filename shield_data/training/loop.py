@@ -311,16 +311,11 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     torch.set_num_threads(cfg.torch_threads)
     torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
-    featurizer_vae = load_vae(cfg.vae) if cfg.vae is not None and not resuming else None
-    if resuming and cfg.vae is not None:
-        featurizer_vae = load_vae(cfg.out / "vae")
-    featurizer = Featurizer(cfg.modality, featurizer_vae)
+    vae_dir = cfg.out / "vae" if resuming else cfg.vae  # a run carries its own copy of the encoder
+    featurizer = Featurizer(cfg.modality, load_vae(vae_dir) if cfg.vae is not None else None)
     demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
-                            camera=cfg.camera if featurizer.image else None)
+                            camera=cfg.camera if featurizer.image else None, modality=cfg.modality)
     if cfg.feature_map is not None:
-        from shield_data.datasets.feature_map import FeatureMap, check_modality
-
-        check_modality(FeatureMap.load(cfg.feature_map), cfg.modality)
         if demos.offline_only and cfg.online_episodes > 0:
             raise ConfigError("--online-episodes", cfg.online_episodes,
                               f"the feature map {cfg.feature_map} names no sim task (task = \"none\"): "

@@ -390,28 +390,37 @@ class Run:
         done = set(self.state.ingested)
         fresh = []
         for p in sorted((self.cfg.out / "online_logs").glob("episode_*.mcap")):
-            try:
-                ep = read_episode(p, allow_incomplete=True)
-            except LogError as exc:  # killed before one whole step was written: nothing to recover
-                self.runlog.event(Note(f"resume: {p.name} holds no whole step ({exc})"))
-                ep = None
-            if ep is None or not ep.num_steps:  # its index is spent all the same
-                if p.name not in done:
-                    self.state.ingested.append(p.name)
-                    self.state.episodes += 1
-                    self.state.next_index = max(self.state.next_index, int(p.stem.split("_")[-1]) + 1)
-                continue
-            if p.name in done:
-                if not ep.meta.get("sim_fault"):
-                    add_episodes(self.parts.replay, self.parts.featurizer, [from_episode(ep, self._camera)])
-            else:
-                fresh.append((ep, row_from_log(p, ep)))
+            ep = self.read_log(p)
+            if p.name not in done:
+                fresh.append((p, ep))
+            elif ep is not None and ep.num_steps and not ep.meta.get("sim_fault"):
+                add_episodes(self.parts.replay, self.parts.featurizer, [from_episode(ep, self._camera)])
         self.runlog.event(Note(f"resumed at episode {self.state.episodes}, learner step {self.parts.learner.steps}; "
                                f"{len(done)} logged episodes back in the replay, {len(fresh)} received anew"))
-        for ep, row in fresh:
-            self.receive(ep, row)
+        for p, ep in fresh:
+            self.receive_log(p, ep)
+
+    def read_log(self, path: pathlib.Path) -> Any:
+        """An online log as far as it was written; None when a kill left no whole step in it."""
+        try:
+            return read_episode(path, allow_incomplete=True)
+        except LogError as exc:
+            self.runlog.event(Note(f"{path.name} holds no whole step ({exc})"))
+            return None
+
+    def receive_log(self, path: pathlib.Path, ep: Any) -> None:
+        """An episode known only from its log (a resume, or an actor that died mid-episode) into the books as
+        what it recorded; one without a whole step still spends its episode index."""
+        st = self.state
+        st.next_index = max(st.next_index, int(path.stem.split("_")[-1]) + 1)
+        if ep is None or not ep.num_steps:
+            st.ingested.append(path.name)
+            st.episodes += 1
+            return
+        row = row_from_log(path, ep)
+        self.receive(ep, row)
+        if not self.done():
             self.after_episode(row, self.parts.learner.last_metrics)
-        self.state.next_index = max([self.state.next_index, *[int(r["index"]) + 1 for _, r in fresh]])
 
     def summary(self) -> dict[str, Any]:
         st, learner = self.state, self.parts.learner
@@ -478,15 +487,6 @@ def math_ceil(x: float) -> int:
     return int(math.ceil(x - 1e-9))
 
 
-def episode_row(r: Any, index: int, *, takeovers: int, correction_steps: int, level: int,
-                options: dict[str, Any], version: int = 0) -> dict[str, Any]:
-    """The report row of an episode run in this process (the sync loop), as an actor process writes it."""
-    return {"index": index, "seed": r.seed, "path": episode_log_name(index), "success": r.success,
-            "steps": r.steps, "sim_fault": r.sim_fault, "version": version, "takeovers": takeovers,
-            "correction_steps": correction_steps, "level": level,
-            "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}, "actor": 0}
-
-
 # ------------------------------------------------------------------------------------------- the loops
 class SyncLoop:
     """Actor and learner alternating in one process (bit-reproducible for a seed)."""
@@ -525,8 +525,8 @@ class SyncLoop:
                                  options=ctl["options"], meta=meta, takeovers_left=ctl["corrections_left"])
             run.state.next_index += 1
             r = out.result
-            row = episode_row(r, i, takeovers=out.takeovers, correction_steps=out.correction_steps,
-                              level=ctl["level"], options=ctl["options"], version=learner.steps)
+            row = out.report_row(level=ctl["level"], options=ctl["options"], version=learner.steps,
+                                 learner_steps=learner.steps, actor=0)
             run.receive(r.episode, row)
             m = learner.run(run.parts.replay, int(round(r.steps * cfg.updates_per_step)))
             run.after_episode(row, m)
@@ -630,21 +630,7 @@ class AsyncLoop:
             index = int(p.stem.split("_")[-1])
             if p.name in done or index < self._start or (index - self._start) % n != actor_id:
                 continue
-            try:
-                ep = read_episode(p, allow_incomplete=True)
-            except LogError as exc:  # killed before one whole step was written: nothing to recover
-                run.runlog.event(Note(f"{p.name}: nothing recoverable ({exc})"))
-                run.state.ingested.append(p.name)
-                run.state.episodes += 1
-                continue
-            if not ep.num_steps:
-                run.state.ingested.append(p.name)
-                run.state.episodes += 1
-                continue
-            row = row_from_log(p, ep)
-            run.receive(ep, row)
-            if not run.done():
-                run.after_episode(row, run.parts.learner.last_metrics)
+            run.receive_log(p, run.read_log(p))
 
     def drain(self, a: _ActorProc) -> int:
         """Receive the episodes an actor has reported since the last look."""

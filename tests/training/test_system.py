@@ -18,14 +18,12 @@ import time
 
 import numpy as np
 import pytest
+from run_helpers import assert_books_match_the_logs, config, readable_logs, reports, small  # noqa: E402
 from safetensors.torch import load_file
 
 from shield_data import schema
-from shield_data.errors import LogError
 from shield_data.logs import read_episode
 from shield_data.schema import ActionSource
-from shield_data.training.curriculum import CurriculumConfig
-from shield_data.training.ddpg import DDPGConfig
 from shield_data.training.loop import TRAIN_LOG, TrainConfig, train
 
 ACTOR_MODULE = "shield_data.training.actor_process"
@@ -43,23 +41,6 @@ kw["curriculum"] = CurriculumConfig(**kw.pop("curriculum"))
 summary = train(TrainConfig(**kw))
 print("SUMMARY " + json.dumps(summary), flush=True)
 """
-
-
-def small(dataset, out: pathlib.Path, **kw) -> dict:
-    """A tiny run's TrainConfig arguments: tiny networks, the floating plug, no sensor noise."""
-    base = {"dataset": str(dataset.root), "repo_id": dataset.repo_id, "out": str(out), "robot": "floating",
-            "sensor_noise": False, "offline_steps": 10, "online_episodes": 3, "window": 2,
-            "validation_episodes": 1, "checkpoint_every": 1, "seed": 0,
-            "ddpg": {"hidden": (16, 16), "batch_size": 16}, "curriculum": {"start_fraction": 1.0}}
-    base.update(kw)
-    return base
-
-
-def config(kw: dict) -> TrainConfig:
-    kw = dict(kw)
-    kw["ddpg"] = DDPGConfig(**kw["ddpg"])
-    kw["curriculum"] = CurriculumConfig(**kw["curriculum"])
-    return TrainConfig(**kw)
 
 
 def start(tmp_path: pathlib.Path, kw: dict) -> tuple[subprocess.Popen, pathlib.Path]:
@@ -102,41 +83,14 @@ def wait_for(cond, timeout: float, what: str, proc: subprocess.Popen | None = No
     pytest.fail(f"timed out after {timeout} s waiting for {what}" + (f":\n{out.read_text()[-4000:]}" if out else ""))
 
 
-def reports(run_dir: pathlib.Path) -> list[dict]:
-    from shield_data.training.transport import read_reports
-
-    rows = []
-    for p in sorted((run_dir / "actors").glob("actor_*.jsonl")):
-        rows.extend(read_reports(p))
-    return rows
-
-
 def log_files(run_dir: pathlib.Path) -> dict[str, tuple[int, int]]:
     """Every online log's (size, mtime_ns): what "no log overwritten" compares."""
     return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted((run_dir / "online_logs").glob("*.mcap"))}
 
 
-def readable_logs(run_dir: pathlib.Path):
-    for p in sorted((run_dir / "online_logs").glob("episode_*.mcap")):
-        try:
-            ep = read_episode(p, allow_incomplete=True)
-        except LogError:  # killed before a whole step was written: nothing to recover
-            continue
-        yield p, ep
-
-
 def logged_steps(run_dir: pathlib.Path) -> int:
     """Steps of every online log the replay should hold (readable, not sim-faulted)."""
     return sum(ep.num_steps for _, ep in readable_logs(run_dir) if not ep.meta.get("sim_fault"))
-
-
-def assert_books_match_the_logs(run_dir: pathlib.Path, summary: dict) -> None:
-    """Every online log was received exactly once (none twice, none lost); one a kill left without a whole
-    step still spends its episode index, so the run's count reaches ``online_episodes``."""
-    final = json.loads((run_dir / "checkpoint" / "state.json").read_text())
-    assert len(final["ingested"]) == len(set(final["ingested"])) == summary["online_episodes"]
-    assert set(final["ingested"]) == {p.name for p in (run_dir / "online_logs").glob("episode_*.mcap")}
-    assert {p.name for p, ep in readable_logs(run_dir) if ep.num_steps} <= set(final["ingested"])
 
 
 def train_rows(run_dir: pathlib.Path) -> list[dict]:

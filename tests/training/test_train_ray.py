@@ -7,7 +7,6 @@ as with subprocess actors (``test_system.py``), so the same checks on the logs a
 
 from __future__ import annotations
 
-import json
 import os
 import pathlib
 import signal
@@ -16,54 +15,17 @@ import threading
 import time
 
 import pytest
+import run_helpers  # noqa: E402
+from run_helpers import assert_books_match_the_logs, config, readable_logs, reports  # noqa: E402
 
-from shield_data.errors import ConfigError, LogError, ShieldDataError
-from shield_data.logs import read_episode
+from shield_data.errors import ConfigError, ShieldDataError
 from shield_data.training import launchers
-from shield_data.training.curriculum import CurriculumConfig
-from shield_data.training.ddpg import DDPGConfig
-from shield_data.training.loop import TrainConfig, train
-from shield_data.training.transport import read_reports
+from shield_data.training.loop import train
 
 
-# the small-run helpers of test_system.py (a test module is not imported from another)
 def small(dataset, out: pathlib.Path, **kw) -> dict:
-    """A tiny run's TrainConfig arguments: tiny networks, the floating plug, no sensor noise."""
-    base = {"dataset": str(dataset.root), "repo_id": dataset.repo_id, "out": str(out), "robot": "floating",
-            "sensor_noise": False, "offline_steps": 10, "online_episodes": 3, "window": 2,
-            "validation_episodes": 0, "checkpoint_every": 1, "seed": 0,
-            "ddpg": {"hidden": (16, 16), "batch_size": 16}, "curriculum": {"start_fraction": 1.0}}
-    base.update(kw)
-    return base
-
-
-def config(kw: dict) -> TrainConfig:
-    kw = dict(kw)
-    kw["ddpg"] = DDPGConfig(**kw["ddpg"])
-    kw["curriculum"] = CurriculumConfig(**kw["curriculum"])
-    return TrainConfig(**kw)
-
-
-def reports(run_dir: pathlib.Path) -> list[dict]:
-    return [row for p in sorted((run_dir / "actors").glob("actor_*.jsonl")) for row in read_reports(p)]
-
-
-def readable_logs(run_dir: pathlib.Path):
-    for p in sorted((run_dir / "online_logs").glob("episode_*.mcap")):
-        try:
-            ep = read_episode(p, allow_incomplete=True)
-        except LogError:  # killed before a whole step was written
-            continue
-        yield p, ep
-
-
-def assert_books_match_the_logs(run_dir: pathlib.Path, summary: dict) -> None:
-    """Every online log was received exactly once (none twice, none lost); one a kill left without a whole
-    step still spends its episode index."""
-    final = json.loads((run_dir / "checkpoint" / "state.json").read_text())
-    assert len(final["ingested"]) == len(set(final["ingested"])) == summary["online_episodes"]
-    assert set(final["ingested"]) == {p.name for p in (run_dir / "online_logs").glob("episode_*.mcap")}
-    assert {p.name for p, ep in readable_logs(run_dir) if ep.num_steps} <= set(final["ingested"])
+    """``run_helpers.small`` without validation episodes."""
+    return run_helpers.small(dataset, out, **{"validation_episodes": 0, **kw})
 
 
 @pytest.fixture(scope="module")
