@@ -19,6 +19,7 @@ import time
 from shield_data.errors import ShieldDataError
 from shield_data.progress import Note, ProgressSink, StopReason, emit, from_dict
 from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
+from shield_data.training.transport import LineTail
 
 
 def _child(cfg: TrainConfig) -> None:
@@ -41,23 +42,16 @@ def reached_target(summary: dict | None) -> bool:
     return bool(summary) and summary.get("stop") == StopReason.TARGET.value
 
 
-class _EventTail:
+class _EventTail(LineTail):
     """Follows a child's ``progress.jsonl``: each call returns the events of the complete lines added since."""
-
-    def __init__(self, path: pathlib.Path) -> None:
-        self.path, self.offset = path, 0
 
     def read(self) -> list:
         try:
-            with open(self.path, "rb") as fh:
-                fh.seek(self.offset)
-                data = fh.read()
-        except OSError:  # not created yet
+            lines = self.lines()
+        except OSError:  # unreadable for now: try again next time
             return []
-        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
-        self.offset += end
         events = []
-        for line in data[:end].splitlines():
+        for line in lines:
             try:
                 events.append(from_dict(json.loads(line)))
             except (ValueError, KeyError, TypeError):  # not an event line: skip, never stop the parent

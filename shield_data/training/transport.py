@@ -111,23 +111,31 @@ class ReportWriter:
         self._fh.close()
 
 
-class ReportTail:
-    """Follows a report file: each ``read`` returns the rows of the complete lines added since the last."""
+class LineTail:
+    """Follows a JSON-lines file that another process appends to: each ``lines`` call returns the complete
+    lines added since the last (a line still being written waits for the next call; no file yet: none)."""
 
     def __init__(self, path: pathlib.Path) -> None:
         self.path, self.offset = pathlib.Path(path), 0
 
-    def read(self) -> list[dict[str, Any]]:
+    def lines(self) -> list[bytes]:
         try:
             with open(self.path, "rb") as fh:
                 fh.seek(self.offset)
                 data = fh.read()
         except FileNotFoundError:
             return []
-        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
+        end = data.rfind(b"\n") + 1
         self.offset += end
+        return data[:end].splitlines()
+
+
+class ReportTail(LineTail):
+    """Follows a report file: each ``read`` returns the rows of the complete lines added since the last."""
+
+    def read(self) -> list[dict[str, Any]]:
         rows = []
-        for i, line in enumerate(data[:end].splitlines()):
+        for i, line in enumerate(self.lines()):
             try:
                 rows.append(json.loads(line))
             except json.JSONDecodeError as exc:
