@@ -110,3 +110,21 @@ class EpisodeActor:
         steps = int(getattr(policy, "corrected_steps", getattr(policy, "engaged_steps", 0)))
         takeovers = int(getattr(policy, "takeovers", 1 if steps else 0))  # a teleop episode: one engagement
         return ActorResult(r, takeovers, steps)
+
+
+def correction_shares(budget: int, actors: int) -> list[int]:
+    """The run's correction budget split among its actors: each actor counts its own takeovers exactly,
+    so the run never exceeds the budget however far an actor runs ahead of the learner's books."""
+    return [budget // actors + (1 if i < budget % actors else 0) for i in range(actors)]
+
+
+def takeovers_allowed(control: dict[str, Any], actor_id: int, taken: int) -> int | None:
+    """Takeovers an actor may make in its next episode (at most one), or None (no budget: no corrector).
+
+    ``taken`` is the actor's own count of its takeovers, which may be ahead of the learner's
+    (``control["takeovers_counted"]``): its episodes not yet received are subtracted too."""
+    left = control.get("corrections_left")
+    if left is None:
+        return None
+    counted = control["takeovers_counted"][actor_id]
+    return min(1, max(0, left[actor_id] - max(0, taken - counted)))

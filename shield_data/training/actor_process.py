@@ -82,6 +82,8 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
     """Actor ``actor_id`` of ``run_dir`` until the stop flag or a stale learner heartbeat; ``watch_parent``
     also stops it when its parent process changes (a subprocess of the learner; off in a Ray worker, whose
     parent is Ray's: there the heartbeat and the stop flag alone end it)."""
+    from shield_data.training.actor import open_teleop, takeovers_allowed
+
     run_dir = pathlib.Path(run_dir)
     spec = json.loads((run_dir / SPEC).read_text())
     torch.set_num_threads(1)
@@ -91,8 +93,6 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
     actor.policy = _Beating(actor.policy, heartbeat)
     stack = contextlib.ExitStack()
     if spec.get("corrector") == "teleop":  # a person at this actor's viewer corrects it
-        from shield_data.training.actor import open_teleop
-
         open_teleop(actor, stack)
     store = WeightStore(run_dir / WEIGHTS)
     reports = ReportWriter(actor_report(run_dir, actor_id))
@@ -104,6 +104,7 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
     version = -1
     learner_steps = 0
     sent = 0  # env steps this actor produced since the weights it holds were published
+    taken = 0  # this actor's takeovers, as it counts them (the learner's count may lag)
     try:
         while True:
             heartbeat.beat()
@@ -113,6 +114,8 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
                 actor.load_weights(state)
                 control, version, learner_steps = meta["control"], meta["version"], meta["learner_steps"]
                 sent = 0
+                if control.get("takeovers_counted") is not None:  # a restarted actor: its earlier takeovers
+                    taken = max(taken, control["takeovers_counted"][actor_id])
             if control is not None and control.get("stop"):
                 return 0
             if (watch_parent and os.getppid() != ppid) or Heartbeat.age(run_dir / LEARNER_ALIVE) > deadline:
@@ -134,10 +137,11 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
             meta = {"learner_steps": learner_steps, "phase": "online", "curriculum_level": control["level"],
                     "actor": actor_id, "weights_version": version}
             out = actor.run(index=index, seed=seed, out_path=logs / episode_log_name(index),
-                            options=control["options"], meta=meta, takeovers_left=control.get("corrections_left"))
+                            options=control["options"], meta=meta, takeovers_left=takeovers_allowed(control, actor_id, taken))
             reports.write(out.report_row(level=control["level"], options=control["options"], version=version,
                                          learner_steps=learner_steps, actor=actor_id))
             sent += out.result.steps
+            taken += out.takeovers
             index += n_actors
     except KeyboardInterrupt:
         return 0

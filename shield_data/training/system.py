@@ -39,7 +39,7 @@ from shield_data.errors import ConfigError, LogError
 from shield_data.logs import read_episode
 from shield_data.progress import Note, StopReason, TrainProgress
 from shield_data.sim_collect.collector import episode_log_name, episode_seed
-from shield_data.training.actor import EpisodeActor, open_teleop
+from shield_data.training.actor import EpisodeActor, correction_shares, open_teleop, takeovers_allowed
 from shield_data.training.actor_process import (
     LEARNER_ALIVE,
     SPEC,
@@ -112,6 +112,7 @@ class RunState:
     successes: int = 0
     env_steps: int = 0
     takeovers: int = 0
+    takeovers_by_actor: dict[str, int] = dataclasses.field(default_factory=dict)
     correction_steps: int = 0
     online_s: float = 0.0
     version: int = 0
@@ -187,15 +188,17 @@ class Run:
 
     def control(self, stop: bool = False) -> dict[str, Any]:
         """The control block published with the weights."""
-        left = None
-        if self.cfg.corrector != "none":  # at most one takeover per episode, within the run's budget
-            left = min(1, max(0, self.cfg.correction_budget - self.state.takeovers))
+        left = counted = None
+        if self.cfg.corrector != "none":  # each actor's share of the budget, less its takeovers counted here
+            n = 1 if self.cfg.sync else self.cfg.actors
+            counted = [self.state.takeovers_by_actor.get(str(i), 0) for i in range(n)]
+            left = [max(0, s - c) for s, c in zip(correction_shares(self.cfg.correction_budget, n), counted)]
         allowed = None  # the rate limiter: actors wait while the learner is behind updates_per_step
         if self.cfg.updates_per_step > 0:
             behind = (self.parts.learner.steps - self.cfg.offline_steps) / self.cfg.updates_per_step
             allowed = int(behind) + self.cfg.actors * self.parts.task.max_steps
         return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
-                "corrections_left": left, "stop": stop, "env_steps": self.state.env_steps,
+                "corrections_left": left, "takeovers_counted": counted, "stop": stop, "env_steps": self.state.env_steps,
                 "allowed_env_steps": allowed, "max_episodes": self.cfg.online_episodes}
 
     def source_counts(self) -> dict[str, int]:
@@ -235,6 +238,8 @@ class Run:
         st.successes += int(row["success"])
         st.env_steps += int(row["steps"])
         st.takeovers += int(row.get("takeovers", 0))
+        a = str(row.get("actor", 0))
+        st.takeovers_by_actor[a] = st.takeovers_by_actor.get(a, 0) + int(row.get("takeovers", 0))
         st.correction_steps += int(row.get("correction_steps", 0))
         at_final = cur.final
         for note in cur.update(row["success"]):
@@ -522,7 +527,7 @@ class SyncLoop:
             meta = {"learner_steps": learner.steps, "phase": "online", "curriculum_level": ctl["level"],
                     "actor": 0, "weights_version": learner.steps}
             out = self.actor.run(index=i, seed=episode_seed(cfg.seed + TRAIN_SEED_OFFSET, i), out_path=path,
-                                 options=ctl["options"], meta=meta, takeovers_left=ctl["corrections_left"])
+                                 options=ctl["options"], meta=meta, takeovers_left=takeovers_allowed(ctl, 0, run.state.takeovers))
             run.state.next_index += 1
             r = out.result
             row = out.report_row(level=ctl["level"], options=ctl["options"], version=learner.steps,

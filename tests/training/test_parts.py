@@ -290,6 +290,28 @@ def test_actor_with_the_scripted_corrector_labels_its_takeovers(usb, tmp_path) -
     assert not np.any(read_episode(path2).source == int(ActionSource.CORRECTION))
 
 
+def test_the_correction_budget_is_split_among_the_actors() -> None:
+    from shield_data.training.actor import correction_shares
+
+    assert correction_shares(20, 1) == [20]
+    assert correction_shares(5, 2) == [3, 2]
+    assert correction_shares(1, 3) == [1, 0, 0]
+    assert sum(correction_shares(7, 4)) == 7
+
+
+def test_an_actor_ahead_of_the_learners_books_spends_only_its_own_share() -> None:
+    from shield_data.training.actor import takeovers_allowed
+
+    assert takeovers_allowed({"corrections_left": None}, 0, 0) is None  # no corrector
+    ctl = {"corrections_left": [1, 3], "takeovers_counted": [0, 0]}
+    assert takeovers_allowed(ctl, 0, taken=0) == 1
+    assert takeovers_allowed(ctl, 0, taken=1) == 0  # its takeover is not yet counted by the learner
+    assert takeovers_allowed(ctl, 1, taken=2) == 1  # at most one per episode, 1 of its 3 left
+    assert takeovers_allowed(ctl, 1, taken=3) == 0
+    counted = {"corrections_left": [0, 2], "takeovers_counted": [1, 1]}  # the learner caught up
+    assert takeovers_allowed(counted, 0, taken=1) == 0 and takeovers_allowed(counted, 1, taken=1) == 1
+
+
 def test_actor_with_a_teleop_device_labels_the_engaged_steps(usb, tmp_path) -> None:
     from shield_data.sim_collect.teleop import ScriptedDevice
     from shield_data.training.actor import make_corrector

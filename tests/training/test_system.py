@@ -159,9 +159,8 @@ def test_corrections_flow_into_the_replay_and_the_dataset(corrected_run, tmp_pat
     assert summary["corrections"] > 0 and summary["correction_steps"] == n_corr > 0
     assert summary["replay_source_counts"]["correction"] == n_corr
     assert summary["replay_source_counts"]["agent"] == sum(ep.num_steps for _, ep in logs) - n_corr
-    # the budget caps takeovers: 1, plus one episode per actor that may start on the control block published
-    # before the learner had counted the takeover (an actor in flight reads the budget at its episode's start)
-    assert summary["corrections"] <= 1 + summary["actors"]
+    # the budget caps takeovers exactly, however far the actor runs ahead of the learner's books
+    assert summary["corrections"] == 1
     assert online_rows(out)[-1]["corrections"] == summary["corrections"]
 
     root = tmp_path / "online_ds"
