@@ -546,6 +546,24 @@ def cmd_report(cfg: ReportConfig) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------- reproduce
+def cmd_reproduce(cfg: Any) -> int:
+    """``shield-data reproduce``: each cell's steps are this module's own verbs (``main``), run by the library."""
+    from shield_data.progress import Note
+    from shield_data.training.reproduce import reproduce
+
+    def notes(event: Any) -> None:
+        if isinstance(event, Note):
+            print(event.text, file=sys.stderr, flush=True)
+
+    rep = reproduce(cfg, cli=main, progress=notes)
+    print(f"cells: {len(rep['run'])} run, {len(rep['skipped'])} skipped (finished already)"
+          + "".join(f"; {name} resumed {', '.join(steps)}" for name, steps in rep["resumed"].items()))
+    for name, path in rep["outputs"].items():
+        print(f"{name}: {pathlib.Path(path).resolve()}")
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------- parser
 class _UsageError(Exception):
     """A value the parser cannot read (not a ValueError, so tyro lets it through to :func:`main`)."""
@@ -657,6 +675,7 @@ VERBS: dict[str, Verb] = {
     "import-bag": Verb(lambda: ImportBagConfig, cmd_import_bag),
     "pretrain-vae": Verb(pretrain_vae_config, cmd_pretrain_vae),
     "report": Verb(report_config, cmd_report),
+    "reproduce": Verb(_from("shield_data.training.reproduce", "ReproduceConfig"), cmd_reproduce),
 }
 
 
