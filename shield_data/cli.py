@@ -338,7 +338,7 @@ def cmd_train(cfg: TrainConfig) -> int:
     with ProgressRenderer() as show:  # train refuses an existing --out before it reads the dataset
         summary = train(cfg, progress=show)
     print(json.dumps(summary, indent=1, default=str))
-    print(f"run: {cfg.out.resolve()}")
+    print(f"run: {(cfg.resume or cfg.out).resolve()}")
     return 0
 
 

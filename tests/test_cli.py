@@ -113,6 +113,9 @@ def test_collect_convert_train_eval(tmp_path, capsys) -> None:
     assert summary["mode"] == "async" and summary["online_episodes"] == 2
     assert summary["replay_size"] > frames and (run_dir / "actor.safetensors").is_file()
     assert len(list_episode_logs(run_dir / "online_logs")) == summary["online_episodes"]
+    # a finished run resumed: nothing more to do, and the command names the run it continued
+    out = ok(capsys, "train", "--resume", run_dir)
+    assert json.loads(out[: out.rindex("}") + 1])["online_episodes"] == 2 and f"run: {run_dir.resolve()}" in out
 
     results = tmp_path / "RESULTS_run.json"
     out = ok(capsys, "eval", "--policy", run_dir, "--episodes", 3, "--out", results)
