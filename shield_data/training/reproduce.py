@@ -6,8 +6,11 @@ perturbation bound b). A training cell, per training seed: scripted demonstratio
 -> ``train`` (asynchronous, a CPU-time budget, scripted corrections) -> ``eval`` on held-out seeds
 (:data:`EVAL_SEED`, a stream no training or validation episode uses); then the seed whose actor passed the most
 of its own validation episodes is selected, and for Table I cells it is swept under the vendor protocol
-(``eval --sweep``). A baseline cell sweeps the tuned spiral on the same protocol. Every step is a ``shield-data``
-command line, recorded in the cell's result, so each cell can be rerun by hand.
+(``eval --sweep``). A baseline cell sweeps the tuned spiral on the same protocol. An ablation cell is a training
+cell that flips one design choice of :data:`ABLATION_BASELINE` (:data:`ABLATIONS`); each training seed's time
+to 99% is read from its run's own log (:func:`time_to_target`). The headline cell re-evaluates that baseline's
+selected actor on :data:`HEADLINE_EPISODES` held-out episodes, once it is finished. Every step is a
+``shield-data`` command line, recorded in the cell's result, so each cell can be rerun by hand.
 
 Resumable: a cell's result ``OUT/cells/CELL.json`` is written (temp + rename) only once the cell is complete, and
 a finished cell is never redone or overwritten; an unfinished one picks up at its first unfinished step (a
@@ -166,11 +169,30 @@ class Cell:
     sweep: bool = False
     """a Table I training cell also sweeps its selected actor."""
     b_mm: float | None = None
+    ablation: str | None = None
+    """an ablation cell: the design choice it flips (``Ablation.choice``)."""
+    baseline: str | None = None
+    """an ablation cell: the training cell it is compared with (the same seeds, budget and held-out seeds)."""
+    train_flags: tuple[str, ...] = ()
+    """``train`` options this cell sets on top of its steps' own (an option they have gets its value replaced)."""
+    train_epsilon: tuple[float, float, float, float] | None = None
+    """the bound of the demonstrations and the training run, when it is not ``epsilon`` (which the held-out
+    evaluation keeps): goal randomisation off trains at 0."""
+    source: str | None = None
+    """a headline cell: the training cell whose selected actor (``policies/SOURCE``) it re-evaluates."""
+    headline_episodes: int | None = None
+    """a headline cell: held-out episodes, in chunks of :data:`HEADLINE_CHUNK` (one eval each)."""
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["epsilon"], d["seeds"] = list(self.epsilon), list(self.seeds)
         d["budget"]["train_extra"] = list(self.budget.train_extra)
+        d["train_flags"] = list(self.train_flags)
+        if self.train_epsilon is not None:
+            d["train_epsilon"] = list(self.train_epsilon)
+        for f in _OPTIONAL_FIELDS:  # at their defaults they are left out: a finished cell's record stays valid
+            if getattr(self, f) == _DEFAULTS[f]:
+                del d[f]
         return d
 
     @classmethod
@@ -180,11 +202,25 @@ class Cell:
         b["train_extra"] = tuple(b.get("train_extra", ()))
         d["budget"] = Budget(**b)
         d["epsilon"], d["seeds"] = tuple(d["epsilon"]), tuple(d["seeds"])
+        d["train_flags"] = tuple(d.get("train_flags", ()))
+        if d.get("train_epsilon") is not None:
+            d["train_epsilon"] = tuple(d["train_epsilon"])
         return cls(**d)
+
+    @property
+    def fit_epsilon(self) -> tuple[float, float, float, float]:
+        """The bound of the demonstrations and the training run (``epsilon`` unless ``train_epsilon``)."""
+        return self.epsilon if self.train_epsilon is None else self.train_epsilon
 
     @property
     def eval_episodes(self) -> int:
         return self.budget.keylock_eval_episodes if self.table == "key-lock" else self.budget.eval_episodes
+
+
+_OPTIONAL_FIELDS = ("ablation", "baseline", "train_flags", "train_epsilon", "source", "headline_episodes")
+"""Cell fields added after the first results were written: left out of ``to_json`` at their defaults."""
+_DEFAULTS = {f.name: (() if f.name == "train_flags" else f.default) for f in dataclasses.fields(Cell)
+             if f.name in _OPTIONAL_FIELDS}
 
 
 def _train_cell(task: str, modality: str, condition: str, robot: str, noise: bool, seeds: tuple[int, ...],
@@ -212,13 +248,84 @@ def _keylock_cell(b_mm: int, robot: str, noise: bool, seeds: tuple[int, ...], bu
                 b_mm=float(b_mm))
 
 
+@dataclasses.dataclass(frozen=True)
+class Ablation:
+    """One of the paper's design choices flipped against :data:`ABLATION_BASELINE` (issue 11, "Ablations")."""
+
+    name: str
+    """the cell's name is ``ablation-NAME``."""
+    choice: str
+    """what it flips, in words."""
+    flag: str
+    """the ``shield-data`` option(s) that flip it, as the commands show them."""
+    changes: tuple[tuple[str, Any], ...]
+    """the Cell fields it sets (``dataclasses.replace`` of the baseline cell)."""
+
+
+ABLATION_BASELINE = "nist-usb-pose-ft-perturbation"
+"""The Table I cell the ablations flip one choice of (USB, pose-ft, the perturbation condition)."""
+ABLATION_NOISE_STD = 0.1
+"""``--ddpg.exploration-noise`` of the exploration-noise ablation: Gaussian std on the tanh action in [-1, 1]
+(DDPG's and TD3's usual 0.1)."""
+ABLATIONS: tuple[Ablation, ...] = (
+    Ablation("noise", "exploration noise on", f"train --ddpg.exploration-noise {ABLATION_NOISE_STD:g}",
+             (("train_flags", ("--ddpg.exploration-noise", repr(ABLATION_NOISE_STD))),)),
+    Ablation("prioritized", "prioritised replay on", "train --replay.prioritized",
+             (("train_flags", ("--replay.prioritized",)),)),
+    Ablation("no-corrections", "corrections off", "train --corrector none (the baseline: scripted)",
+             (("corrector", "none"),)),
+    Ablation("no-curriculum", "task curriculum off", "train --curriculum.start-fraction 1.0",
+             (("train_flags", ("--curriculum.start-fraction", "1.0")),)),
+    Ablation("no-offline", "the offline phase off", "train --offline-steps 0",
+             (("train_flags", ("--offline-steps", "0")),)),
+    Ablation("no-goal-randomisation", "goal randomisation off (trained at ε = 0, evaluated at the target ε)",
+             "collect and train --epsilon 0,0,0,0; eval at the cell's ε",
+             (("train_epsilon", (0.0, 0.0, 0.0, 0.0)),)),
+)
+"""The built ablations, each flipping one choice of the baseline cell (same seeds, budget, held-out seeds)."""
+ABLATIONS_NOT_BUILT: tuple[tuple[str, str], ...] = (
+    ("demonstrations off",
+     "train needs demonstrations: TrainConfig requires --dataset or --repo-id and DemoSource.open loads it, and "
+     "no empty dataset can be made (collect --episodes must be >= 1, convert refuses a directory without .mcap "
+     "files); building it needs train to run without a dataset (training/loop.py, training/demos.py)"),
+    ("relative coordinates off (absolute pose observed)",
+     "every modality observes the plug's pose relative to the goal (schema.STATE_NAMES); an absolute-pose "
+     "modality does not exist (sim_collect/observation.py, the env's state row, the dataset schema)"),
+)
+"""Issue 11's ablations with no cell, and why."""
+
+HEADLINE_SOURCE = ABLATION_BASELINE
+"""The headline cell re-evaluates this Table I cell's selected actor."""
+HEADLINE_EPISODES: dict[str, int] = {"standard": 10_000, "full": 100_000}
+"""Held-out episodes of the headline cell per preset (issue 11: >= 10^5; standard does a tenth; quick none)."""
+HEADLINE_CHUNK = 10_000
+"""Episodes per headline eval: chunk c runs ``eval --seed HEADLINE_SEED + c`` (a kill redoes one chunk)."""
+HEADLINE_SEED = 3_000_000
+"""Base seed of the headline's first chunk; its chunks' bases (up to +99) are no other stream's base: not
+:data:`EVAL_SEED`, a demonstration (``DEMO_SEED + s``), training (``s + 1_000_003``) or validation
+(``s + 2_000_003``) stream of any seed used here, nor the sweep's."""
+
+
+def _ablation_cells(baseline: Cell) -> list[Cell]:
+    return [dataclasses.replace(baseline, name=f"ablation-{a.name}", table="ablation", sweep=False,
+                                ablation=a.choice, baseline=baseline.name, **dict(a.changes)) for a in ABLATIONS]
+
+
+def _headline_cell(source: Cell, episodes: int) -> Cell:
+    return dataclasses.replace(source, name=f"headline-{source.name}", kind="headline", table="headline",
+                               sweep=False, source=source.name, headline_episodes=episodes,
+                               epsilon_source=f"{source.name}'s: {source.epsilon_source}")
+
+
 def matrix(preset: str, *, seeds: Sequence[int] | None = None, cpu_minutes: float | None = None) -> list[Cell]:
     """The cells of a preset, in run order (baselines first: they are what the trained sweeps are compared with).
 
     quick: nist-usb pose-ft perturbation on the floating plug without sensor noise, tiny budgets, and the
     spiral's sweep of the same connector. standard and full: Table I (3 connectors x {pose, pose-ft} x
-    {perturbation, rot45}) on the iiwa with sensor noise, the spiral's sweep per connector and condition, and
-    key-lock pose-ft at b = 1, 3, 5 and 10 mm (if the registry has the key-lock task)."""
+    {perturbation, rot45}) on the iiwa with sensor noise, the spiral's sweep per connector and condition,
+    key-lock pose-ft at b = 1, 3, 5 and 10 mm (if the registry has the key-lock task), the ablations of
+    :data:`ABLATION_BASELINE` (:data:`ABLATIONS`) and the headline cell (its selected actor on
+    :data:`HEADLINE_EPISODES` held-out episodes; it runs once that cell is finished)."""
     if preset not in PRESETS:
         raise ConfigError("--preset", preset, f"unknown preset; known: {', '.join(PRESETS)}")
     base = budget = BUDGETS[preset]  # baselines train nothing: a --cpu-minutes override leaves them as they are
@@ -235,8 +342,11 @@ def matrix(preset: str, *, seeds: Sequence[int] | None = None, cpu_minutes: floa
     try:
         get_task(KEYLOCK_TASK)
     except ConfigError:
-        return cells
-    return cells + [_keylock_cell(b, robot, noise, use, budget) for b in KEYLOCK_B_MM]
+        pass
+    else:
+        cells += [_keylock_cell(b, robot, noise, use, budget) for b in KEYLOCK_B_MM]
+    source = next(c for c in cells if c.name == ABLATION_BASELINE)
+    return cells + _ablation_cells(source) + [_headline_cell(source, HEADLINE_EPISODES[preset])]
 
 
 # ------------------------------------------------------------------------------------------- the config
@@ -250,7 +360,7 @@ class ReproduceConfig:
     quick: bool = False
     """the quick preset: one tiny cell and the spiral's sweep (minutes; CI)."""
     standard: bool = False
-    """the standard preset: Table I, key-lock and the spiral sweeps, 3 seeds (a few hours on 2 cores)."""
+    """the standard preset: Table I, key-lock, the spiral sweeps, the ablations and the headline cell, 3 seeds."""
     full: bool = False
     """the full preset: as standard with issue 11's episode counts and budgets."""
     preset: str | None = None
@@ -360,8 +470,97 @@ def _sim_flags(cell: Cell) -> list[str]:
             *([] if cell.sensor_noise else ["--no-sensor-noise"])]
 
 
-def _eps(cell: Cell) -> str:
-    return ",".join(repr(float(e)) for e in cell.epsilon)
+def _eps(cell: Cell, epsilon: Sequence[float] | None = None) -> str:
+    return ",".join(repr(float(e)) for e in (cell.epsilon if epsilon is None else epsilon))
+
+
+def _options(flags: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """``["--a", "1", "--b"]`` -> ``[("--a", ["1"]), ("--b", [])]``."""
+    out: list[tuple[str, list[str]]] = []
+    for tok in flags:
+        if tok.startswith("--"):
+            out.append((tok, []))
+        elif not out:
+            raise ConfigError("train_flags", list(flags), "must start with an option (--NAME)")
+        else:
+            out[-1][1].append(tok)
+    return out
+
+
+def with_flags(argv: Sequence[str], flags: Sequence[str]) -> list[str]:
+    """``argv`` with each option of ``flags`` set: one ``argv`` has gets its value(s) replaced in place, any
+    other is appended (so a command never names an option twice)."""
+    out = list(argv)
+    for opt, vals in _options(flags):
+        if opt in out:
+            i = out.index(opt)
+            j = i + 1
+            while j < len(out) and not out[j].startswith("--"):
+                j += 1
+            out[i:j] = [opt, *vals]
+        else:
+            out += [opt, *vals]
+    return out
+
+
+def seed_commands(cell: Cell, work: pathlib.Path, seed: int, workers: int) -> dict[str, list[str]]:
+    """The collect, convert, train and eval command lines (argv after ``shield-data``) of one training seed.
+
+    The demonstrations and the training run use the cell's ``fit_epsilon``, the held-out eval its
+    ``epsilon``; ``train_flags`` are set on the train command."""
+    b = cell.budget
+    logs, ds, run, ev = work / f"demo_logs_{seed}", work / f"dataset_{seed}", work / f"run_{seed}", \
+        work / f"eval_{seed}.json"
+    repo = f"local/{cell.name}-{seed}"
+    w = ["--workers", str(workers)]
+    fit = _eps(cell, cell.fit_epsilon)
+    collect = ["collect", "--policy", cell.demo_policy, "--episodes", str(b.demos), "--seed", str(DEMO_SEED + seed),
+               "--out", str(logs), *_sim_flags(cell), "--epsilon", fit, "--modality", cell.modality, *w]
+    convert = ["convert", str(logs), "--repo-id", repo, "--root", str(ds), *w]
+    train = ["train", "--dataset", str(ds), "--repo-id", repo, "--seed", str(seed), "--out", str(run),
+             *_sim_flags(cell), "--epsilon", fit, "--modality", cell.modality,
+             "--corrector", cell.corrector, "--cpu-minutes", repr(b.cpu_minutes),
+             "--online-minutes", repr(b.online_minutes), "--online-episodes", str(b.online_episodes),
+             "--offline-steps", str(b.offline_steps), "--validation-episodes", str(b.validation_episodes),
+             *b.train_extra]
+    train = with_flags(train, cell.train_flags)
+    evaluate = ["eval", "--policy", str(run), *_sim_flags(cell), "--epsilon", _eps(cell),
+                "--episodes", str(cell.eval_episodes), "--seed", str(EVAL_SEED), "--out", str(ev), *w]
+    return {"collect": collect, "convert": convert, "train": train, "eval": evaluate}
+
+
+def time_to_target(run: pathlib.Path, target: float | None = None) -> dict[str, Any] | None:
+    """When a training run's rolling success first reached ``target`` (default ``report.TARGET_SUCCESS``,
+    0.99) over a full window of episodes at the final curriculum level, from its own ``train_log.jsonl``
+    and ``config.json``; None: it did not within its budget.
+
+    The run's window holds only episodes played at the final level (``system.Run.receive``), so an online
+    row with ``window_n`` = ``train.window`` and ``recent_success`` >= target is the moment. Returns the
+    episode, ``env_steps`` (cumulative online env steps), ``cpu_s`` and ``wall_s``: the run's wall seconds
+    from its start, offline phase included, summed over its processes (a resumed run's ``wall_s`` starts
+    at 0 again: the time between a kill and the resume is not counted)."""
+    from shield_data.training.loop import TRAIN_LOG
+    from shield_data.training.report import TARGET_SUCCESS, _default_window, read_run_config, read_train_log
+
+    target = TARGET_SUCCESS if target is None else target
+    rows, _ = read_train_log(pathlib.Path(run) / TRAIN_LOG)
+    train = read_run_config(pathlib.Path(run) / "config.json").get("train") or {}
+    window = int(train.get("window") or 0) or _default_window()
+    offset = last = 0.0
+    processes = 1
+    for r in rows:
+        wall = r.get("wall_s")
+        if isinstance(wall, (int, float)):
+            if wall < last:  # the clock of a resumed process
+                offset += last
+                processes += 1
+            last = float(wall)
+        if r["phase"] != "online":
+            continue
+        if int(r.get("window_n") or 0) >= window and float(r.get("recent_success") or 0.0) >= target:
+            return {"target": target, "window": window, "episode": r.get("episode"), "env_steps": r.get("env_steps"),
+                    "cpu_s": r.get("cpu_s"), "wall_s": offset + last, "processes": processes}
+    return None
 
 
 class _Steps:
@@ -394,22 +593,10 @@ def _read(path: pathlib.Path) -> dict[str, Any]:
 def _train_seed(steps: _Steps, cell: Cell, work: pathlib.Path, seed: int, workers: int) -> dict[str, Any]:
     """collect -> convert -> train -> held-out eval of one training seed, each step skipped where its output
     is complete; returns the seed's row."""
-    b = cell.budget
-    logs, ds, run, ev = work / f"demo_logs_{seed}", work / f"dataset_{seed}", work / f"run_{seed}", \
-        work / f"eval_{seed}.json"
-    repo = f"local/{cell.name}-{seed}"
-    w = ["--workers", str(workers)]
-    collect = ["collect", "--policy", cell.demo_policy, "--episodes", str(b.demos), "--seed", str(DEMO_SEED + seed),
-               "--out", str(logs), *_sim_flags(cell), "--epsilon", _eps(cell), "--modality", cell.modality, *w]
-    convert = ["convert", str(logs), "--repo-id", repo, "--root", str(ds), *w]
-    train = ["train", "--dataset", str(ds), "--repo-id", repo, "--seed", str(seed), "--out", str(run),
-             *_sim_flags(cell), "--epsilon", _eps(cell), "--modality", cell.modality,
-             "--corrector", cell.corrector, "--cpu-minutes", repr(b.cpu_minutes),
-             "--online-minutes", repr(b.online_minutes), "--online-episodes", str(b.online_episodes),
-             "--offline-steps", str(b.offline_steps), "--validation-episodes", str(b.validation_episodes),
-             *b.train_extra]
-    evaluate = ["eval", "--policy", str(run), *_sim_flags(cell), "--epsilon", _eps(cell),
-                "--episodes", str(cell.eval_episodes), "--seed", str(EVAL_SEED), "--out", str(ev), *w]
+    ds, run, ev = work / f"dataset_{seed}", work / f"run_{seed}", work / f"eval_{seed}.json"
+    logs = work / f"demo_logs_{seed}"
+    cmds = seed_commands(cell, work, seed, workers)
+    collect, convert, train, evaluate = cmds["collect"], cmds["convert"], cmds["train"], cmds["eval"]
     for name, argv in (("collect", collect), ("convert", convert), ("train", train), ("eval", evaluate)):
         steps.record(f"{name} seed {seed}", argv)
     if not ds.exists():
@@ -436,7 +623,8 @@ def _train_seed(steps: _Steps, cell: Cell, work: pathlib.Path, seed: int, worker
             "validation_success": summary["selected_success"], "selected_actor": summary["selected_actor"],
             "corrections": summary["corrections"], "correction_steps": summary["correction_steps"],
             "cpu_s": summary["cpu_s"], "wall_s": summary["wall_s"], "online_episodes": summary["online_episodes"],
-            "env_steps": summary["env_steps"], "stop": summary["stop"], "stop_reason": summary["stop_reason"]}
+            "env_steps": summary["env_steps"], "stop": summary["stop"], "stop_reason": summary["stop_reason"],
+            "time_to_target": time_to_target(run)}
 
 
 def _sweep(steps: _Steps, cell: Cell, policy: str, path: pathlib.Path, label: str) -> dict[str, Any]:
@@ -470,6 +658,8 @@ def run_cell(cell: Cell, out: pathlib.Path, cli: Callable[[list[str]], int], *, 
         sweep = _sweep(steps, cell, "spiral", work / "sweep_spiral.json", "sweep spiral")
         result["sweep"] = {"spiral": sweep}
         _copy_sweep(work / "sweep_spiral.json", out / SWEEPS_DIR / f"{cell.name}.json")
+    elif cell.kind == "headline":
+        result["headline"] = _headline(steps, cell, out, work, workers)
     else:
         rows = [_train_seed(steps, cell, work, s, workers) for s in cell.seeds]
         sel = _select(rows)
@@ -495,6 +685,50 @@ def run_cell(cell: Cell, out: pathlib.Path, cli: Callable[[list[str]], int], *, 
                    "wall_s": time.monotonic() - t0})
     _write_atomic(cell_result_path(out, cell.name), json.dumps(result, indent=1))
     return result
+
+
+def headline_commands(cell: Cell, out: pathlib.Path, work: pathlib.Path, workers: int) -> list[list[str]]:
+    """The headline cell's eval command lines: chunk c evaluates ``policies/SOURCE`` on ``HEADLINE_CHUNK``
+    episodes (the last chunk the rest) from base seed ``HEADLINE_SEED + c``, at the source cell's ε."""
+    assert cell.source is not None and cell.headline_episodes is not None
+    argv = []
+    for c, start in enumerate(range(0, cell.headline_episodes, HEADLINE_CHUNK)):
+        n = min(HEADLINE_CHUNK, cell.headline_episodes - start)
+        argv.append(["eval", "--policy", str(pathlib.Path(out) / POLICIES_DIR / cell.source), *_sim_flags(cell),
+                     "--epsilon", _eps(cell), "--episodes", str(n), "--seed", str(HEADLINE_SEED + c),
+                     "--out", str(work / f"eval_{c:03d}.json"), "--workers", str(workers)])
+    return argv
+
+
+def _headline(steps: _Steps, cell: Cell, out: pathlib.Path, work: pathlib.Path, workers: int) -> dict[str, Any]:
+    """Re-evaluate the source cell's selected actor chunk by chunk (a finished chunk is never redone); the
+    pooled k/n and its Wilson interval."""
+    from shield_data.training.evaluate import wilson_interval
+
+    assert cell.source is not None
+    src_path = cell_result_path(out, cell.source)
+    if not src_path.is_file():
+        raise ReproduceError(f"cell {cell.name}: re-evaluates {cell.source}'s selected actor; that cell is not "
+                             f"finished ({src_path}): run it first")
+    src = _read(src_path)
+    chunks, times, faults = [], [], 0
+    for c, argv in enumerate(headline_commands(cell, out, work, workers)):
+        label = f"eval chunk {c}"
+        steps.record(label, argv)
+        path = pathlib.Path(argv[argv.index("--out") + 1])
+        if not path.exists():
+            steps.run(label, argv)
+        r = _read(path)
+        chunks.append({"seed": r["seed"], "k": r["successes"], "n": r["episodes"], "wilson95": r["wilson95"]})
+        times += [o["time_s"] for o in r["per_episode"] if o["success"]]
+        faults += int(r["sim_faults"])
+    k, n = sum(c["k"] for c in chunks), sum(c["n"] for c in chunks)
+    return {"source": cell.source, "source_selected_seed": src["selected_seed"], "policy": src["policy_dir"],
+            "policy_id": src["eval"].get("policy_id"), "successes": k, "episodes": n,
+            "success_rate": k / n if n else 0.0, "wilson95": list(wilson_interval(k, n)), "sim_faults": faults,
+            "insertion_time_s": {"mean": sum(times) / len(times) if times else None,
+                                 "median": sorted(times)[len(times) // 2] if times else None},
+            "epsilon": list(cell.epsilon), "chunks": chunks}
 
 
 def _copy_sweep(src: pathlib.Path, dst: pathlib.Path) -> None:
@@ -548,15 +782,23 @@ def reproduce(cfg: ReproduceConfig, *, cli: Callable[[list[str]], int],
         (out / WORK_DIR).mkdir(parents=True, exist_ok=True)
         _write_atomic(out / WORK_DIR / ".gitignore", "# logs, datasets and run directories: not results\n*\n")
         workers = cfg.workers or default_workers()
-        parallel = min(workers, len(todo))
-        setup = CellSetup(cli=cli, out=str(out), step_workers=max(1, workers // parallel))
-        executor = make_executor("local", workers=parallel)
-        jobs = [{"cell": c.to_json()} for c in todo]
-        for _, r in executor.map(setup, _cell_job, jobs, progress=progress):
-            done.append(r["name"])
-            if r["resumed"]:
-                resumed[r["name"]] = r["resumed"]
-            emit(progress, Note(f"reproduce: {r['name']} done ({r['steps_run']} steps, {r['wall_s']:.0f} s)"))
+        # two waves: the cells that need another cell's result (the headline) run once that one is finished
+        for wave in ([c for c in todo if c.source is None], [c for c in todo if c.source is not None]):
+            ready = [c for c in wave if c.source is None or cell_result_path(out, c.source).is_file()]
+            for c in wave:
+                if c not in ready:
+                    emit(progress, Note(f"reproduce: {c.name} waits for {c.source} to finish (not run)"))
+            if not ready:
+                continue
+            parallel = min(workers, len(ready))
+            setup = CellSetup(cli=cli, out=str(out), step_workers=max(1, workers // parallel))
+            executor = make_executor("local", workers=parallel)
+            jobs = [{"cell": c.to_json()} for c in ready]
+            for _, r in executor.map(setup, _cell_job, jobs, progress=progress):
+                done.append(r["name"])
+                if r["resumed"]:
+                    resumed[r["name"]] = r["resumed"]
+                emit(progress, Note(f"reproduce: {r['name']} done ({r['steps_run']} steps, {r['wall_s']:.0f} s)"))
     outputs = write_outputs(out, readme=cfg.readme)
     return {"run": done, "skipped": skipped, "resumed": resumed, "outputs": outputs,
             "unfinished": [c.name for c in todo if c.name not in done]}
@@ -583,9 +825,16 @@ def summary_rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "train_seeds": spec["seeds"], "epsilon": spec["epsilon"],
                     "epsilon_source": spec["epsilon_source"], "b_mm": spec.get("b_mm"),
                     "selected_seed": c["selected_seed"], "worst_seed": c["worst_seed"], "best_seed": c["best_seed"],
-                    "seeds": [{k: r[k] for k in ("seed", "k", "n", "validation_success", "corrections", "cpu_s",
-                                                 "online_episodes", "stop")} for r in c["seeds"]],
+                    "seeds": [{**{k: r[k] for k in ("seed", "k", "n", "validation_success", "corrections", "cpu_s",
+                                                    "online_episodes", "stop")},
+                               **({"env_steps": r["env_steps"], "wall_s": r["wall_s"],
+                                   "time_to_target": r["time_to_target"]} if "time_to_target" in r else {})}
+                              for r in c["seeds"]],
                     "corrections": c["corrections"]})
+        if spec.get("ablation"):
+            row["ablation"] = {"choice": spec["ablation"], "baseline": spec["baseline"],
+                               "train_flags": spec.get("train_flags", []), "train_epsilon": spec.get("train_epsilon"),
+                               "corrector": spec["corrector"]}
         spiral = spirals.get((spec["task"], spec["condition"], spec["robot"], spec["sensor_noise"]))
         trained = c.get("sweep", {}).get("trained")
         if trained is not None:
@@ -595,11 +844,19 @@ def summary_rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
                             "ratio": (t or 0.0) / s if s else None, "attempts": trained["attempts"],
                             "max_offset_m": trained["max_offset_m"]}
         rows.append(row)
+    for c in (c for c in cells if c["kind"] == "headline"):
+        spec, h = c["cell"], c["headline"]
+        rows.append({**{k: h[k] for k in ("successes", "episodes", "success_rate", "wilson95", "sim_faults",
+                                          "insertion_time_s", "epsilon", "policy", "policy_id", "chunks")},
+                     "cell": c["name"], "table": "headline", "task": spec["task"], "modality": spec["modality"],
+                     "condition": spec["condition"], "robot": spec["robot"], "sensor_noise": spec["sensor_noise"],
+                     "train_seeds": spec["seeds"], "source": h["source"], "selected_seed": h["source_selected_seed"],
+                     "seed": HEADLINE_SEED})
     return rows
 
 
 def _digits(n: int) -> int:
-    return 1 if n < 1000 else 2
+    return 1 if n < 1000 else 2 if n < 100_000 else 3
 
 
 def format_rate(k: int, n: int, wilson: Sequence[float] | None = None) -> str:
@@ -683,10 +940,54 @@ def render_sweeps(rows: list[dict[str, Any]], cells: list[dict[str, Any]]) -> st
     return "\n".join(lines)
 
 
+def _reach(s: dict[str, Any], key: str) -> str:
+    if "time_to_target" not in s:
+        return "not measured"
+    t = s["time_to_target"]
+    if t is None:
+        return "did not reach"
+    return f"{t['wall_s']:.0f} s" if key == "wall_s" else f"{t['env_steps']:,}"
+
+
+def render_ablations(rows: list[dict[str, Any]]) -> str:
+    """The ablation table: the baseline cell and each ablation (what it flips, the selected actor's
+    held-out k/n with its Wilson interval, and per training seed the wall seconds and env steps at which the
+    run's rolling success first reached 99% at the final level, or "did not reach"), then the ablations
+    that have no cell."""
+    abl = [r for r in rows if r["table"] == "ablation"]
+    if not abl:
+        return ""
+    names = [f"ablation-{a.name}" for a in ABLATIONS]
+    abl.sort(key=lambda r: _order(names, r["cell"]))
+    base = {r["ablation"]["baseline"] for r in abl}
+    lines = ["| cell | flips | held-out success | time to 99%, wall (per seed) | time to 99%, env steps (per seed) |",
+             "|---|---|---|---|---|"]
+    for r in [x for x in rows if x["cell"] in base] + abl:
+        flips = r["ablation"]["choice"] if "ablation" in r else "— (baseline)"
+        seeds = r["seeds"]
+        lines.append(f"| {r['cell']} | {flips} | {_entry(r)} | "
+                     + " / ".join(f"s{s['seed']}: {_reach(s, 'wall_s')}" for s in seeds) + " | "
+                     + " / ".join(f"s{s['seed']}: {_reach(s, 'env_steps')}" for s in seeds) + " |")
+    for choice, _ in ABLATIONS_NOT_BUILT:
+        lines.append(f"| — | {choice} | not built (docs/reproduce.md) | — | — |")
+    return "\n".join(lines)
+
+
+def render_headline(rows: list[dict[str, Any]]) -> str:
+    """The headline cell as one line: the source cell's selected actor on its many held-out episodes."""
+    lines = []
+    for r in (r for r in rows if r["table"] == "headline"):
+        lines.append(f"{r['source']} (seed {r['selected_seed']}'s actor, `{r['policy']}`): "
+                     f"{format_rate(r['successes'], r['episodes'], r['wilson95'])} over {r['episodes']:,} held-out "
+                     f"episodes ({len(r['chunks'])} chunks, base seeds from {HEADLINE_SEED}; {r['sim_faults']} sim "
+                     "faults).")
+    return "\n".join(lines)
+
+
 def render_seeds(rows: list[dict[str, Any]]) -> str:
     lines = ["| cell | seed | held-out | validation | corrections | CPU min | online episodes | stop |",
              "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+    for r in (r for r in rows if "seeds" in r):
         for s in r["seeds"]:
             mark = " (selected)" if s["seed"] == r["selected_seed"] else ""
             lines.append(f"| {r['cell']} | {s['seed']}{mark} | {format_rate(s['k'], s['n'])} | "
@@ -703,7 +1004,9 @@ def render_tables(rows: list[dict[str, Any]], cells: list[dict[str, Any]]) -> st
              f"(evaluation seeds from {EVAL_SEED}, never used in training or validation), and the worst training "
              "seed's held-out k/n."]
     for title, body in (("Table I", render_table1(rows)), ("Key-lock", render_keylock(rows)),
+                        ("Headline cell", render_headline(rows)),
                         ("Vendor protocol: largest solved offset", render_sweeps(rows, cells)),
+                        ("Ablations", render_ablations(rows)),
                         ("Training seeds", render_seeds(rows) if rows else "")):
         if body:
             parts += ["", f"## {title}", "", body]
@@ -818,7 +1121,7 @@ def plot_cycle_times(cells: list[dict[str, Any]]) -> bytes:
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     any_times = False
-    for c in cells:
+    for c in (c for c in cells if c["table"] != "ablation"):  # the ablations' actors are in tables.md
         times = c.get("insertion_times_s") or []
         if times:
             any_times = True
@@ -855,6 +1158,7 @@ def write_outputs(out: pathlib.Path, *, readme: pathlib.Path | None = None) -> d
     return {k: str(v) for k, v in paths.items()}
 
 
-__all__ = ["BUDGETS", "Cell", "ReproduceConfig", "ReproduceError", "format_rate", "matrix", "render_readme_table",
-           "render_table1", "reproduce", "run_cell", "summary_rows", "training_epsilon", "update_readme",
-           "write_outputs"]
+__all__ = ["ABLATIONS", "ABLATIONS_NOT_BUILT", "BUDGETS", "Cell", "ReproduceConfig", "ReproduceError", "format_rate",
+           "matrix", "render_ablations", "render_headline", "render_readme_table", "render_table1", "reproduce",
+           "run_cell", "seed_commands", "summary_rows", "time_to_target", "training_epsilon", "update_readme",
+           "with_flags", "write_outputs"]

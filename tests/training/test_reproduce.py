@@ -194,6 +194,7 @@ def test_quick_end_to_end_killed_resumed_and_not_redone(tmp_path, capsys) -> Non
     cell = json.loads((out / "cells" / f"{CELL}.json").read_text())
     assert cell["resumed"] == ["train seed 0"] and [s["seed"] for s in cell["seeds"]] == [0, 1]
     assert json.loads((run0 / "config.json").read_text())["summary"]["online_episodes"] == 3
+    _check_time_to_target(run0, cell["seeds"][0], tmp_path / "t99")
 
     # every output
     summary = json.loads((out / "summary.json").read_text())
@@ -234,6 +235,50 @@ def test_quick_end_to_end_killed_resumed_and_not_redone(tmp_path, capsys) -> Non
     assert _files(out) == before
 
 
+def _check_time_to_target(run: pathlib.Path, seed_row: dict, scratch: pathlib.Path) -> None:
+    """time_to_target on a real run's files (quick: seed 0, killed and resumed), and on copies of them
+    whose rows are edited to reach the target at a known row."""
+    from shield_data.training.reproduce import time_to_target
+
+    assert "time_to_target" in seed_row and seed_row["time_to_target"] == time_to_target(run)
+    lines = (run / "train_log.jsonl").read_text().splitlines()
+    rows = [json.loads(ln) for ln in lines]
+    window = json.loads((run / "config.json").read_text())["train"]["window"]
+    resumes = sum("resumed at episode" in ln for ln in (run / "progress.jsonl").read_text().splitlines())
+    assert resumes == 1
+    online = [i for i, r in enumerate(rows) if r["phase"] == "online"]
+    assert online and all({"window_n", "recent_success", "env_steps", "wall_s"} <= set(rows[i]) for i in online)
+    # the killed process's rows can be lost (its offline rows are not flushed; here it left none): the
+    # resumed process's clock restarted at 0, and every row of this log is its own
+    walls = [r["wall_s"] for r in rows]
+    assert walls == sorted(walls)
+
+    def edited(base: list, at: int, window_n: int, rate: float, torn: bool = False) -> pathlib.Path:
+        d = scratch / f"{len(base)}_{at}_{window_n}_{rate}_{torn}"
+        d.mkdir(parents=True)
+        shutil.copy(run / "config.json", d / "config.json")
+        new = [dict(r) for r in base]
+        for r in new:
+            if r["phase"] == "online":
+                r["recent_success"] = 0.0
+        new[at].update(window_n=window_n, recent_success=rate)
+        text = "".join(json.dumps(r) + "\n" for r in new)
+        (d / "train_log.jsonl").write_text(text + ('{"phase": "onl' if torn else ""))
+        return d
+
+    last, first = online[-1], online[0]
+    got = time_to_target(edited(rows, last, window, 1.0, torn=True))
+    assert got == {"target": 0.99, "window": window, "episode": rows[last]["episode"],
+                   "env_steps": rows[last]["env_steps"], "cpu_s": rows[last]["cpu_s"], "wall_s": rows[last]["wall_s"],
+                   "processes": 1}
+    assert time_to_target(edited(rows, last, window - 1, 1.0)) is None  # the window is not full
+    assert time_to_target(edited(rows, last, window, 0.98)) is None
+    assert time_to_target(edited(rows, first, window, 0.99))["episode"] == rows[first]["episode"]
+    # two processes (this log's rows, then a resumed process's with its clock from 0): wall time adds up
+    got = time_to_target(edited(rows + rows, len(rows) + last, window, 1.0))
+    assert got["processes"] == 2 and got["wall_s"] == pytest.approx(walls[-1] + rows[last]["wall_s"])
+
+
 def test_a_finished_cell_of_other_settings_is_never_overwritten(tmp_path) -> None:
     from shield_data.training.reproduce import ReproduceError, reproduce
 
@@ -249,3 +294,225 @@ def test_a_finished_cell_of_other_settings_is_never_overwritten(tmp_path) -> Non
     with pytest.raises(ReproduceError, match="not overwriting"):
         reproduce(ReproduceConfig(quick=True, out=tmp_path), cli=never)
     assert (cells / f"{CELL}.json").read_bytes() == before
+
+
+# -------------------------------------------------------------------------------- ablations and headline
+def _flat(d: dict, pre: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{pre}{k}."))
+        else:
+            out[f"{pre}{k}"] = v
+    return out
+
+
+def _parsed(argv: list[str]) -> dict:
+    """A command line as the real parser reads it: its config's fields, flattened."""
+    import dataclasses
+
+    from shield_data.cli import parse_args
+
+    return _flat(dataclasses.asdict(parse_args(argv)[1]))
+
+
+EXPECTED_FLIPS = {
+    "ablation-noise": {"train": {"ddpg.exploration_noise": (0.0, 0.1)}},
+    "ablation-prioritized": {"train": {"replay.prioritized": (False, True)}},
+    "ablation-no-corrections": {"train": {"corrector": ("scripted", "none")}},
+    "ablation-no-curriculum": {"train": {"curriculum.start_fraction": (0.25, 1.0)}},
+    "ablation-no-offline": {"train": {"offline_steps": (2000, 0)}},
+}
+
+
+@pytest.mark.parametrize("preset", ["standard", "full"])
+def test_ablations_flip_exactly_one_choice_of_their_baseline(preset, tmp_path) -> None:
+    from shield_data.training.reproduce import ABLATION_BASELINE, ABLATIONS, seed_commands
+
+    cells = {c.name: c for c in matrix(preset)}
+    base = cells[ABLATION_BASELINE]
+    abl = [c for c in cells.values() if c.table == "ablation"]
+    assert [c.name for c in abl] == [f"ablation-{a.name}" for a in ABLATIONS]
+    assert set(EXPECTED_FLIPS) | {"ablation-no-goal-randomisation"} == {c.name for c in abl}
+    target = base.epsilon
+    for c in abl:
+        assert c.kind == "train" and not c.sweep and c.baseline == ABLATION_BASELINE and c.ablation
+        assert (c.seeds, c.budget, c.epsilon, c.eval_episodes) == (base.seeds, base.budget, base.epsilon,
+                                                                  base.eval_episodes)
+        ours, theirs = seed_commands(c, tmp_path, 1, 2), seed_commands(base, tmp_path, 1, 2)
+        for step in ("collect", "convert", "train", "eval"):
+            a = _parsed([t.replace(c.name, base.name) for t in ours[step]])
+            b = _parsed(theirs[step])
+            diff = {k: (b.get(k), a.get(k)) for k in a.keys() | b.keys() if a.get(k) != b.get(k)}
+            if c.name == "ablation-no-goal-randomisation":
+                # trained at epsilon 0 (the demonstrations and the run), evaluated at the target
+                want = {"epsilon": (target, (0.0,) * 4)} if step in ("collect", "train") else {}
+            else:
+                want = EXPECTED_FLIPS[c.name].get(step, {})
+            assert diff == want, (c.name, step, diff)
+        assert ours["eval"][ours["eval"].index("--epsilon") + 1] == ",".join(repr(float(e)) for e in target)
+        assert len(ours["train"]) == len(set(t for t in ours["train"] if t.startswith("--"))) + \
+            sum(not t.startswith("--") for t in ours["train"])  # no option named twice
+    assert not [c for c in matrix("quick") if c.table in ("ablation", "headline")]
+
+
+def test_with_flags_replaces_or_appends() -> None:
+    from shield_data.training.reproduce import with_flags
+
+    argv = ["train", "--offline-steps", "2000", "--seed", "1"]
+    assert with_flags(argv, ("--offline-steps", "0")) == ["train", "--offline-steps", "0", "--seed", "1"]
+    assert with_flags(argv, ("--replay.prioritized",)) == [*argv, "--replay.prioritized"]
+    with pytest.raises(ConfigError):
+        with_flags(argv, ("0",))
+
+
+def test_headline_cell_and_new_fields_round_trip() -> None:
+    from shield_data.training.reproduce import (
+        DEMO_SEED,
+        HEADLINE_EPISODES,
+        HEADLINE_SEED,
+        HEADLINE_SOURCE,
+        Cell,
+    )
+    from shield_data.training.system import TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET
+
+    for preset in ("standard", "full"):
+        cells = matrix(preset)
+        head = [c for c in cells if c.kind == "headline"]
+        assert len(head) == 1 and head[0].source == HEADLINE_SOURCE and head[0].table == "headline"
+        src = next(c for c in cells if c.name == HEADLINE_SOURCE)
+        assert (head[0].epsilon, head[0].task, head[0].modality, head[0].condition, head[0].robot) == (
+            src.epsilon, src.task, src.modality, src.condition, src.robot)
+        assert head[0].headline_episodes == HEADLINE_EPISODES[preset]
+        for c in cells:
+            assert Cell.from_json(json.loads(json.dumps(c.to_json()))) == c
+    assert HEADLINE_EPISODES["full"] >= 100_000
+    seeds = {s for c in matrix("full") for s in c.seeds}
+    others = {EVAL_SEED, 0} | {s + o for s in seeds for o in (TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET, 0)} | {
+        DEMO_SEED + s for s in seeds}
+    assert not others & set(range(HEADLINE_SEED, HEADLINE_SEED + 100))
+    # a Table I cell's record is what it was before these fields existed (finished results stay valid)
+    assert not {"ablation", "baseline", "train_flags", "train_epsilon", "source", "headline_episodes"} & set(
+        matrix("quick")[1].to_json())
+
+
+def _fake_eval(calls: list):
+    """A stand-in for the eval verb: records the command and writes the fields of a RESULTS.json
+    (``evaluate.evaluate_policy``) that the headline reads."""
+    def cli(argv: list[str]) -> int:
+        calls.append(argv)
+        assert argv[0] == "eval"
+        n, seed = int(argv[argv.index("--episodes") + 1]), int(argv[argv.index("--seed") + 1])
+        k = n - 1
+        per = [{"index": i, "success": i > 0, "time_s": 2.0, "sim_fault": False} for i in range(n)]
+        pathlib.Path(argv[argv.index("--out") + 1]).write_text(json.dumps({
+            "episodes": n, "successes": k, "success_rate": k / n, "wilson95": list(wilson_interval(k, n)),
+            "seed": seed, "sim_faults": 0, "per_episode": per}))
+        return 0
+    return cli
+
+
+def test_headline_waits_for_its_source_then_runs_chunk_by_chunk(tmp_path) -> None:
+    from shield_data.training.reproduce import (
+        HEADLINE_CHUNK,
+        HEADLINE_SEED,
+        HEADLINE_SOURCE,
+        reproduce,
+        run_cell,
+    )
+
+    name = f"headline-{HEADLINE_SOURCE}"
+    cfg = ReproduceConfig(standard=True, out=tmp_path, cells=(name,), workers=1)
+    calls: list = []
+    rep = reproduce(cfg, cli=_fake_eval(calls))
+    assert calls == [] and rep["unfinished"] == [name] and rep["run"] == []
+    (tmp_path / "cells").mkdir(exist_ok=True)
+    src = _cell_result(HEADLINE_SOURCE, next(c for c in matrix("standard") if c.name == HEADLINE_SOURCE).to_json(),
+                       499, [None, None, None])
+    src["eval"]["policy_id"], src["selected_seed"] = "ddpgfd:run_2", 2
+    src["policy_dir"] = f"policies/{HEADLINE_SOURCE}"
+    (tmp_path / "cells" / f"{HEADLINE_SOURCE}.json").write_text(json.dumps(src))
+    rep = reproduce(cfg, cli=_fake_eval(calls))
+    assert rep["run"] == [name] and len(calls) == 1  # standard: one chunk of 10,000
+    argv = calls[0]
+    assert argv[argv.index("--policy") + 1] == str(tmp_path / "policies" / HEADLINE_SOURCE)
+    assert argv[argv.index("--seed") + 1] == str(HEADLINE_SEED) and "--workers" in argv
+
+    # more than one chunk; a killed run redoes only its unfinished chunk
+    cell = dataclasses_replace(next(c for c in cfg.matrix()), headline_episodes=2 * HEADLINE_CHUNK + 7)
+    out2 = tmp_path / "two"
+    (out2 / "cells").mkdir(parents=True)
+    shutil.copy(tmp_path / "cells" / f"{HEADLINE_SOURCE}.json", out2 / "cells")
+    calls.clear()
+    res = run_cell(cell, out2, _fake_eval(calls), workers=2)
+    assert [int(a[a.index("--episodes") + 1]) for a in calls] == [HEADLINE_CHUNK, HEADLINE_CHUNK, 7]
+    assert [int(a[a.index("--seed") + 1]) for a in calls] == [HEADLINE_SEED + i for i in range(3)]
+    h = res["headline"]
+    assert (h["successes"], h["episodes"]) == (2 * HEADLINE_CHUNK + 7 - 3, 2 * HEADLINE_CHUNK + 7)
+    assert h["wilson95"] == list(wilson_interval(h["successes"], h["episodes"]))
+    assert h["source_selected_seed"] == 2 and h["policy"] == f"policies/{HEADLINE_SOURCE}"
+    (out2 / "work" / name / "eval_001.json").unlink()
+    calls.clear()
+    assert run_cell(cell, out2, _fake_eval(calls), workers=2)["headline"] == h
+    assert len(calls) == 1 and calls[0][calls[0].index("--seed") + 1] == str(HEADLINE_SEED + 1)
+
+    # the line in tables.md and the row in summary.json
+    from shield_data.training.reproduce import render_headline, summary_rows
+
+    rows = summary_rows([res])
+    assert rows[0]["table"] == "headline" and rows[0]["episodes"] == 2 * HEADLINE_CHUNK + 7
+    assert "## Headline cell" in (tmp_path / "tables.md").read_text()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [r["table"] for r in summary] == ["table1", "headline"] and summary[1]["episodes"] == 10_000
+    line = render_headline(rows)
+    assert format_rate(h["successes"], h["episodes"], h["wilson95"]) in line and HEADLINE_SOURCE in line
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
+
+
+def _cell_result(name: str, spec: dict, k: int, times: list) -> dict:
+    """A finished training cell's result as run_cell writes it (the fields summary_rows reads)."""
+    seeds = [{"seed": s, "k": k, "n": 500, "validation_success": 1.0, "corrections": 3, "cpu_s": 480.0,
+              "online_episodes": 900, "stop": "target", "env_steps": 90_000, "wall_s": 500.0,
+              "time_to_target": t} for s, t in enumerate(times)]
+    return {"name": name, "kind": "train", "table": spec["table"], "cell": spec,
+            "eval": {"successes": k, "episodes": 500, "wilson95": list(wilson_interval(k, 500)), "seed": EVAL_SEED,
+                     "success_rate": k / 500, "task": spec["task"], "condition": spec["condition"],
+                     "policy": f"policies/{name}"},
+            "seeds": seeds, "selected_seed": 0, "worst_seed": {"seed": 1, "k": k - 5, "n": 500},
+            "best_seed": {"seed": 0, "k": k, "n": 500}, "corrections": [3] * len(times), "commands": [],
+            "resumed": []}
+
+
+def test_ablation_table(tmp_path) -> None:
+    from shield_data.training.reproduce import (
+        ABLATION_BASELINE,
+        ABLATIONS_NOT_BUILT,
+        render_ablations,
+        render_tables,
+        summary_rows,
+    )
+
+    cells = {c.name: c for c in matrix("standard")}
+    hit = {"target": 0.99, "window": 100, "episode": 612, "env_steps": 61_234, "cpu_s": 300.0, "wall_s": 412.4,
+           "processes": 1}
+    results = [_cell_result("ablation-noise", cells["ablation-noise"].to_json(), 480, [None, hit, None]),
+               _cell_result(ABLATION_BASELINE, cells[ABLATION_BASELINE].to_json(), 499, [hit, hit, hit])]
+    rows = summary_rows(results)
+    abl = next(r for r in rows if r["cell"] == "ablation-noise")
+    assert abl["ablation"]["choice"] == "exploration noise on" and abl["ablation"]["baseline"] == ABLATION_BASELINE
+    assert abl["ablation"]["train_flags"] == ["--ddpg.exploration-noise", "0.1"]
+    assert abl["seeds"][1]["time_to_target"] == hit and abl["seeds"][0]["time_to_target"] is None
+    lines = render_ablations(rows).splitlines()
+    assert lines[0].startswith("| cell | flips | held-out success | time to 99%, wall")
+    assert lines[2].startswith(f"| {ABLATION_BASELINE} | — (baseline) | 499/500, 99.8%")
+    assert "s0: 412 s / s1: 412 s / s2: 412 s | s0: 61,234 / s1: 61,234 / s2: 61,234 |" in lines[2]
+    assert lines[3].startswith("| ablation-noise | exploration noise on | 480/500, 96.0%")
+    assert "s0: did not reach / s1: 412 s / s2: did not reach" in lines[3]
+    assert len(lines) == 4 + len(ABLATIONS_NOT_BUILT) and all("not built" in ln for ln in lines[4:])
+    assert "## Ablations" in render_tables(rows, results)
+    assert "ablation" not in render_table1(rows) and "ablation" not in render_readme_table(rows)
