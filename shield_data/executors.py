@@ -115,6 +115,24 @@ class InProcess:
             yield i, work(state, job)
 
 
+PARENT_POLL_S = 0.5
+"""How often a local worker checks that the process that started it is still there."""
+
+
+def _watch_parent(parent: int) -> None:
+    """A local worker's initializer: leave when the parent is gone (a ``kill -9`` of ``eval --workers``
+    would otherwise leave its idle workers waiting on the job queue for ever)."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)  # a job in flight dies with it: its episode log stays readable up to its last whole step
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
 def _window(workers: int) -> int:
     """Jobs submitted ahead of the results consumed: enough to keep every worker busy, few enough that
     results waiting for an earlier one (``ordered``) stay bounded in memory."""
@@ -139,7 +157,8 @@ class LocalPool:
             yield from InProcess().map(setup, work, jobs)
             return
         ctx = multiprocessing.get_context("spawn")
-        pool = concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=ctx)
+        pool = concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_watch_parent,
+                                                      initargs=(os.getpid(),))
         try:
             results = self._run(pool, setup, work, jobs, _window(n))
             yield from (_ordered(results) if ordered else results)

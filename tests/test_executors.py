@@ -92,6 +92,60 @@ def test_a_workers_error_is_raised_in_the_parent(tmp_path) -> None:
                 executor=LocalPool(workers=2), setup=SETUP)
 
 
+_ORPHAN_CHILD = """
+import os, pathlib, sys, time
+from shield_data.executors import LocalPool
+
+def setup():
+    return None
+
+def work(state, job):
+    (pathlib.Path(job["dir"]) / str(os.getpid())).write_text("")
+    time.sleep(120)
+    return {}
+
+if __name__ == "__main__":
+    jobs = [{"dir": sys.argv[1]}] * 2
+    for _ in LocalPool(workers=2).map(setup, work, jobs):
+        pass
+"""
+
+
+def test_workers_leave_when_their_parent_is_killed(tmp_path) -> None:
+    import signal
+    import subprocess
+    import time
+
+    script, pids = tmp_path / "pool_child.py", tmp_path / "pids"
+    script.write_text(_ORPHAN_CHILD)
+    pids.mkdir()
+    parent = subprocess.Popen([sys.executable, str(script), str(pids)])
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(pids.iterdir())) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        workers = [int(p.name) for p in pids.iterdir()]
+        assert len(workers) == 2, "the workers never started their jobs"
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+
+    def alive(pid: int) -> bool:  # a zombie (exited, not yet reaped by its new parent) counts as gone
+        try:
+            status = pathlib.Path(f"/proc/{pid}/status").read_text()
+        except (FileNotFoundError, ProcessLookupError):
+            return False
+        return "\nState:\tZ" not in status
+
+    deadline = time.monotonic() + 15
+    while any(alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if alive(w)]
+    for w in left:  # leave nothing behind even when the test fails
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their killed parent"
+
+
 def test_a_worker_executor_needs_a_setup(tmp_path) -> None:
     from shield_data.errors import ConfigError
 
