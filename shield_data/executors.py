@@ -119,18 +119,24 @@ PARENT_POLL_S = 0.5
 """How often a local worker checks that the process that started it is still there."""
 
 
-def _watch_parent(parent: int) -> None:
-    """A local worker's initializer: leave when the parent is gone (a ``kill -9`` of ``eval --workers``
-    would otherwise leave its idle workers waiting on the job queue for ever)."""
+def watch_parent(parent: int, on_gone: Callable[[], None]) -> None:
+    """Call ``on_gone`` (from a daemon thread) once this process's parent is no longer ``parent``: a child of
+    a process killed with ``kill -9`` or SIGTERM is otherwise left running, or waiting for work, for ever."""
     import threading
     import time
 
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
-        os._exit(1)  # a job in flight dies with it: its episode log stays readable up to its last whole step
+        on_gone()
 
     threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    """A local worker's initializer: leave when the parent is gone (a job in flight dies with it; its
+    episode log stays readable up to its last whole step)."""
+    watch_parent(parent, lambda: os._exit(1))
 
 
 def _window(workers: int) -> int:
