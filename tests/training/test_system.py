@@ -286,7 +286,9 @@ def test_liveness_then_resume_after_kill_9(dataset, tmp_path) -> None:
 
 def test_ctrl_c_leaves_a_resumable_run(dataset, tmp_path) -> None:
     run = tmp_path / "interrupted"
-    proc, out = start(tmp_path, small(dataset, run, online_episodes=5))
+    # enough episodes that the run cannot finish between the second report and the signal
+    episodes = 16
+    proc, out = start(tmp_path, small(dataset, run, online_episodes=episodes))
     try:
         wait_for(lambda: len(reports(run)) >= 2, 120, "two episodes", proc, out)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole foreground group
@@ -298,13 +300,13 @@ def test_ctrl_c_leaves_a_resumable_run(dataset, tmp_path) -> None:
     wait_for(lambda: not actor_pids(run), 10, "the actors to stop")
     state = json.loads((run / "checkpoint" / "state.json").read_text())
     # the episodes the learner had taken in (one may have been reported as the signal came: resume takes it)
-    assert 1 <= state["episodes"] < 5 and state["episodes"] <= len(reports(run))
+    assert 1 <= state["episodes"] < episodes and state["episodes"] <= len(reports(run))
     assert "interrupted: checkpoint saved" in (run / "progress.jsonl").read_text()
     logs_before = log_files(run)
     rows_before = (run / TRAIN_LOG).read_text()
 
     summary = train(TrainConfig(resume=run))
-    assert summary["online_episodes"] == 5 > state["episodes"]
+    assert summary["online_episodes"] == episodes > state["episodes"]
     after = log_files(run)
     assert len(after) > len(logs_before)
     for name, stat in logs_before.items():
