@@ -11,22 +11,38 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import os
 import pathlib
 import signal
 import sys
 import time
 
 from shield_data.errors import ShieldDataError
+from shield_data.executors import watch_parent
 from shield_data.progress import Note, ProgressSink, StopReason, emit, from_dict
 from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
 from shield_data.training.transport import LineTail
 
+ORPHANED = signal.SIGUSR1
+"""What a seed's parent watch sends to its own process. Not SIGINT: a run started in the background by a
+non-interactive shell (``nohup``, ``cmd &`` in a script) inherits SIGINT ignored, and the seed would train on."""
 
-def _child(cfg: TrainConfig) -> None:
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _child(cfg: TrainConfig, parent: int | None = None) -> None:
     # Ended early by terminate() when another seed wins: exit through Python, so the child's semaphores
     # (torch, multiprocessing) are released instead of reported as leaked by the resource tracker.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    train(cfg)
+    if parent is not None:  # the population's process killed: stop as on Ctrl-C, leaving a resumable run
+        signal.signal(ORPHANED, _interrupt)
+        watch_parent(parent, lambda: os.kill(os.getpid(), ORPHANED))
+    try:
+        train(cfg)
+    except KeyboardInterrupt:  # the run has saved its checkpoint and said so in its logs
+        sys.exit(130)
 
 
 def _summary(run: pathlib.Path) -> dict | None:
@@ -73,8 +89,8 @@ def train_population(base: TrainConfig, seeds: list[int], *, progress: ProgressS
     ctx = multiprocessing.get_context("spawn")
     runs = {s: base.out / f"seed_{s}" for s in seeds}
     tails = {s: _EventTail(r / PROGRESS_LOG) for s, r in runs.items()}
-    procs = {s: ctx.Process(target=_child, args=(dataclasses.replace(base, seed=s, out=runs[s]),), daemon=True)
-             for s in seeds}
+    procs = {s: ctx.Process(target=_child, args=(dataclasses.replace(base, seed=s, out=runs[s]), os.getpid()),
+                            daemon=True) for s in seeds}
 
     def forward() -> None:
         if progress is None:

@@ -84,3 +84,58 @@ def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dat
     assert {e.seed for e in ticks} <= {5, 6} and seed in {e.seed for e in ticks}
     notes = [e.text for e in got if isinstance(e, Note)]
     assert notes and all(t.startswith(("seed 5: ", "seed 6: ")) for t in notes)
+
+
+ORPHAN_SCRIPT = '''
+import pathlib, sys
+from shield_data.training.curriculum import CurriculumConfig
+from shield_data.training.loop import TrainConfig
+from shield_data.training.population import train_population
+
+if __name__ == "__main__":
+    cfg = TrainConfig(sync=True, validation_episodes=0, dataset=pathlib.Path(sys.argv[2]), repo_id=sys.argv[3],
+                      out=pathlib.Path(sys.argv[1]), offline_steps=2, online_episodes=10000, window=10000,
+                      online_minutes=5, log_online=False, curriculum=CurriculumConfig(start_fraction=1.0))
+    train_population(cfg, [5, 6], poll_s=0.2)
+'''
+
+
+def test_seeds_stop_resumably_when_the_population_is_killed(tmp_path, dataset) -> None:
+    """A kill -9 of the process running the seeds (``shield-data demo``): each seed notices, checkpoints,
+    says so, and exits, instead of training on for its whole budget."""
+    import signal
+    import time
+
+    from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG
+
+    script, out = tmp_path / "population.py", tmp_path / "runs"
+    script.write_text(ORPHAN_SCRIPT)
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    parent = subprocess.Popen([sys.executable, str(script), str(out), str(dataset.root), dataset.repo_id], env=env,
+                              start_new_session=True)
+    runs = [out / "seed_5", out / "seed_6"]
+
+    def has(path, text: str) -> bool:
+        return path.exists() and text in path.read_text()
+
+    try:
+        deadline = time.monotonic() + 180
+        while not all(has(r / TRAIN_LOG, '"online"') for r in runs) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert all(has(r / TRAIN_LOG, '"online"') for r in runs), "the seeds never went online"
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 60
+        while not all(has(r / PROGRESS_LOG, "interrupted: checkpoint saved") for r in runs) and (
+                time.monotonic() < deadline):
+            time.sleep(0.2)
+        assert all(has(r / PROGRESS_LOG, "interrupted: checkpoint saved") for r in runs)
+        sizes = [(r / TRAIN_LOG).stat().st_size for r in runs]
+        time.sleep(1.5)
+        assert [(r / TRAIN_LOG).stat().st_size for r in runs] == sizes  # no seed trains on
+        assert all((r / "checkpoint" / "state.json").is_file() for r in runs)  # each one resumable
+    finally:
+        try:
+            os.killpg(parent.pid, signal.SIGKILL)  # the seeds too, should the test fail
+        except ProcessLookupError:
+            pass

@@ -51,8 +51,14 @@ def start(tmp_path: pathlib.Path, kw: dict) -> tuple[subprocess.Popen, pathlib.P
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}
     with open(out, "wb") as fh:
         proc = subprocess.Popen([sys.executable, str(script), json.dumps(kw)], stdout=fh, stderr=subprocess.STDOUT,
-                                env=env, start_new_session=True)
+                                env=env, start_new_session=True, preexec_fn=_terminal_sigint)
     return proc, out
+
+
+def _terminal_sigint() -> None:
+    """The child takes SIGINT as from a terminal, even where this test runs under a shell that started it in
+    the background with SIGINT ignored (which the child would inherit, and train on through our Ctrl-C)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def actor_pids(run_dir: pathlib.Path) -> list[int]:
