@@ -15,8 +15,9 @@ selected actor on :data:`HEADLINE_EPISODES` held-out episodes, once it is finish
 Resumable: a cell's result ``OUT/cells/CELL.json`` is written (temp + rename) only once the cell is complete, and
 a finished cell is never redone or overwritten; an unfinished one picks up at its first unfinished step (a
 training run with a checkpoint continues with ``train --resume``). Cells run in parallel worker processes
-(``executors.LocalPool``). The tables, plots, summary and README section are derived from ``OUT/cells/*.json``
-alone, and rewritten only where their content changed.
+(``executors.LocalPool``), or with ``--executor ray`` as Ray tasks, one per cell (``executors.RayPool``); either
+way a cell's steps run in its cell's process with the local executor. The tables, plots, summary and README
+section are derived from ``OUT/cells/*.json`` alone, and rewritten only where their content changed.
 
 Usage::
 
@@ -39,7 +40,13 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from shield_data.errors import ConfigError, ShieldDataError
-from shield_data.executors import default_workers, make_executor
+from shield_data.executors import (
+    ExecutorKind,
+    _import_ray,
+    check_executor_fields,
+    default_workers,
+    make_executor,
+)
 from shield_data.progress import Note, ProgressSink, emit
 from shield_data.sim_collect.tasks import NIST_EPSILON, get_task
 
@@ -365,8 +372,15 @@ class ReproduceConfig:
     """the full preset: as standard with issue 11's episode counts and budgets."""
     preset: str | None = None
     """the preset by name (quick | standard | full), instead of --quick / --standard / --full."""
+    executor: ExecutorKind = "local"
+    """where the cells run: local (worker processes on this machine) | ray (one Ray task per cell; docs/scale.md).
+    A cell's own steps (collect, convert, train, eval) run in the process its cell runs in, with the local
+    executor, either way."""
     workers: int | None = None
-    """cells run in parallel (default: this machine's cores); one cell's steps share what is left."""
+    """cells run in parallel (default: this machine's cores; with ray, the CPUs of a Ray started here); one
+    cell's steps share what is left."""
+    ray_address: str | None = None
+    """with --executor ray, the cluster to join: auto | HOST:PORT (default: start a Ray on this machine)."""
     cells: tuple[str, ...] | None = None
     """run only these cells (by name; the tables cover every finished cell)."""
     seeds: tuple[int, ...] | None = None
@@ -393,8 +407,9 @@ class ReproduceConfig:
         self.out = pathlib.Path(self.out)
         if self.out.exists() and not self.out.is_dir():
             raise ConfigError("--out", str(self.out), "is a file, not a results directory")
-        if self.workers is not None and self.workers < 1:
-            raise ConfigError("--workers", self.workers, "must be >= 1")
+        check_executor_fields(self.executor, self.workers, self.ray_address)
+        if self.executor == "ray":
+            _import_ray()  # without the extra: the one-line error that names it, before any cell starts
         if self.seeds is not None:
             if not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds):
                 raise ConfigError("--seeds", self.seeds, "needs distinct seeds >= 0")
@@ -791,8 +806,19 @@ def reproduce(cfg: ReproduceConfig, *, cli: Callable[[list[str]], int],
             if not ready:
                 continue
             parallel = min(workers, len(ready))
-            setup = CellSetup(cli=cli, out=str(out), step_workers=max(1, workers // parallel))
-            executor = make_executor("local", workers=parallel)
+            step_workers = max(1, workers // parallel)
+            cell_out = str(out)
+            if cfg.executor == "ray":
+                # a Ray worker's current directory is not this process's: give the cells an absolute --out
+                cell_out = str(out.resolve())
+                if cfg.ray_address is not None:  # on a cluster a cell is a task of one CPU: its steps use one
+                    step_workers = 1
+            # The steps inside a cell run with the local executor even when the cells are Ray tasks: a step
+            # asking for Ray there would find the task's Ray connection and put its episodes (or train's
+            # actors) on the same cluster as nested tasks, each needing a CPU that the waiting cell tasks
+            # may hold, which can wait for ever; and the recorded commands stay those of a local rerun.
+            setup = CellSetup(cli=cli, out=cell_out, step_workers=step_workers)
+            executor = make_executor(cfg.executor, workers=parallel, ray_address=cfg.ray_address)
             jobs = [{"cell": c.to_json()} for c in ready]
             for _, r in executor.map(setup, _cell_job, jobs, progress=progress):
                 done.append(r["name"])

@@ -516,3 +516,94 @@ def test_ablation_table(tmp_path) -> None:
     assert len(lines) == 4 + len(ABLATIONS_NOT_BUILT) and all("not built" in ln for ln in lines[4:])
     assert "## Ablations" in render_tables(rows, results)
     assert "ablation" not in render_table1(rows) and "ablation" not in render_readme_table(rows)
+
+
+# ------------------------------------------------------------------------------------------------- Ray
+@pytest.mark.parametrize("kw, needle", [
+    ({"executor": "dask"}, "--executor='dask': must be one of local, ray"),
+    ({"ray_address": "auto"}, "--ray-address='auto': needs --executor ray"),
+    ({"executor": "ray", "workers": 0}, "--workers=0: must be >= 1"),
+])
+def test_bad_executor_names_the_value(kw, needle) -> None:
+    with pytest.raises(ConfigError) as exc:
+        ReproduceConfig(quick=True, **kw)
+    assert needle in str(exc.value)
+
+
+def test_reproduce_on_ray_without_ray_names_the_extra(monkeypatch, tmp_path, capsys) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    assert main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--executor", "ray"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--executor ray needs the optional Ray dependency" in err
+    assert "pip install 'shield-data[ray]'" in err and not (tmp_path / "r").exists()
+    assert main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--ray-address", "auto"]) == 2
+    assert "needs --executor ray" in capsys.readouterr().err
+
+
+@pytest.fixture
+def ray_cluster():
+    """A local Ray of 2 CPUs on the loopback address (as tests/test_executors.py's), for one test only: the
+    other tests of this module need no Ray running beside them."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
+             configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
+def _without_paths(cell: dict, out: pathlib.Path) -> dict:
+    """A cell result with its results directory's path taken out of the commands and its wall time dropped."""
+    text = json.dumps({k: v for k, v in cell.items() if k != "wall_s"}).replace(str(out.resolve()), "OUT")
+    return json.loads(text.replace(str(out), "OUT"))
+
+
+def test_quick_on_ray_like_local_and_resumable(ray_cluster, tmp_path, capsys, monkeypatch) -> None:
+    from shield_data.training import reproduce as rp
+
+    out = tmp_path / "ray"  # one training seed: the cell's path is the same, at half the cost
+    argv = ["reproduce", "--quick", "--seeds", "0", "--out", str(out), "--workers", "2", "--executor", "ray"]
+
+    # the cells run as Ray tasks: a run_cell that fails in this process is never called (the tasks' workers
+    # import their own)
+    def not_here(*args, **kw):
+        raise AssertionError("a cell ran in the driver's process")
+
+    monkeypatch.setattr(rp, "run_cell", not_here)
+    assert main(argv) == 0
+    assert "cells: 2 run, 0 skipped" in capsys.readouterr().out
+    files = _files(out)
+    assert set(files) == {f"cells/{BASELINE}.json", f"cells/{CELL}.json", f"policies/{CELL}/config.json",
+                          f"policies/{CELL}/actor.safetensors", f"sweeps/{BASELINE}.json", f"sweeps/{BASELINE}.png",
+                          f"sweeps/{CELL}.json", f"sweeps/{CELL}.png", "plots/sweep_nist-usb.png",
+                          "plots/cycle_time.png", "summary.json", "tables.md", "commands.md"}
+    cell = json.loads((out / "cells" / f"{CELL}.json").read_text())
+    assert [s["seed"] for s in cell["seeds"]] == [0] and cell["resumed"] == [] and cell["steps_run"] == 5
+    # every step ran with the local executor inside its cell's task, as the recorded commands say
+    fresh = rp.seed_commands(matrix("quick", seeds=[0])[1], out.resolve() / "work" / CELL, 0, 1)
+    assert [c["argv"] for c in cell["commands"]][:4] == list(fresh.values())
+    assert not any("--executor" in c["argv"] for c in cell["commands"])
+    row = json.loads((out / "summary.json").read_text())[0]
+    assert row["cell"] == CELL and row["seed"] == EVAL_SEED and row["episodes"] == 10 and "sweep" in row
+    assert row["train_seeds"] == [0] and row["modality"] == "pose-ft" and row["robot"] == "floating"
+
+    # the spiral's cell is deterministic: the same result and sweep as the local executor's
+    monkeypatch.undo()
+    local = tmp_path / "local"
+    assert main(["reproduce", "--quick", "--out", str(local), "--workers", "1", "--cells", BASELINE]) == 0
+    capsys.readouterr()
+    ours, theirs = (json.loads((d / "cells" / f"{BASELINE}.json").read_text()) for d in (out, local))
+    assert _without_paths(ours, out) == _without_paths(theirs, local)
+    assert (out / "sweeps" / f"{BASELINE}.json").read_bytes() == (local / "sweeps" / f"{BASELINE}.json").read_bytes()
+
+    # a second invocation redoes nothing and rewrites nothing
+    assert main(argv) == 0
+    assert "cells: 0 run, 2 skipped" in capsys.readouterr().out
+    assert _files(out) == files
+
+    # a cell stopped before its last step resumes there in its Ray task: only its held-out eval runs again
+    (out / "cells" / f"{CELL}.json").unlink()
+    (out / "work" / CELL / "eval_0.json").unlink()
+    assert main(argv) == 0
+    assert "cells: 1 run, 1 skipped" in capsys.readouterr().out
+    again = json.loads((out / "cells" / f"{CELL}.json").read_text())
+    assert again["steps_run"] == 1 and again["seeds"] == cell["seeds"]
