@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+import torch
 
 from shield_data import schema
 from shield_data.datasets import ReplayTensors, load_dataset, load_replay
@@ -77,6 +78,21 @@ class DemoSource:
                 raise DatasetError(where, f"camera {camera!r} has {len(frames)} frames for {len(rt)} steps")
         root = pathlib.Path(ds.root)
         return cls(where, repo_id, root, rt, frames, task, offline_only)
+
+    @classmethod
+    def empty(cls) -> DemoSource:
+        """No demonstrations (``train --no-demos``): zero transitions in the observation and action spaces the
+        sim's episodes log (``schema.STATE_NAMES``, ``schema.ACTION_NAMES_XYZRZ``)."""
+        def rows(*shape: int, dtype: Any = torch.float32) -> torch.Tensor:
+            return torch.zeros((0, *shape), dtype=dtype)
+
+        s, a = len(schema.STATE_NAMES), len(schema.ACTION_NAMES_XYZRZ)
+        rt = ReplayTensors(obs=rows(s), action=rows(a), reward=rows(), next_obs=rows(s),
+                           terminated=rows(dtype=torch.bool), truncated=rows(dtype=torch.bool),
+                           source=rows(dtype=torch.int64), episode_index=rows(dtype=torch.int64),
+                           valid=rows(dtype=torch.bool), state_names=list(schema.STATE_NAMES),
+                           action_names=list(schema.ACTION_NAMES_XYZRZ))
+        return cls("none (train --no-demos)", "", None, rt)
 
     @property
     def action_dim(self) -> int:

@@ -71,6 +71,9 @@ class TrainConfig:
             run's own).
         feature_map: TOML mapping another tool's dataset features onto the observation spec
             (``docs/feature-map.md``).
+        demos: learn from the dataset's demonstrations (``--no-demos``: plain online DDPG from an empty
+            replay, the paper's "pure RL without demonstrations" baseline; no dataset, ``--offline-steps 0``;
+            the learner's first update waits for a batch of online transitions).
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
@@ -122,6 +125,7 @@ class TrainConfig:
     repo_id: str | None = None
     resume: pathlib.Path | None = None
     feature_map: pathlib.Path | None = None
+    demos: bool = True
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
@@ -161,8 +165,17 @@ class TrainConfig:
             return  # the run's own config is loaded by train()
         if self.out is None:
             raise ConfigError("--out", None, "give the run directory to create (or --resume RUN_DIR)")
-        if self.dataset is None and not self.repo_id:
-            raise ConfigError("--dataset", None, "give a dataset directory, or --repo-id of one in the local cache")
+        if not self.demos:
+            for f in ("dataset", "repo_id", "feature_map"):
+                if getattr(self, f) is not None:
+                    raise ConfigError(f"--{f.replace('_', '-')}", str(getattr(self, f)),
+                                      "contradicts --no-demos (which trains without a dataset)")
+            if self.offline_steps:
+                raise ConfigError("--offline-steps", self.offline_steps,
+                                  "--no-demos has no dataset to learn from offline: give --offline-steps 0")
+        elif self.dataset is None and not self.repo_id:
+            raise ConfigError("--dataset", None, "give a dataset directory, or --repo-id of one in the local cache "
+                                                 "(or --no-demos to train without demonstrations)")
         self.out = pathlib.Path(self.out)
         self.dataset = None if self.dataset is None else pathlib.Path(self.dataset)
         spec = apply_condition(get_task(self.task), self.condition)
@@ -313,8 +326,11 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
     vae_dir = cfg.out / "vae" if resuming else cfg.vae  # a run carries its own copy of the encoder
     featurizer = Featurizer(cfg.modality, load_vae(vae_dir) if cfg.vae is not None else None)
-    demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
-                            camera=cfg.camera if featurizer.image else None, modality=cfg.modality)
+    if cfg.demos:
+        demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
+                                camera=cfg.camera if featurizer.image else None, modality=cfg.modality)
+    else:
+        demos = DemoSource.empty()
     if cfg.feature_map is not None:
         if demos.offline_only and cfg.online_episodes > 0:
             raise ConfigError("--online-episodes", cfg.online_episodes,

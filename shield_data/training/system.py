@@ -161,6 +161,18 @@ class Run:
 
     # ---------------------------------------------------------------------------------------- helpers
     @property
+    def learning_starts(self) -> int:
+        """Replay rows before the learner's first update: a batch of online transitions when the run has no
+        demonstrations (``--no-demos``); none otherwise."""
+        return 0 if getattr(self.cfg, "demos", True) else self.cfg.ddpg.batch_size
+
+    def learn(self, n: int) -> dict[str, float] | None:
+        """``n`` learner updates, or None while the replay holds fewer than ``learning_starts`` rows."""
+        if len(self.parts.replay) < max(1, self.learning_starts):
+            return None
+        return self.parts.learner.run(self.parts.replay, n)
+
+    @property
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 
@@ -196,7 +208,7 @@ class Run:
         allowed = None  # the rate limiter: actors wait while the learner is behind updates_per_step
         if self.cfg.updates_per_step > 0:
             behind = (self.parts.learner.steps - self.cfg.offline_steps) / self.cfg.updates_per_step
-            allowed = int(behind) + self.cfg.actors * self.parts.task.max_steps
+            allowed = int(behind) + self.learning_starts + self.cfg.actors * self.parts.task.max_steps
         return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
                 "corrections_left": left, "takeovers_counted": counted, "stop": stop, "env_steps": self.state.env_steps,
                 "allowed_env_steps": allowed, "max_episodes": self.cfg.online_episodes}
@@ -533,8 +545,8 @@ class SyncLoop:
             row = out.report_row(level=ctl["level"], options=ctl["options"], version=learner.steps,
                                  learner_steps=learner.steps, actor=0)
             run.receive(r.episode, row)
-            m = learner.run(run.parts.replay, int(round(r.steps * cfg.updates_per_step)))
-            run.after_episode(row, m)
+            m = run.learn(int(round(r.steps * cfg.updates_per_step)))
+            run.after_episode(row, m or {})
 
     def live_pids(self) -> list[int]:
         return []
@@ -680,7 +692,8 @@ class AsyncLoop:
                 if run.done():
                     break
                 self.check_actors()
-                learner.run(run.parts.replay, self.POLL_UPDATES)
+                if run.learn(self.POLL_UPDATES) is None:  # --no-demos: waiting for a batch of transitions
+                    time.sleep(0.01)
                 # a changed control block (corrections left, curriculum) goes out at once, not k updates later
                 if learner.steps - self._last_pub >= cfg.publish_every or self._changed(run.control()):
                     self.publish()

@@ -100,3 +100,50 @@ def test_validation_decides_what_ships(dataset, tmp_path) -> None:
         assert s["online_episodes"] == 7 and len(vals) == 3 + 2 and not any(v["passed"] for v in vals[:3])
         assert [v["episodes"] for v in vals] == [v["successes"] + 1 for v in vals[:3]] + [2, 2]
         assert s["selected_actor"].startswith(("last (validation", "best window"))
+
+
+def _no_demos(tmp_path, **kw) -> TrainConfig:
+    from shield_data.training.ddpg import DDPGConfig
+
+    base = {"demos": False, "offline_steps": 0, "out": tmp_path / "run", "sync": True, "robot": "floating",
+            "sensor_noise": False, "validation_episodes": 0, "online_episodes": 2, "seed": 3,
+            "ddpg": DDPGConfig(hidden=(16, 16), batch_size=256), "curriculum": CurriculumConfig(start_fraction=1.0)}
+    return TrainConfig(**{**base, **kw})
+
+
+def test_no_demos_learns_online_from_an_empty_replay(tmp_path) -> None:
+    """``--no-demos``: no dataset; the replay holds only the agent's own steps, and the learner's first update
+    waits for a batch of them (a 256 batch is more than one episode of at most 200 steps)."""
+    s = train(_no_demos(tmp_path))
+    rows = [json.loads(line) for line in (tmp_path / "run" / TRAIN_LOG).read_text().splitlines()]
+    online = [r for r in rows if r["phase"] == "online"]
+    assert [r["phase"] for r in rows if r["phase"] == "offline"] == []
+    assert online[0]["learner_steps"] == 0 and online[0]["replay"] == online[0]["steps"] < 256
+    assert online[1]["learner_steps"] == (online[1]["steps"] if online[1]["replay"] >= 256 else 0)
+    assert online[-1]["replay_sources"]["demo"] == 0 and s["replay_size"] == s["env_steps"] == online[-1]["replay"]
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert recorded["train"]["demos"] is False and recorded["demos"]["transitions"] == 0
+
+
+def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
+    """The rate limiter counts the rows the learner waits for: a lone actor may fill a whole batch before
+    the learner's first update, instead of waiting for it (a deadlock)."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.demos import DemoSource
+    from shield_data.training.features import Featurizer
+    from shield_data.training.system import Run, build_parts
+
+    cfg = _no_demos(tmp_path, sync=False)
+    task = get_task(cfg.task)
+    run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), task), None, {})
+    assert run.learning_starts == 256 and run.learn(10) is None and run.parts.learner.steps == 0
+    assert run.control()["allowed_env_steps"] == 256 + task.max_steps
+
+
+@pytest.mark.parametrize("kw, flag", [({"dataset": "ds"}, "--dataset"), ({"repo_id": "me/x"}, "--repo-id"),
+                                      ({"offline_steps": 10}, "--offline-steps")])
+def test_no_demos_refuses_what_contradicts_it(tmp_path, kw, flag) -> None:
+    from shield_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=f"^{flag}="):
+        _no_demos(tmp_path, **kw)
