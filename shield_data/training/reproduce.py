@@ -185,6 +185,8 @@ class Cell:
     train_epsilon: tuple[float, float, float, float] | None = None
     """the bound of the demonstrations and the training run, when it is not ``epsilon`` (which the held-out
     evaluation keeps): goal randomisation off trains at 0."""
+    demos: bool = True
+    """False: the demonstrations-off ablation (no collect or convert; ``train --no-demos --offline-steps 0``)."""
     source: str | None = None
     """a headline cell: the training cell whose selected actor (``policies/SOURCE``) it re-evaluates."""
     headline_episodes: int | None = None
@@ -224,7 +226,7 @@ class Cell:
         return self.budget.keylock_eval_episodes if self.table == "key-lock" else self.budget.eval_episodes
 
 
-_OPTIONAL_FIELDS = ("ablation", "baseline", "train_flags", "train_epsilon", "source", "headline_episodes")
+_OPTIONAL_FIELDS = ("ablation", "baseline", "train_flags", "train_epsilon", "demos", "source", "headline_episodes")
 """Cell fields added after the first results were written: left out of ``to_json`` at their defaults."""
 _DEFAULTS = {f.name: (() if f.name == "train_flags" else f.default) for f in dataclasses.fields(Cell)
              if f.name in _OPTIONAL_FIELDS}
@@ -285,16 +287,14 @@ ABLATIONS: tuple[Ablation, ...] = (
              (("train_flags", ("--curriculum.start-fraction", "1.0")),)),
     Ablation("no-offline", "the offline phase off", "train --offline-steps 0",
              (("train_flags", ("--offline-steps", "0")),)),
+    Ablation("no-demos", "demonstrations off", "train --no-demos --offline-steps 0 (no collect, no convert)",
+             (("demos", False),)),
     Ablation("no-goal-randomisation", "goal randomisation off (trained at ε = 0, evaluated at the target ε)",
              "collect and train --epsilon 0,0,0,0; eval at the cell's ε",
              (("train_epsilon", (0.0, 0.0, 0.0, 0.0)),)),
 )
 """The built ablations, each flipping one choice of the baseline cell (same seeds, budget, held-out seeds)."""
 ABLATIONS_NOT_BUILT: tuple[tuple[str, str], ...] = (
-    ("demonstrations off",
-     "train needs demonstrations: TrainConfig requires --dataset or --repo-id and DemoSource.open loads it, and "
-     "no empty dataset can be made (collect --episodes must be >= 1, convert refuses a directory without .mcap "
-     "files); building it needs train to run without a dataset (training/loop.py, training/demos.py)"),
     ("relative coordinates off (absolute pose observed)",
      "every modality observes the plug's pose relative to the goal (schema.STATE_NAMES); an absolute-pose "
      "modality does not exist (sim_collect/observation.py, the env's state row, the dataset schema)"),
@@ -518,6 +518,17 @@ def with_flags(argv: Sequence[str], flags: Sequence[str]) -> list[str]:
     return out
 
 
+def without_options(argv: Sequence[str], names: Sequence[str]) -> list[str]:
+    """``argv`` less the options ``names`` and their values."""
+    out, skip = [], False
+    for tok in argv:
+        if tok.startswith("--"):
+            skip = tok in names
+        if not skip:
+            out.append(tok)
+    return out
+
+
 def seed_commands(cell: Cell, work: pathlib.Path, seed: int, workers: int) -> dict[str, list[str]]:
     """The collect, convert, train and eval command lines (argv after ``shield-data``) of one training seed.
 
@@ -539,6 +550,8 @@ def seed_commands(cell: Cell, work: pathlib.Path, seed: int, workers: int) -> di
              "--offline-steps", str(b.offline_steps), "--validation-episodes", str(b.validation_episodes),
              *b.train_extra]
     train = with_flags(train, cell.train_flags)
+    if not cell.demos:  # no dataset: the run learns from its own online episodes only
+        train = with_flags(without_options(train, ("--dataset", "--repo-id")), ("--no-demos", "--offline-steps", "0"))
     evaluate = ["eval", "--policy", str(run), *_sim_flags(cell), "--epsilon", _eps(cell),
                 "--episodes", str(cell.eval_episodes), "--seed", str(EVAL_SEED), "--out", str(ev), *w]
     return {"collect": collect, "convert": convert, "train": train, "eval": evaluate}
@@ -613,8 +626,9 @@ def _train_seed(steps: _Steps, cell: Cell, work: pathlib.Path, seed: int, worker
     cmds = seed_commands(cell, work, seed, workers)
     collect, convert, train, evaluate = cmds["collect"], cmds["convert"], cmds["train"], cmds["eval"]
     for name, argv in (("collect", collect), ("convert", convert), ("train", train), ("eval", evaluate)):
-        steps.record(f"{name} seed {seed}", argv)
-    if not ds.exists():
+        if cell.demos or name not in ("collect", "convert"):
+            steps.record(f"{name} seed {seed}", argv)
+    if cell.demos and not ds.exists():
         if logs.exists():  # a collect killed part way: its logs are redone (the dataset is built from all)
             shutil.rmtree(logs)
         steps.run(f"collect seed {seed}", collect)

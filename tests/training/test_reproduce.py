@@ -322,6 +322,7 @@ EXPECTED_FLIPS = {
     "ablation-no-corrections": {"train": {"corrector": ("scripted", "none")}},
     "ablation-no-curriculum": {"train": {"curriculum.start_fraction": (0.25, 1.0)}},
     "ablation-no-offline": {"train": {"offline_steps": (2000, 0)}},
+    "ablation-no-demos": {"train": {"demos": (True, False), "offline_steps": (2000, 0)}},
 }
 
 
@@ -344,6 +345,9 @@ def test_ablations_flip_exactly_one_choice_of_their_baseline(preset, tmp_path) -
             a = _parsed([t.replace(c.name, base.name) for t in ours[step]])
             b = _parsed(theirs[step])
             diff = {k: (b.get(k), a.get(k)) for k in a.keys() | b.keys() if a.get(k) != b.get(k)}
+            if c.name == "ablation-no-demos" and step == "train":  # and neither --dataset nor --repo-id
+                assert (a["dataset"], a["repo_id"]) == (None, None) and b["dataset"] and b["repo_id"]
+                diff = {k: v for k, v in diff.items() if k not in ("dataset", "repo_id")}
             if c.name == "ablation-no-goal-randomisation":
                 # trained at epsilon 0 (the demonstrations and the run), evaluated at the target
                 want = {"epsilon": (target, (0.0,) * 4)} if step in ("collect", "train") else {}
@@ -394,6 +398,37 @@ def test_headline_cell_and_new_fields_round_trip() -> None:
     # a Table I cell's record is what it was before these fields existed (finished results stay valid)
     assert not {"ablation", "baseline", "train_flags", "train_epsilon", "source", "headline_episodes"} & set(
         matrix("quick")[1].to_json())
+
+
+def test_the_demonstrations_off_cell_collects_nothing(tmp_path) -> None:
+    """Its seeds run train (``--no-demos``) and eval only: no collect, no convert, no dataset."""
+    from shield_data.training.reproduce import _Steps, _train_seed
+
+    cell = next(c for c in matrix("standard") if c.name == "ablation-no-demos")
+    calls: list = []
+    evaluate = _fake_eval(calls)
+
+    def cli(argv: list[str]) -> int:
+        if argv[0] != "train":
+            rc = evaluate(argv)
+            path = pathlib.Path(argv[argv.index("--out") + 1])
+            path.write_text(json.dumps({**json.loads(path.read_text()), "insertion_time_s": {"mean": 2.0}}))
+            return rc
+        calls.append(argv)
+        run = pathlib.Path(argv[argv.index("--out") + 1])
+        run.mkdir(parents=True)
+        (run / "train_log.jsonl").write_text(json.dumps({"phase": "online", "episode": 0, "success": False}) + "\n")
+        summary = dict.fromkeys(("selected_actor", "stop", "stop_reason"), "x") | dict.fromkeys(
+            ("selected_success", "corrections", "correction_steps", "cpu_s", "wall_s", "online_episodes",
+             "env_steps"), 0)
+        (run / "config.json").write_text(json.dumps({"summary": summary, "train": {}}))
+        return 0
+
+    steps = _Steps(cli, cell)
+    row = _train_seed(steps, cell, tmp_path, 1, 1)
+    assert [a[0] for a in calls] == ["train", "eval"] and "--no-demos" in calls[0] and "--dataset" not in calls[0]
+    assert [c["step"] for c in steps.commands] == ["train seed 1", "eval seed 1"]
+    assert not (tmp_path / "dataset_1").exists() and row["n"] == cell.eval_episodes
 
 
 def _fake_eval(calls: list):
