@@ -50,6 +50,22 @@ class InsertionPhysics(PlugPhysics):
             ba = int(model.jnt_qposadr[model.joint("board_x").id])
             self._bq = slice(ba, ba + 2)
         self._init_plug(penetration_limit, max_speed)
+        # The per-step reads as one list each (MjData's arrays never move): every joint's qpos and qvel hold
+        # the plug's (``_qs``) and the board's (``_bq``); act holds the plug's targets (0-5) and the board's.
+        self._qs = slice(qa, qa + 6)
+        self._vs = slice(da, da + 6)
+        self._act_all = self.data.act
+        self._ctrl = self.data.ctrl
+
+    def control_lists(self) -> tuple[list[float], list[float], list[float] | None]:
+        act = self._act_all.tolist()
+        return self._qpos.tolist(), act[:6], (act[6:8] if self.moving else None)
+
+    def state_lists(self) -> tuple[list[float], list[float], list[float] | None, list | None, list | None]:
+        if not self.moving:
+            return self._qpos.tolist(), self._qvel.tolist(), None, None, None
+        q_all, v_all = self._qpos_all.tolist(), self._qvel_all.tolist()
+        return q_all[self._qs], v_all[self._vs], q_all[self._bq], q_all, v_all
 
     def reset(self, qpos: np.ndarray, board_q: np.ndarray | None = None) -> None:
         m, d = self.model, self.data
@@ -67,10 +83,10 @@ class InsertionPhysics(PlugPhysics):
 
         One ``mj_step(m, d, nstep)`` call; the F/T sensors record every physics step in their history
         buffers (``nsample = nstep``), so the average costs no Python per physics step."""
-        self._check_nstep(nstep)
-        d = self.data
-        d.ctrl[:] = ctrl
-        mujoco.mj_step(self.model, d, nstep)
+        if nstep != self._hist_n:
+            self._check_nstep(nstep)
+        self._ctrl[:] = ctrl
+        mujoco.mj_step(self.model, self.data, nstep)
         return self._ft_mean()
 
 
@@ -226,23 +242,76 @@ class InsertionTask:
     def ctrl_for(self, action: np.ndarray, qpos: np.ndarray, act: np.ndarray) -> tuple[list[float], tuple]:
         """Impedance-target velocities for a normalised action, limited to the workspace and target gap.
 
-        Returns (ctrl for the 6 joints, commanded twist in the reset frame in SI), as floats."""
-        # Plain-float clipping (conditional expressions; NaN passes through as with np.clip).
+        ``qpos``/``act``: the plug's pose and impedance targets, arrays or lists of floats. Returns (ctrl for
+        the 6 joints, commanded twist in the reset frame in SI), as floats."""
+        # Plain-float clipping (NaN passes through as with np.clip), unrolled: the per-step hot path.
         vals = action.tolist() if isinstance(action, np.ndarray) else [float(v) for v in action]
-        ax, ay, az, aw = ((-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)) for v in vals)
-        vx, vy, vz, wz = ax * self._sl, ay * self._sl, az * self._sl, aw * self._sw
+        ax, ay, az, aw = vals
+        if ax < -1.0:
+            ax = -1.0
+        elif ax > 1.0:
+            ax = 1.0
+        if ay < -1.0:
+            ay = -1.0
+        elif ay > 1.0:
+            ay = 1.0
+        if az < -1.0:
+            az = -1.0
+        elif az > 1.0:
+            az = 1.0
+        if aw < -1.0:
+            aw = -1.0
+        elif aw > 1.0:
+            aw = 1.0
+        sl = self._sl
+        vx, vy, vz, wz = ax * sl, ay * sl, az * sl, aw * self._sw
         c, s = self._c0, self._s0
-        rates = (c * vx - s * vy, s * vx + c * vy, vz, wz, 0.0, 0.0)  # joint rates x y z rz ry rx
         period, rate = self._period, self._rate
-        ctrl = []
-        for r, a0, q, (lo, hi, gap) in zip(rates, act.tolist(), qpos.tolist(), self._lims, strict=True):
-            nxt = a0 + r * period
-            lo_q, hi_q = q - gap, q + gap
-            if lo_q > lo:
-                lo = lo_q
-            if hi_q < hi:
-                hi = hi_q
-            ctrl.append(((lo if nxt < lo else (hi if nxt > hi else nxt)) - a0) * rate)
+        a = act if isinstance(act, list) else act.tolist()
+        q = qpos if isinstance(qpos, list) else qpos.tolist()
+        # Joint rates x y z rz ry rx; each target a + r * period is clipped to the workspace box and to the
+        # target gap around the joint, then turned back into a rate (unrolled: a loop costs twice as much).
+        a0, a1, a2, a3, a4, a5 = a
+        r0, r1 = c * vx - s * vy, s * vx + c * vy
+        (l0, h0, g0), (l1, h1, g1), (l2, h2, g2), (l3, h3, g3), (l4, h4, g4), (l5, h5, g5) = self._lims
+        q0, q1, q2, q3, q4, q5 = q
+        n, lo, hi = a0 + r0 * period, l0, h0
+        if q0 - g0 > lo:
+            lo = q0 - g0
+        if q0 + g0 < hi:
+            hi = q0 + g0
+        u0 = ((lo if n < lo else (hi if n > hi else n)) - a0) * rate
+        n, lo, hi = a1 + r1 * period, l1, h1
+        if q1 - g1 > lo:
+            lo = q1 - g1
+        if q1 + g1 < hi:
+            hi = q1 + g1
+        u1 = ((lo if n < lo else (hi if n > hi else n)) - a1) * rate
+        n, lo, hi = a2 + vz * period, l2, h2
+        if q2 - g2 > lo:
+            lo = q2 - g2
+        if q2 + g2 < hi:
+            hi = q2 + g2
+        u2 = ((lo if n < lo else (hi if n > hi else n)) - a2) * rate
+        n, lo, hi = a3 + wz * period, l3, h3
+        if q3 - g3 > lo:
+            lo = q3 - g3
+        if q3 + g3 < hi:
+            hi = q3 + g3
+        u3 = ((lo if n < lo else (hi if n > hi else n)) - a3) * rate
+        n, lo, hi = a4 + 0.0 * period, l4, h4
+        if q4 - g4 > lo:
+            lo = q4 - g4
+        if q4 + g4 < hi:
+            hi = q4 + g4
+        u4 = ((lo if n < lo else (hi if n > hi else n)) - a4) * rate
+        n, lo, hi = a5 + 0.0 * period, l5, h5
+        if q5 - g5 > lo:
+            lo = q5 - g5
+        if q5 + g5 < hi:
+            hi = q5 + g5
+        u5 = ((lo if n < lo else (hi if n > hi else n)) - a5) * rate
+        ctrl = [u0, u1, u2, u3, u4, u5]
         return ctrl, (vx, vy, vz, 0.0, 0.0, wz)
 
     # --------------------------------------------------------------------------------------- observation
@@ -443,28 +512,28 @@ class InsertionEnv(gym.Env):
         return self._obs(), self._info(success=False, fault="")
 
     def step(self, action):
-        ph, task = self.physics, self.task
+        ph, task, sp = self.physics, self.task, self.spec_task
         if self._noise is not None:
             action = self._noise.delay(action)
-        ctrl, self._last_cmd = task.ctrl_for(action, ph.qpos, ph.act)
-        if ph.moving:  # the board's drive: reach the trajectory's next point in one period
-            hz = self.spec_task.control_hz
-            (bx, by), (ax, ay) = task.board_target((self._t + 1) / hz), ph.board_lists()[1]
+        q0, act, board_act = ph.control_lists()
+        ctrl, self._last_cmd = task.ctrl_for(action, q0, act)
+        if board_act is not None:  # the board's drive: reach the trajectory's next point in one period
+            hz = sp.control_hz
+            (bx, by), (ax, ay) = task.board_target((self._t + 1) / hz), board_act
             ctrl = [*ctrl, (bx - ax) * hz, (by - ay) * hz]
-        self._wrench = ph.step(ctrl, self.nstep)
+        self._wrench = w = ph.step(ctrl, self.nstep)
         self._t += 1
         # One conversion to floats per step, shared by the checks and the observation.
-        q, v, w = ph.qpos.tolist(), ph.qvel.tolist(), self._wrench
-        reason = ph.fault(w, q, v)
+        q, v, board, q_all, v_all = ph.state_lists()
+        reason = ph.fault(w, q, v, q_all, v_all)
         fault = bool(reason)
         self._update_state(q, v)
-        board = ph.board_lists()[0] if ph.moving else None
         # The outline test only at depth (it is the costly half on the polygon sockets, e.g. HDMI).
         success = (not fault) and task.depth(q) >= task.success_depth and task.inside(q, board)
         out = task.outside(q)
         fx, fy, fz, tx, ty, tz = w
-        over = math.sqrt(fx * fx + fy * fy + fz * fz) > self.spec_task.force_limit or (
-            math.sqrt(tx * tx + ty * ty + tz * tz) > self.spec_task.torque_limit)
+        over = math.sqrt(fx * fx + fy * fy + fz * fz) > sp.force_limit or (
+            math.sqrt(tx * tx + ty * ty + tz * tz) > sp.torque_limit)
         terminated = success or ((out or over) and not fault)
         truncated = (not terminated) and (fault or self._t >= self.max_steps)
         if success:

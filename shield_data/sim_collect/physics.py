@@ -48,6 +48,11 @@ class PlugPhysics:
         self._mean = np.empty(6)
         self._mean23 = self._mean.reshape(2, 3)
         self._inv_n = 1.0 / n
+        # The same samples as two contiguous (n, 3) blocks, for mju_mulMatTVec against ones: it zeroes the
+        # result and adds row after row, the in-order sum of the einsum, bit for bit, in less time.
+        self._ft_blocks = [(h[a + 2 + n:a + 2 + 4 * n].reshape(n, 3), self._mean[3 * k:3 * k + 3])
+                           for k, a in enumerate((fa, ta))]
+        self._ones_n = np.ones(n)
         self._tcp_site = model.site("tcp").id
         self._socket_site = model.site("socket_top").id
         self._qpos_all, self._qvel_all = d.qpos, d.qvel  # views: MjData's arrays never move
@@ -62,9 +67,11 @@ class PlugPhysics:
     def _ft_mean(self) -> list[float]:
         """The wrench (6 floats) averaged over the last control period's physics steps: the mean needs no
         ordering of the circular buffers, every slot of force and torque is summed."""
-        # einsum sums each slot's samples in order, as np.add.reduce does here (bit-identical, tested),
-        # with less set-up on this strided view: about 2 us against 4.5 us per control step.
-        np.einsum("ijk->ik", self._ft_samples, out=self._mean23)
+        # Each sensor's slots summed in order from +0.0 (as the einsum over ``_ft_samples``; tested bit for
+        # bit): mju_mulMatTVec(res, block, ones) is res = 0, then res += row * 1.0 for every row.
+        ones = self._ones_n
+        for block, res in self._ft_blocks:
+            mujoco.mju_mulMatTVec(res, block, ones)
         inv = self._inv_n
         return [x * inv for x in self._mean.tolist()]
 
@@ -121,20 +128,33 @@ class PlugPhysics:
     def _warnings(self) -> np.ndarray:
         return self._warn_view.copy()
 
-    def fault(self, wrench, qpos: list[float] | None = None, qvel: list[float] | None = None) -> str:
+    def control_lists(self) -> tuple[list[float], list[float], list[float] | None]:
+        """What the controller reads before a step, as floats: the plug's pose, its impedance targets, and a
+        moving board drive's set point (act 6-7; None for a static board)."""
+        return self._qpos.tolist(), self._act.tolist(), (self.board_lists()[1] if self.moving else None)
+
+    def state_lists(self) -> tuple[list[float], list[float], list[float] | None, list | None, list | None]:
+        """After a step, as floats: the plug's pose and twist, a moving board's displacement (None for a
+        static board), and every joint's qpos and qvel where :meth:`fault` checks them all (else None)."""
+        board = self.board_lists()[0] if self.moving else None
+        return self._qpos.tolist(), self._qvel.tolist(), board, None, None
+
+    def fault(self, wrench, qpos: list[float] | None = None, qvel: list[float] | None = None,
+              qpos_all: list[float] | None = None, qvel_all: list[float] | None = None) -> str:
         """Why this state is not a trustworthy simulation ("" if it is): non-finite values, a MuJoCo
         integration warning (MuJoCo resets the data then, hiding the NaN), a protective stop (``_stop``), a
         runaway speed, or contact penetration beyond ``penetration_limit``.
 
-        ``qpos``/``qvel``: the plug's pose and twist as lists when the caller has them already (the env's
-        step)."""
+        ``qpos``/``qvel`` (``qpos_all``/``qvel_all``): the plug's pose and twist (every joint's) as lists
+        when the caller has them already (the env's step, from :meth:`state_lists`)."""
         d = self.data
         q = self._qpos.tolist() if qpos is None else qpos
         v = self._qvel.tolist() if qvel is None else qvel
         w = wrench.tolist() if isinstance(wrench, np.ndarray) else wrench
         if not math.isfinite(sum(q) + sum(w) + sum(v)) or (
                 self._check_all_finite
-                and not math.isfinite(sum(self._qpos_all.tolist()) + sum(self._qvel_all.tolist()))):
+                and not math.isfinite(sum(self._qpos_all.tolist() if qpos_all is None else qpos_all)
+                                      + sum(self._qvel_all.tolist() if qvel_all is None else qvel_all))):
             return "nan"
         if sum(self._warn_view.tolist()) != self._warn_total:
             counts = self._warnings()
