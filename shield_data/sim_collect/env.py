@@ -224,7 +224,8 @@ class InsertionTask:
             self.motion = {"kind": "circle", "start": start.tolist(), "centre": centre.tolist(),
                            "radius": radius, "speed": speed, "phase": phase, "direction": direction,
                            "socket_range": rng_max, "socket_speed": v_max}
-            self._motion_arrays = (centre.tolist(),)
+            # the angle's rate grouped as board_target evaluates it, left to right: direction * speed / radius
+            self._motion_arrays = (centre.tolist(), phase, direction * speed / radius, radius)
             self.board_q0 = start
 
     def board_target(self, t: float) -> list[float]:
@@ -234,8 +235,8 @@ class InsertionTask:
         if mo["kind"] == "wander":
             sig, amp, omega, phase = arr
             return [s + a * math.sin(w * t + p) for s, a, w, p in zip(sig, amp, omega, phase, strict=True)]
-        a = mo["phase"] + mo["direction"] * mo["speed"] / mo["radius"] * t
-        r, (cx, cy) = mo["radius"], arr[0]
+        (cx, cy), phase, rate, r = arr
+        a = phase + rate * t
         return [cx + r * math.cos(a), cy + r * math.sin(a)]
 
     # ----------------------------------------------------------------------------------------- controls
@@ -330,11 +331,12 @@ class InsertionTask:
         x, y, z, rz, ry, rx = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
         vxj, vyj, vzj, wzj, wyj, wxj = qvel.tolist() if isinstance(qvel, np.ndarray) else qvel
         c0, s0 = self._c0, self._s0
+        cos, sin = math.cos, math.sin
         px, py, pz = self._p0
         dx, dy = x - px, y - py
         # q_rel = qz(rz - rz0) qy(ry) qx(rx)
         hz, hy, hx = 0.5 * (rz - self._rz0), 0.5 * ry, 0.5 * rx
-        cz, sz, cy, sy, cx, sx = math.cos(hz), math.sin(hz), math.cos(hy), math.sin(hy), math.cos(hx), math.sin(hx)
+        cz, sz, cy, sy, cx, sx = cos(hz), sin(hz), cos(hy), sin(hy), cos(hx), sin(hx)
         a, b, cc, d = cz * cy, -sz * sy, cz * sy, sz * cy
         qw, qx, qy, qz = a * cx - b * sx, a * sx + b * cx, cc * cx + d * sx, d * cx - cc * sx
         if qw < 0.0:  # the same rotation; keeps the angle in [0, pi] as mju_quat2Vel does
@@ -342,7 +344,7 @@ class InsertionTask:
         sn = math.sqrt(qx * qx + qy * qy + qz * qz)
         k = 2.0 * math.atan2(sn, qw) / sn if sn >= 1e-15 else 0.0
         # angular velocity of the zyx joint chain, base frame
-        Cz, Sz, Cy, Sy = math.cos(rz), math.sin(rz), math.cos(ry), math.sin(ry)
+        Cz, Sz, Cy, Sy = cos(rz), sin(rz), cos(ry), sin(ry)
         ox, oy, oz = -Sz * wyj + Cz * Cy * wxj, Cz * wyj + Sz * Cy * wxj, wzj - Sy * wxj
         return [c0 * dx + s0 * dy, -s0 * dx + c0 * dy, z - pz, qx * k, qy * k, qz * k,
                 c0 * vxj + s0 * vyj, -s0 * vxj + c0 * vyj, vzj, c0 * ox + s0 * oy, -s0 * ox + c0 * oy, oz], (
@@ -359,11 +361,10 @@ class InsertionTask:
 
     def outside(self, qpos) -> bool:
         """Whether the plug has left the workspace box (any joint beyond its bound)."""
-        q = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
-        for v, (lo, hi) in zip(q, self._ws, strict=True):
-            if v < lo or v > hi:
-                return True
-        return False
+        q0, q1, q2, q3, q4, q5 = qpos.tolist() if isinstance(qpos, np.ndarray) else qpos
+        (l0, h0), (l1, h1), (l2, h2), (l3, h3), (l4, h4), (l5, h5) = self._ws
+        return (q0 < l0 or q0 > h0 or q1 < l1 or q1 > h1 or q2 < l2 or q2 > h2 or q3 < l3 or q3 > h3
+                or q4 < l4 or q4 > h4 or q5 < l5 or q5 > h5)
 
     def hole_rel(self, board_q: np.ndarray | None = None) -> np.ndarray:
         """Privileged: the hole mouth centre in the reset frame (scripted demonstrators only)."""
@@ -538,7 +539,8 @@ class InsertionEnv(gym.Env):
         truncated = (not terminated) and (fault or self._t >= self.max_steps)
         if success:
             self._success_step = self._t
-        self._render_frame()
+        if self.camera_on:
+            self._render_frame()
         info = self._info(success=success, fault=reason, board=board)
         info["workspace_exit"], info["force_limit"] = out, over
         return self._obs(), float(success), bool(terminated), bool(truncated), info
@@ -603,11 +605,11 @@ class InsertionEnv(gym.Env):
         return state
 
     def _info(self, *, success: bool, fault: str, board=None) -> dict[str, Any]:
-        ph = self.physics
-        if board is None and ph.moving:
-            board = ph.board_qpos
-        info = {"state": self._state.copy(), "step": self._t, "success": success, "sim_fault": bool(fault),
-                "true_state": (self._state if self._noise is None else self._true_state).copy(),
+        if board is None and self.physics.moving:
+            board = self.physics.board_qpos
+        s = self._state
+        info = {"state": s.copy(), "step": self._t, "success": success, "sim_fault": bool(fault),
+                "true_state": (s if self._noise is None else self._true_state).copy(),
                 "hole_rel": self.task.hole_rel(board), "is_success": success,
                 "hole_yaw_rel": self._hole_yaw_rel,
                 "insertion_time_s": (self._success_step / self.spec_task.control_hz

@@ -18,6 +18,7 @@ FAULT_WARNINGS = {
 _W0, _W1 = min(FAULT_WARNINGS), max(FAULT_WARNINGS) + 1
 assert sorted(FAULT_WARNINGS) == list(range(_W0, _W1)), "fault warnings must be contiguous ids"
 _FAULT_NAMES = [FAULT_WARNINGS[i] for i in range(_W0, _W1)]
+_mul_mat_t_vec = mujoco.mju_mulMatTVec
 
 
 class PlugPhysics:
@@ -69,9 +70,10 @@ class PlugPhysics:
         ordering of the circular buffers, every slot of force and torque is summed."""
         # Each sensor's slots summed in order from +0.0 (as the einsum over ``_ft_samples``; tested bit for
         # bit): mju_mulMatTVec(res, block, ones) is res = 0, then res += row * 1.0 for every row.
+        (force, f_res), (torque, t_res) = self._ft_blocks
         ones = self._ones_n
-        for block, res in self._ft_blocks:
-            mujoco.mju_mulMatTVec(res, block, ones)
+        _mul_mat_t_vec(f_res, force, ones)
+        _mul_mat_t_vec(t_res, torque, ones)
         inv = self._inv_n
         return [x * inv for x in self._mean.tolist()]
 

@@ -249,8 +249,8 @@ def test_control_period_is_mj_step_and_wrench_is_its_average(make_env) -> None:
 
 
 def test_wrench_mean_is_the_in_order_sum_of_the_history_bit_for_bit(make_env) -> None:
-    """The per-step F/T mean (mju_mulMatTVec of the history blocks by ones, for speed) equals summing each slot's samples
-    in order then scaling by 1/n, bit for bit, as the golden trajectory needs."""
+    """The per-step F/T mean (mju_mulMatTVec of the history blocks by ones, for speed) equals summing each
+    slot's samples in order then scaling by 1/n, bit for bit, as the golden trajectory needs."""
     env = make_env()
     env.reset(seed=2)
     ph = env.physics
