@@ -20,6 +20,7 @@ __all__ = [
     "quat_to_rotvec",
     "rotate_inverse_rotvec",
     "rotvec_to_quat",
+    "rotvecs_to_quats",
     "rotz",
     "yaw_quat",
 ]
@@ -39,6 +40,14 @@ def rotvec_to_quat(rotvec: Sequence[float]) -> tuple[float, float, float, float]
         return math.nan, math.nan, math.nan, math.nan
     k = math.sin(0.5 * angle) / angle
     return math.cos(0.5 * angle), rx * k, ry * k, rz * k
+
+
+def rotvecs_to_quats(rotvecs: np.ndarray) -> np.ndarray:
+    """Unit quaternions (..., 4) ``(w, x, y, z)`` of rotation vectors (..., 3): :func:`rotvec_to_quat` batched."""
+    rv = np.asarray(rotvecs, np.float64)
+    angle = np.linalg.norm(rv, axis=-1)
+    k = np.divide(np.sin(0.5 * angle), angle, out=np.full_like(angle, 0.5), where=angle > 0)
+    return np.concatenate([np.cos(0.5 * angle)[..., None], rv * k[..., None]], axis=-1)
 
 
 def quat_to_rotvec(quat_wxyz: np.ndarray) -> np.ndarray:

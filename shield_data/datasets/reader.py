@@ -27,6 +27,19 @@ def read_episode_rows(root: pathlib.Path) -> dict[int, dict]:
     return sidecar_by_episode(read_sidecar(root), pathlib.Path(root) / schema.SHIELD_EPISODES_FILE)
 
 
+def read_reset_poses(root: pathlib.Path) -> dict[int, np.ndarray]:
+    """Each episode's ``meta.reset_pose`` ``(x, y, z, rx, ry, yaw)`` from the dataset's sidecar, by episode
+    index (episodes without one are left out); a malformed one is a ``DatasetError`` naming the file."""
+    side_path = pathlib.Path(root) / schema.SHIELD_EPISODES_FILE
+    out = {}
+    for index, row in read_episode_rows(root).items():
+        meta = row.get("meta", {})
+        reset = _reset_pose(meta.get("reset_pose") if isinstance(meta, dict) else None, side_path, index)
+        if reset is not None:
+            out[index] = np.asarray(reset[:6])
+    return out
+
+
 def dataset_episode(root: pathlib.Path | None, index: int, repo_id: str | None = None, *, ds=None,
                     sidecar: dict[int, dict] | None = None) -> Episode:
     """Episode ``index`` of a shield-data LeRobot dataset, with its sidecar metadata.

@@ -109,8 +109,9 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
     When the env renders its camera (``info["image"]``), every state's frame is logged on
     ``/wrist_camera/image/compressed`` and kept as ``episode.images["wrist"]``."""
     obs, info = env.reset(seed=seed, options=options)
-    policy.reset(np.random.default_rng([seed, 1]), info)
     meta = env.episode_meta()
+    # the reset pose (base frame) beside the reset info: what a learned policy observing the base frame needs
+    policy.reset(np.random.default_rng([seed, 1]), {**info, "reset_pose": meta["reset_pose"]})
     meta.update(seed=seed, episode_index=index, policy=policy_id or policy.name, source="sim",
                 action_names=schema.ACTION_NAMES_XYZRZ, state_names=schema.STATE_NAMES,
                 log_format=schema.LOG_FORMAT_VERSION, **(extra_meta or {}))

@@ -28,9 +28,11 @@ class ActorPolicy:
         self.featurizer = featurizer
         self.modality = None if featurizer is None else featurizer.modality
         self._rng: np.random.Generator | None = None
+        self._reset_pose: list[float] | None = None
 
     def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
         self._rng = rng
+        self._reset_pose = info.get("reset_pose")  # a base-frame featurizer's: run_episode passes it
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
@@ -38,7 +40,7 @@ class ActorPolicy:
         if self.featurizer is not None:
             if self.featurizer.image and info.get("image") is None:
                 raise PolicyError(self.name, f"modality {self.modality} needs the wrist camera (info['image'])")
-            state = self.featurizer.row(state, info.get("image"))
+            state = self.featurizer.row(state, info.get("image"), reset_pose=self._reset_pose)
         a = self.actor(torch.from_numpy(state)).numpy()
         if self.noise > 0 and self._rng is not None:
             a = np.clip(a + self._rng.normal(0.0, self.noise, a.shape), -1.0, 1.0).astype(np.float32)
@@ -65,7 +67,7 @@ def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
 
         vae = load_vae(path / cfg["vae"])
     try:
-        featurizer = Featurizer(modality, vae)
+        featurizer = Featurizer(modality, vae, frame=cfg.get("obs_frame", "reset"), origin=cfg.get("obs_origin"))
     except ConfigError as exc:
         raise PolicyError(spec, f"run config does not match its files: {exc}") from exc
     return ActorPolicy(actor, featurizer, name=f"ddpgfd:{path.name}"), f"ddpgfd:{path.resolve()}"

@@ -69,7 +69,7 @@ def build_actor(spec: dict[str, Any]):
         from shield_data.training.vae import load_vae
 
         vae = load_vae(pathlib.Path(spec["vae"]))
-    featurizer = Featurizer(spec["modality"], vae)
+    featurizer = Featurizer(spec["modality"], vae, frame=spec.get("obs_frame", "reset"), origin=spec.get("obs_origin"))
     env = InsertionEnv(task, spec["modality"], robot=spec["robot"], condition=spec["condition"],
                        sensor_noise=spec["sensor_noise"])
     network = Actor(ObsEncoder(spec["obs_indices"], spec["obs_scale"]), spec["action_dim"], tuple(spec["hidden"]))

@@ -106,8 +106,23 @@ class DemoSource:
     def num_episodes(self) -> int:
         return int(len(np.unique(self.tensors.episode_index.numpy())))
 
-    def episodes(self) -> Iterator[EpisodeData]:
-        return dataset_episodes(self.tensors, self.frames)
+    def episodes(self, *, reset_poses: bool = False) -> Iterator[EpisodeData]:
+        """The dataset's episodes; ``reset_poses``: with each one's reset pose from the dataset's sidecar (a
+        base-frame featurizer needs them), refusing a dataset that lacks any."""
+        poses = None
+        if reset_poses and len(self.tensors):
+            from shield_data.datasets.reader import read_reset_poses
+
+            if self.root is None or not (self.root / schema.SHIELD_EPISODES_FILE).is_file():
+                raise DatasetError(self.where, f"no {schema.SHIELD_EPISODES_FILE}: the episodes' reset poses, "
+                                               "which the base observation frame needs, are unknown")
+            poses = read_reset_poses(self.root)
+            missing = sorted(set(np.unique(self.tensors.episode_index.numpy()).tolist()) - set(poses))
+            if missing:
+                raise DatasetError(self.root / schema.SHIELD_EPISODES_FILE,
+                                   f"episodes {missing[:5]} have no meta.reset_pose, which the base observation "
+                                   "frame needs")
+        return dataset_episodes(self.tensors, self.frames, poses)
 
     def describe(self) -> dict[str, Any]:
         return {"dataset": self.where, "repo_id": self.repo_id, "transitions": len(self.tensors),

@@ -40,6 +40,8 @@ class EpisodeData:
             logged final state): the last transition is then dropped.
         images: uint8 (T+1, H, W, 3) camera frames aligned with ``states``, for image modalities; None
             otherwise.
+        reset_pose: the episode's reset pose ``(x, y, z, rx, ry, yaw)`` in the base frame (its meta's
+            ``reset_pose``), which a base-frame featurizer needs; None where unknown.
     """
 
     states: np.ndarray
@@ -49,6 +51,7 @@ class EpisodeData:
     sources: np.ndarray
     bootstrap_last: bool = True
     images: np.ndarray | None = None
+    reset_pose: np.ndarray | None = None
 
     @property
     def num_steps(self) -> int:
@@ -74,13 +77,15 @@ def check_replay_tensors(rt: ReplayTensors, where: object, *,
                                   f"{len(action_names)} ({', '.join(action_names)})")
 
 
-def dataset_episodes(rt: ReplayTensors, frames: np.ndarray | None = None) -> Iterator[EpisodeData]:
+def dataset_episodes(rt: ReplayTensors, frames: np.ndarray | None = None,
+                     reset_poses: dict[int, np.ndarray] | None = None) -> Iterator[EpisodeData]:
     """Episodes of a dataset's bulk replay tensors, in dataset order.
 
     An episode's T+1 states are its T step rows followed by its final state (the logged final state when
     the dataset has one, else the last step's own state with ``bootstrap_last`` from ``rt.valid``). A
     dataset has no camera frame of the final state, so ``frames`` (one per step row) repeats the last
     step's frame there (only bootstrapping from a truncated end reads it; a terminal end never is).
+    ``reset_poses``: each dataset episode's reset pose, by episode index, where known.
     """
     ep = rt.episode_index.numpy()
     cuts = np.flatnonzero(np.diff(ep)) + 1
@@ -93,7 +98,8 @@ def dataset_episodes(rt: ReplayTensors, frames: np.ndarray | None = None) -> Ite
         yield EpisodeData(states=np.concatenate([obs[idx], nxt[idx[-1:]]], axis=0), actions=action[idx],
                           rewards=reward[idx], terminated=bool(rt.terminated[last]), sources=source[idx],
                           bootstrap_last=bool(rt.valid[last]),
-                          images=None if frames is None else frames[np.concatenate([idx, idx[-1:]])])
+                          images=None if frames is None else frames[np.concatenate([idx, idx[-1:]])],
+                          reset_pose=(reset_poses or {}).get(int(ep[last])))
 
 
 def from_episode(ep: Episode, camera: str | None = None) -> EpisodeData:
@@ -101,14 +107,15 @@ def from_episode(ep: Episode, camera: str | None = None) -> EpisodeData:
     ``camera``: the camera whose frames image modalities observe (None: no images)."""
     return EpisodeData(states=ep.state(), actions=ep.action, rewards=ep.reward,
                        terminated=bool(ep.terminated[-1]) if ep.num_steps else False, sources=ep.source,
-                       images=None if camera is None else ep.images.get(camera))
+                       images=None if camera is None else ep.images.get(camera),
+                       reset_pose=None if ep.meta.get("reset_pose") is None else np.asarray(ep.meta["reset_pose"]))
 
 
 def add_episodes(replay: UniformReplay, featurizer: Featurizer, episodes: Iterable[EpisodeData]) -> int:
     """Featurize each episode's states (and frames) and add it to ``replay``; returns the episodes read."""
     n = 0
     for e in episodes:
-        rows = featurizer.rows(e.states, e.images if featurizer.image else None)
+        rows = featurizer.rows(e.states, e.images if featurizer.image else None, reset_pose=e.reset_pose)
         replay.add_episode(rows, e.actions, e.rewards, e.terminated, e.sources, bootstrap_last=e.bootstrap_last)
         n += 1
     return n

@@ -30,7 +30,7 @@ from shield_data.training.actor import CORRECTORS
 from shield_data.training.curriculum import CurriculumConfig
 from shield_data.training.ddpg import DDPGConfig
 from shield_data.training.demos import DemoSource
-from shield_data.training.features import Featurizer
+from shield_data.training.features import FRAMES, Featurizer
 from shield_data.training.model_card import write_model_card
 from shield_data.training.system import AsyncLoop, Run, SyncLoop, build_parts, check_resumable
 from shield_data.training.vae import load_vae
@@ -74,6 +74,9 @@ class TrainConfig:
         demos: learn from the dataset's demonstrations (``--no-demos``: plain online DDPG from an empty
             replay, the paper's "pure RL without demonstrations" baseline; no dataset, ``--offline-steps 0``;
             the learner's first update waits for a batch of online transitions).
+        obs_frame: the frame of the observed pose and twist: ``reset`` (the episode's reset pose, the paper's
+            relative coordinates) or ``base`` (one fixed frame of the robot base, at the trained location's
+            nominal pose: the relative-coordinates-off ablation; a dataset must log its reset poses).
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
@@ -126,6 +129,7 @@ class TrainConfig:
     resume: pathlib.Path | None = None
     feature_map: pathlib.Path | None = None
     demos: bool = True
+    obs_frame: str = "reset"
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
@@ -179,6 +183,8 @@ class TrainConfig:
         self.out = pathlib.Path(self.out)
         self.dataset = None if self.dataset is None else pathlib.Path(self.dataset)
         spec = apply_condition(get_task(self.task), self.condition)
+        if self.obs_frame not in FRAMES:
+            raise ConfigError("obs_frame", self.obs_frame, f"unknown observation frame; known: {', '.join(FRAMES)}")
         if self.robot not in ROBOTS:
             raise ConfigError("robot", self.robot, f"unknown robot; known: {', '.join(ROBOTS)}")
         if self.corrector not in CORRECTORS:
@@ -306,6 +312,13 @@ def _check_out(out: pathlib.Path) -> None:
         raise ConfigError("out", str(out), "exists already and is not empty, not overwriting")
 
 
+def obs_origin(cfg: TrainConfig) -> list[float]:
+    """The fixed base-frame origin ``(x, y, z, yaw)`` of ``obs_frame="base"``: the nominal pose of the run's
+    task at its training condition (a run evaluated at another location keeps it)."""
+    spec = apply_condition(get_task(cfg.task), cfg.condition)
+    return [*map(float, spec.wrist_pos()), float(spec.socket_yaw)]
+
+
 def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str, Any]:
     """Run DDPGfD; returns a summary and leaves ``cfg.out`` with actor/critic safetensors + config.json.
 
@@ -325,7 +338,8 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     torch.set_flush_denormal(True)  # tiny weights under L2 decay otherwise turn into slow denormals
     warnings.filterwarnings("ignore", message="The value of the smallest subnormal")
     vae_dir = cfg.out / "vae" if resuming else cfg.vae  # a run carries its own copy of the encoder
-    featurizer = Featurizer(cfg.modality, load_vae(vae_dir) if cfg.vae is not None else None)
+    featurizer = Featurizer(cfg.modality, load_vae(vae_dir) if cfg.vae is not None else None,
+                            frame=cfg.obs_frame, origin=obs_origin(cfg) if cfg.obs_frame == "base" else None)
     if cfg.demos:
         demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
                                 camera=cfg.camera if featurizer.image else None, modality=cfg.modality)
@@ -347,6 +361,7 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
         shutil.copytree(cfg.vae, cfg.out / "vae", ignore=shutil.ignore_patterns(".*"))
     extra = {"task": None if demos.offline_only else cfg.task, "condition": cfg.condition, "modality": cfg.modality, "robot": cfg.robot,
              "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "obs_names": featurizer.names,
+             "obs_frame": featurizer.frame, "obs_origin": featurizer.origin,
              "vae": "vae" if cfg.vae is not None else None, "action_names": demos.action_names,
              "state_names": schema.STATE_NAMES, "demos": demos.describe(), "train": cfg.to_json()}
     runlog = _RunLog(cfg.out, progress, append=resuming)

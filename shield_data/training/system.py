@@ -91,12 +91,13 @@ def build_parts(cfg: Any, demos: DemoSource, featurizer: Featurizer, task: Any) 
     """Compose the parts of ``cfg`` (a ``loop.TrainConfig``) around an opened demonstration source."""
     learner = DDPGLearner(cfg.ddpg, demos.action_dim, featurizer.indices, featurizer.scale, seed=cfg.seed)
     replay = make_replay(cfg, featurizer.dim, demos.action_dim)
-    add_episodes(replay, featurizer, demos.episodes())
+    add_episodes(replay, featurizer, demos.episodes(reset_poses=featurizer.frame == "base"))
     curriculum = Curriculum.for_task(task, cfg.curriculum)
     spec = {"task": cfg.task, "epsilon": None if cfg.epsilon is None else list(cfg.epsilon),
             "modality": cfg.modality, "robot": cfg.robot, "condition": cfg.condition,
             "sensor_noise": cfg.sensor_noise, "vae": None if cfg.vae is None else str(cfg.out / "vae"),
             "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "action_dim": demos.action_dim,
+            "obs_frame": featurizer.frame, "obs_origin": featurizer.origin,
             "hidden": list(cfg.ddpg.hidden), "corrector": cfg.corrector, "seed": cfg.seed,
             "policy_id": f"ddpgfd:{cfg.out.name}", "noise": cfg.ddpg.exploration_noise, "actors": cfg.actors,
             "deadline_s": cfg.heartbeat_deadline_s, "heartbeat_s": 0.5, "start_index": 0}

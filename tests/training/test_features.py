@@ -77,8 +77,8 @@ class _Recording(Featurizer):
         super().__init__(*a, **k)
         self.seen: list[np.ndarray] = []
 
-    def row(self, state, image=None):
-        out = super().row(state, image)
+    def row(self, state, image=None, *, reset_pose=None):
+        out = super().row(state, image, reset_pose=reset_pose)
         self.seen.append(out)
         return out
 
@@ -169,3 +169,55 @@ def test_a_run_missing_its_vae_is_a_policy_error(tmp_path, vision_dataset) -> No
     shutil.rmtree(out / "vae")
     with pytest.raises(PolicyError, match="VAE"):
         resolve_policy(str(out), get_task("hdmi-moving"))
+
+
+@pytest.mark.parametrize("condition", ["perturbation", "rot45"])
+def test_base_frame_rows_are_the_logged_base_frame_pose(condition) -> None:
+    """``frame="base"`` (the relative-coordinates-off ablation) rebuilds, from the relative state row and the
+    episode's reset pose, the TCP pose the log records in the base frame (at the 45° location too, where the
+    reset frame is turned); the twist keeps its length and the wrench stays as it is."""
+    from shield_data import geometry
+    from shield_data.sim_collect.tasks import get_task
+
+    env = InsertionEnv("nist-usb", "pose-ft", condition=condition, sensor_noise=False)
+    ep = run_episode(env, make_scripted_policy("spiral", get_task("nist-usb")), seed=3, index=0, keep=True).episode
+    env.close()
+    origin = (0.01, -0.02, 0.005, 0.3)
+    f = Featurizer("pose-ft", frame="base", origin=origin)
+    rows, states = f.rows(ep.state(), reset_pose=ep.meta["reset_pose"]), ep.state()
+    pose_abs = np.asarray(ep.pose_abs, np.float64)
+    want = (pose_abs[:, :3] - origin[:3]) @ geometry.rotz(origin[3])
+    np.testing.assert_allclose(rows[:, :3], want, atol=2e-6)
+    q = geometry.quat_mul(np.array(geometry.yaw_quat(-origin[3])), pose_abs[:, 3:7])
+    np.testing.assert_allclose(rows[:, 3:6], geometry.quat_to_rotvec(q), atol=2e-5)
+    for part in (slice(6, 9), slice(9, 12)):
+        np.testing.assert_allclose(np.linalg.norm(rows[:, part], axis=1), np.linalg.norm(states[:, part], axis=1),
+                                   rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(rows[:, 12:], states[:, 12:])
+    assert np.abs(rows[:, :3] - states[:, :3]).max() > 1e-3  # not the relative pose
+
+
+def test_the_actor_observes_the_base_frame_it_was_trained_in() -> None:
+    """An actor of a base-frame run gets the reset pose from ``run_episode`` and sees rows equal to those the
+    replay builds from its logged episode."""
+    f = _Recording("pose-ft", frame="base", origin=(0.0, 0.0, 0.005, 0.0))
+    torch.manual_seed(0)
+    pol = ActorPolicy(Actor(ObsEncoder(f.indices, f.scale), 4, (16,)), f)
+    env = InsertionEnv("nist-usb", "pose-ft", sensor_noise=False)
+    r = run_episode(env, pol, seed=5, index=0, keep=True)
+    env.close()
+    from shield_data.training.episodes import from_episode
+
+    e = from_episode(r.episode)
+    np.testing.assert_array_equal(np.stack(f.seen), f.rows(e.states, reset_pose=e.reset_pose)[:-1])
+
+
+def test_base_frame_needs_its_origin_and_the_reset_pose() -> None:
+    with pytest.raises(ConfigError, match="^obs_frame="):
+        Featurizer("pose-ft", frame="absolute")
+    with pytest.raises(ConfigError, match="^obs_origin="):
+        Featurizer("pose-ft", frame="base")
+    with pytest.raises(ConfigError, match="^obs_origin="):
+        Featurizer("pose-ft", origin=(0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="reset pose"):
+        Featurizer("pose-ft", frame="base", origin=(0.0, 0.0, 0.0, 0.0)).rows(np.zeros((2, 18)))

@@ -147,3 +147,20 @@ def test_no_demos_refuses_what_contradicts_it(tmp_path, kw, flag) -> None:
 
     with pytest.raises(ConfigError, match=f"^{flag}="):
         _no_demos(tmp_path, **kw)
+
+
+def test_a_base_frame_run_records_its_frame_for_eval(dataset, tmp_path) -> None:
+    """``--obs-frame base``: the dataset's episodes come with their reset poses, and the run keeps the frame
+    and its origin (the trained location's nominal pose) so that eval observes as training did."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.actor_policy import resolve_policy
+
+    cfg = TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id,
+                      out=tmp_path / "run", offline_steps=2, online_episodes=1, log_online=False,
+                      obs_frame="base", robot="floating", sensor_noise=False)
+    train(cfg)
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())
+    spec = get_task("nist-usb")
+    assert recorded["obs_frame"] == "base" and recorded["obs_origin"] == [*spec.wrist_pos(), spec.socket_yaw]
+    policy, _ = resolve_policy(str(tmp_path / "run"), spec)
+    assert (policy.featurizer.frame, policy.featurizer.origin) == ("base", recorded["obs_origin"])
