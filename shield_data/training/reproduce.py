@@ -240,6 +240,13 @@ def _train_cell(task: str, modality: str, condition: str, robot: str, noise: boo
                 seeds=seeds, budget=budget, sweep=True)
 
 
+def _transfer_cell(source: Cell, *, name: str | None = None, **changes: Any) -> Cell:
+    """Table I's 45° column as the paper ran it: ``source``'s actors, trained at the first board location,
+    tested at the new one (``rot45``) without fine-tuning (paper Sec. V-A, "zero-shot transfer")."""
+    return dataclasses.replace(source, name=name or source.name.replace(f"-{source.condition}", "-rot45"),
+                               kind="transfer", condition="rot45", source=source.name, **changes)
+
+
 def _baseline_cell(task: str, condition: str, robot: str, noise: bool, budget: Budget) -> Cell:
     return Cell(name=f"spiral-{task}-{condition}", kind="baseline", table="baseline", task=task,
                 modality="pose-ft", condition=condition, robot=robot, sensor_noise=noise,
@@ -273,6 +280,8 @@ class Ablation:
 
 ABLATION_BASELINE = "nist-usb-pose-ft-perturbation"
 """The Table I cell the ablations flip one choice of (USB, pose-ft, the perturbation condition)."""
+ABSOLUTE_COORDS = "absolute-coords"
+"""The relative-coordinates-off ablation (``Ablation.name``); it gets a 45° transfer cell beside it."""
 ABLATION_NOISE_STD = 0.1
 """``--ddpg.exploration-noise`` of the exploration-noise ablation: Gaussian std on the tanh action in [-1, 1]
 (DDPG's and TD3's usual 0.1)."""
@@ -289,16 +298,15 @@ ABLATIONS: tuple[Ablation, ...] = (
              (("train_flags", ("--offline-steps", "0")),)),
     Ablation("no-demos", "demonstrations off", "train --no-demos --offline-steps 0 (no collect, no convert)",
              (("demos", False),)),
+    Ablation(ABSOLUTE_COORDS, "relative coordinates off (absolute pose observed)",
+             "train --obs-frame base (the pose and twist in one fixed base frame, not the reset pose's)",
+             (("train_flags", ("--obs-frame", "base")),)),
     Ablation("no-goal-randomisation", "goal randomisation off (trained at ε = 0, evaluated at the target ε)",
              "collect and train --epsilon 0,0,0,0; eval at the cell's ε",
              (("train_epsilon", (0.0, 0.0, 0.0, 0.0)),)),
 )
 """The built ablations, each flipping one choice of the baseline cell (same seeds, budget, held-out seeds)."""
-ABLATIONS_NOT_BUILT: tuple[tuple[str, str], ...] = (
-    ("relative coordinates off (absolute pose observed)",
-     "every modality observes the plug's pose relative to the goal (schema.STATE_NAMES); an absolute-pose "
-     "modality does not exist (sim_collect/observation.py, the env's state row, the dataset schema)"),
-)
+ABLATIONS_NOT_BUILT: tuple[tuple[str, str], ...] = ()
 """Issue 11's ablations with no cell, and why."""
 
 HEADLINE_SOURCE = ABLATION_BASELINE
@@ -344,8 +352,9 @@ def matrix(preset: str, *, seeds: Sequence[int] | None = None, cpu_minutes: floa
         return [_baseline_cell("nist-usb", "perturbation", robot, noise, base),
                 _train_cell("nist-usb", "pose-ft", "perturbation", robot, noise, use, budget)]
     cells = [_baseline_cell(t, c, robot, noise, base) for t in TABLE1_TASKS for c in TABLE1_CONDITIONS]
-    cells += [_train_cell(t, m, c, robot, noise, use, budget)
-              for t in TABLE1_TASKS for m in TABLE1_MODALITIES for c in TABLE1_CONDITIONS]
+    trained = [_train_cell(t, m, "perturbation", robot, noise, use, budget)
+               for t in TABLE1_TASKS for m in TABLE1_MODALITIES]
+    cells += [c for t in trained for c in (t, _transfer_cell(t))]
     try:
         get_task(KEYLOCK_TASK)
     except ConfigError:
@@ -353,7 +362,13 @@ def matrix(preset: str, *, seeds: Sequence[int] | None = None, cpu_minutes: floa
     else:
         cells += [_keylock_cell(b, robot, noise, use, budget) for b in KEYLOCK_B_MM]
     source = next(c for c in cells if c.name == ABLATION_BASELINE)
-    return cells + _ablation_cells(source) + [_headline_cell(source, HEADLINE_EPISODES[preset])]
+    ablations = _ablation_cells(source)
+    # relative coordinates matter where the board moves: that ablation is tested at the 45° location too
+    absolute = next(c for c in ablations if c.name == f"ablation-{ABSOLUTE_COORDS}")
+    moved = next(c for c in cells if c.kind == "transfer" and c.source == ABLATION_BASELINE)
+    ablations.append(_transfer_cell(absolute, name=f"{absolute.name}-rot45", baseline=moved.name,
+                                    ablation=f"{absolute.ablation}, tested at the 45° location"))
+    return cells + ablations + [_headline_cell(source, HEADLINE_EPISODES[preset])]
 
 
 # ------------------------------------------------------------------------------------------- the config
@@ -690,30 +705,66 @@ def run_cell(cell: Cell, out: pathlib.Path, cli: Callable[[list[str]], int], *, 
     elif cell.kind == "headline":
         result["headline"] = _headline(steps, cell, out, work, workers)
     else:
-        rows = [_train_seed(steps, cell, work, s, workers) for s in cell.seeds]
-        sel = _select(rows)
-        run = work / f"run_{sel['seed']}"
-        ev = _read(work / f"eval_{sel['seed']}.json")
+        if cell.kind == "transfer":
+            src, runs, rows = _transfer(steps, cell, out, work, workers)
+            sel, policy_dir = src["selected_seed"], src["policy_dir"]
+            selection = f"{cell.source}'s (chosen at the trained location, never on these episodes)"
+        else:
+            rows = [_train_seed(steps, cell, work, s, workers) for s in cell.seeds]
+            runs = {r["seed"]: work / f"run_{r['seed']}" for r in rows}
+            sel, policy_dir = _select(rows)["seed"], f"{POLICIES_DIR}/{cell.name}"
+            selection = "highest success on the run's own validation episodes, then the lowest seed"
+        ev = _read(work / f"eval_{sel}.json")
         per = ev.pop("per_episode")
-        ev["policy_id"], ev["policy"] = ev["policy"], f"{POLICIES_DIR}/{cell.name}"
+        ev["policy_id"], ev["policy"] = ev["policy"], policy_dir
         worst = min(rows, key=lambda r: (r["success_rate"], r["seed"]))
         best = max(rows, key=lambda r: (r["success_rate"], -r["seed"]))
-        result.update({"seeds": rows, "selected_seed": sel["seed"],
-                       "selection": "highest success on the run's own validation episodes, then the lowest seed",
+        result.update({"seeds": rows, "selected_seed": sel, "selection": selection,
                        "eval": ev, "insertion_times_s": [o["time_s"] for o in per if o["success"]],
                        "worst_seed": {k: worst[k] for k in ("seed", "k", "n", "success_rate", "wilson95")},
                        "best_seed": {k: best[k] for k in ("seed", "k", "n", "success_rate", "wilson95")},
-                       "corrections": [r["corrections"] for r in rows],
-                       "policy_dir": f"{POLICIES_DIR}/{cell.name}"})
+                       "corrections": [r["corrections"] for r in rows], "policy_dir": policy_dir})
         if cell.sweep:
-            sweep = _sweep(steps, cell, str(run), work / "sweep_trained.json", "sweep trained")
+            sweep = _sweep(steps, cell, str(runs[sel]), work / "sweep_trained.json", "sweep trained")
             result["sweep"] = {"trained": sweep}
             _copy_sweep(work / "sweep_trained.json", out / SWEEPS_DIR / f"{cell.name}.json")
-        _copy_dir(run, out / POLICIES_DIR / cell.name, POLICY_FILES)
+        if cell.kind != "transfer":
+            _copy_dir(runs[sel], out / POLICIES_DIR / cell.name, POLICY_FILES)
     result.update({"commands": steps.commands, "resumed": steps.resumed, "steps_run": steps.ran,
                    "wall_s": time.monotonic() - t0})
     _write_atomic(cell_result_path(out, cell.name), json.dumps(result, indent=1))
     return result
+
+
+def _transfer(steps: _Steps, cell: Cell, out: pathlib.Path, work: pathlib.Path,
+              workers: int) -> tuple[dict[str, Any], dict[int, pathlib.Path], list[dict[str, Any]]]:
+    """Each training seed of the source cell, its actor evaluated at this cell's location on the same held-out
+    seeds; returns the source's result, its run directories by seed and the seed rows (the source's training
+    figures, this location's k/n)."""
+    assert cell.source is not None
+    src_path = cell_result_path(out, cell.source)
+    if not src_path.is_file():
+        raise ReproduceError(f"cell {cell.name}: tests {cell.source}'s actors at the {cell.condition} location; "
+                             f"that cell is not finished ({src_path}): run it first")
+    src = _read(src_path)
+    runs, rows = {}, []
+    for r in src["seeds"]:
+        s = r["seed"]
+        run, ev = out / WORK_DIR / cell.source / f"run_{s}", work / f"eval_{s}.json"
+        if not (run / "config.json").is_file():
+            raise ReproduceError(f"cell {cell.name}: {cell.source}'s seed {s} run is missing ({run}); the work/ "
+                                 "directory of these results holds it")
+        argv = ["eval", "--policy", str(run), *_sim_flags(cell), "--epsilon", _eps(cell), "--episodes",
+                str(cell.eval_episodes), "--seed", str(EVAL_SEED), "--out", str(ev), "--workers", str(workers)]
+        steps.record(f"eval seed {s}", argv)
+        if not ev.exists():
+            steps.run(f"eval seed {s}", argv)
+        e = _read(ev)
+        runs[s] = run
+        rows.append({**r, "k": e["successes"], "n": e["episodes"], "success_rate": e["success_rate"],
+                     "wilson95": e["wilson95"], "insertion_time_s": e["insertion_time_s"],
+                     "trained_at": src["cell"]["condition"]})
+    return src, runs, rows
 
 
 def headline_commands(cell: Cell, out: pathlib.Path, work: pathlib.Path, workers: int) -> list[list[str]]:
@@ -857,7 +908,7 @@ def summary_rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
     spirals = {(c["cell"]["task"], c["cell"]["condition"], c["cell"]["robot"], c["cell"]["sensor_noise"]):
                c["sweep"]["spiral"] for c in cells if c["kind"] == "baseline"}
     rows = []
-    for c in (c for c in cells if c["kind"] == "train"):
+    for c in (c for c in cells if c["kind"] in ("train", "transfer")):
         spec = c["cell"]
         row = dict(c["eval"])
         row.update({"cell": c["name"], "table": c["table"], "modality": spec["modality"],
@@ -871,6 +922,8 @@ def summary_rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
                                    "time_to_target": r["time_to_target"]} if "time_to_target" in r else {})}
                               for r in c["seeds"]],
                     "corrections": c["corrections"]})
+        if c["kind"] == "transfer":
+            row["trained_at"] = spec["source"]
         if spec.get("ablation"):
             row["ablation"] = {"choice": spec["ablation"], "baseline": spec["baseline"],
                                "train_flags": spec.get("train_flags", []), "train_epsilon": spec.get("train_epsilon"),

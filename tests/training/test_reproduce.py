@@ -4,6 +4,7 @@ resumed, then rerun without redoing anything)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -53,8 +54,14 @@ def test_cell_names_are_unique_and_epsilon_is_twice_the_spiral(preset) -> None:
             spiral = SPIRAL_LARGEST_SOLVED_M[(c.task, c.robot, c.sensor_noise)]
             assert c.epsilon[0] == c.epsilon[1] >= EPSILON_FACTOR * spiral - 1e-12, c
             assert c.epsilon[0] > 0 and "docs/baseline.md" in c.epsilon_source
-            assert c.sweep and c.kind == "train"
-    tables = {c.name: c for c in cells if c.kind == "train"}
+            assert c.sweep and c.kind == ("transfer" if c.condition == "rot45" else "train")
+    tables = {c.name: c for c in cells if c.kind in ("train", "transfer")}
+    for c in (c for c in cells if c.kind == "transfer"):
+        # the paper's 45° column: the actors trained at the first location, tested at the new one untouched
+        src = next(s for s in cells if s.name == c.source)
+        assert (src.kind, src.condition, c.condition) == ("train", "perturbation", "rot45")
+        assert dataclasses.replace(c, name=src.name, kind="train", condition=src.condition, source=None,
+                                   baseline=src.baseline, ablation=src.ablation) == src
     baselines = {(c.task, c.condition) for c in cells if c.kind == "baseline"}
     assert {(c.task, c.condition) for c in tables.values() if c.table == "table1"} <= baselines
 
@@ -323,6 +330,7 @@ EXPECTED_FLIPS = {
     "ablation-no-curriculum": {"train": {"curriculum.start_fraction": (0.25, 1.0)}},
     "ablation-no-offline": {"train": {"offline_steps": (2000, 0)}},
     "ablation-no-demos": {"train": {"demos": (True, False), "offline_steps": (2000, 0)}},
+    "ablation-absolute-coords": {"train": {"obs_frame": ("reset", "base")}},
 }
 
 
@@ -332,8 +340,11 @@ def test_ablations_flip_exactly_one_choice_of_their_baseline(preset, tmp_path) -
 
     cells = {c.name: c for c in matrix(preset)}
     base = cells[ABLATION_BASELINE]
-    abl = [c for c in cells.values() if c.table == "ablation"]
+    abl = [c for c in cells.values() if c.table == "ablation" and c.kind == "train"]
     assert [c.name for c in abl] == [f"ablation-{a.name}" for a in ABLATIONS]
+    moved = [c for c in cells.values() if c.table == "ablation" and c.kind == "transfer"]
+    assert [(c.name, c.source, c.baseline) for c in moved] == [
+        ("ablation-absolute-coords-rot45", "ablation-absolute-coords", "nist-usb-pose-ft-rot45")]
     assert set(EXPECTED_FLIPS) | {"ablation-no-goal-randomisation"} == {c.name for c in abl}
     target = base.epsilon
     for c in abl:
@@ -642,3 +653,51 @@ def test_quick_on_ray_like_local_and_resumable(ray_cluster, tmp_path, capsys, mo
     assert "cells: 1 run, 1 skipped" in capsys.readouterr().out
     again = json.loads((out / "cells" / f"{CELL}.json").read_text())
     assert again["steps_run"] == 1 and again["seeds"] == cell["seeds"]
+
+
+def test_the_45_degree_cell_tests_the_trained_actors_untouched(tmp_path) -> None:
+    """A rot45 cell trains nothing: each seed's actor of the perturbation cell, evaluated at the new location
+    on the held-out seeds; the seed shipped is the source's (chosen without these episodes)."""
+    from shield_data.training.reproduce import ReproduceError, run_cell, summary_rows
+
+    cells = {c.name: c for c in matrix("standard")}
+    cell = cells["nist-usb-pose-ft-rot45"]
+    with pytest.raises(ReproduceError, match="nist-usb-pose-ft-perturbation.*not finished"):
+        run_cell(cell, tmp_path, _fake_eval([]))
+    src = _cell_result(CELL, cells[CELL].to_json(), 499, [None, None, None])
+    src["selected_seed"], src["policy_dir"] = 2, f"policies/{CELL}"
+    (tmp_path / "cells").mkdir()
+    (tmp_path / "cells" / f"{CELL}.json").write_text(json.dumps(src))
+    with pytest.raises(ReproduceError, match="seed 0 run is missing"):
+        run_cell(cell, tmp_path, _fake_eval([]))
+    for s in (0, 1, 2):
+        (tmp_path / "work" / CELL / f"run_{s}").mkdir(parents=True)
+        (tmp_path / "work" / CELL / f"run_{s}" / "config.json").write_text("{}")
+    calls: list = []
+    evaluate = _fake_eval(calls)
+
+    def cli(argv: list[str]) -> int:
+        if "--sweep" in argv:
+            calls.append(argv)
+            sweep = {"largest_solved_m": 0.004, "attempts": 10, "max_offset_m": 0.01}
+            pathlib.Path(argv[argv.index("--out") + 1]).write_text(json.dumps(sweep))
+            return 0
+        rc = evaluate(argv)
+        path = pathlib.Path(argv[argv.index("--out") + 1])
+        path.write_text(json.dumps({**json.loads(path.read_text()), "insertion_time_s": {"mean": 2.0},
+                                    "policy": "ddpgfd:x"}))
+        return rc
+
+    res = run_cell(cell, tmp_path, cli, workers=1)
+    evals = [a for a in calls if "--sweep" not in a]
+    assert [a[a.index("--policy") + 1] for a in evals] == [str(tmp_path / "work" / CELL / f"run_{s}") for s in (0, 1, 2)]
+    assert all(a[a.index("--condition") + 1] == "rot45" and a[a.index("--seed") + 1] == str(EVAL_SEED) for a in evals)
+    assert not [a for a in calls if a[0] == "train"] and not (tmp_path / "policies" / cell.name).exists()
+    assert res["selected_seed"] == 2 and res["policy_dir"] == f"policies/{CELL}"
+    assert [(r["seed"], r["k"], r["trained_at"]) for r in res["seeds"]] == [(s, 499, "perturbation") for s in (0, 1, 2)]
+    assert res["sweep"]["trained"]["largest_solved_m"] == 0.004
+    row = summary_rows([res])[0]
+    assert (row["condition"], row["trained_at"], row["successes"]) == ("rot45", CELL, 499)
+    calls.clear()
+    run_cell(cell, tmp_path, cli, workers=1)
+    assert calls == []  # finished evals and sweep are not redone
