@@ -128,11 +128,12 @@ def _env_steps(online: list[dict[str, Any]]) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------------ summary
-def _default_window() -> int:
-    """``TrainConfig.window``'s default: the window of a run whose config.json has no ``train`` section."""
+def run_window(train: dict[str, Any]) -> int:
+    """The rolling-success window of a run from its config.json ``train`` section; ``TrainConfig.window``'s
+    default where the section has none (a run written before it was recorded)."""
     from shield_data.training.loop import TrainConfig
 
-    return int(TrainConfig.__dataclass_fields__["window"].default)
+    return int(train.get("window") or 0) or int(TrainConfig.__dataclass_fields__["window"].default)
 
 
 def _rate(x: float | None) -> str:
@@ -155,7 +156,7 @@ def summarize(run_dir: pathlib.Path, rows: list[dict[str, Any]], config: dict[st
     rolling = _col(online, "recent_success")
     # The loop's rolling window counts only episodes at the final curriculum level; a window is full once
     # that many of them have run (a partial window's rate says little: one success reads 1.0).
-    window = int(train.get("window") or 0) or _default_window()
+    window = run_window(train)
     levels = (train.get("curriculum") or {}).get("levels") if isinstance(train.get("curriculum"), dict) else None
     final_level = (int(levels) - 1) if levels else (float(np.nanmax(level)) if online and
                                                      not np.all(np.isnan(level)) else None)

@@ -583,12 +583,12 @@ def time_to_target(run: pathlib.Path, target: float | None = None) -> dict[str, 
     from its start, offline phase included, summed over its processes (a resumed run's ``wall_s`` starts
     at 0 again: the time between a kill and the resume is not counted)."""
     from shield_data.training.loop import TRAIN_LOG
-    from shield_data.training.report import TARGET_SUCCESS, _default_window, read_run_config, read_train_log
+    from shield_data.training.report import TARGET_SUCCESS, read_run_config, read_train_log, run_window
 
     target = TARGET_SUCCESS if target is None else target
     rows, _ = read_train_log(pathlib.Path(run) / TRAIN_LOG)
     train = read_run_config(pathlib.Path(run) / "config.json").get("train") or {}
-    window = int(train.get("window") or 0) or _default_window()
+    window = run_window(train)
     offset = last = 0.0
     processes = 1
     for r in rows:
