@@ -47,6 +47,8 @@ def main() -> int:
     ap.add_argument("--cpu-minutes", type=float, default=15.0)
     ap.add_argument("--eval-episodes", type=int, default=500)
     ap.add_argument("--corrector", default="none")
+    ap.add_argument("--sensor-noise", action="store_true",
+                    help="train and evaluate with the datasheet sensor noise on (default: off, exact signals)")
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more `shield-data train` options")
     args = ap.parse_args()
 
@@ -59,7 +61,8 @@ def main() -> int:
     out = args.out.expanduser()
     out.mkdir(parents=True, exist_ok=True)
     eps = ",".join(str(e) for e in EPSILON)
-    common = ["--task", "nist-usb", "--robot", "floating", "--no-sensor-noise", "--epsilon", eps]
+    common = ["--task", "nist-usb", "--robot", "floating", "--sensor-noise" if args.sensor_noise else "--no-sensor-noise",
+              "--epsilon", eps]
     modality = ["--modality", "pose-ft"]  # collect and train (eval takes the run's own)
     worst = 1.0
     for seed in args.seeds:
@@ -98,7 +101,7 @@ def main() -> int:
         print(f"seed_{seed}_corrections: {r['corrections']}")
         worst = min(worst, r["k"] / r["n"])
     task = get_task("nist-usb").replace(epsilon=EPSILON)
-    env = InsertionEnv(task, "pose-ft", robot="floating", sensor_noise=False)
+    env = InsertionEnv(task, "pose-ft", robot="floating", sensor_noise=args.sensor_noise)
     n = min(200, args.eval_episodes)
     from shield_data.sim_collect.collector import episode_seed
 
