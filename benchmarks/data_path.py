@@ -10,9 +10,10 @@ with the headline ``ratio: R`` (bulk replay loading speed-up over lerobot's Repl
 
 The size sweep (``replay_<size>_*``, ``--sizes``, default 7k, 80k and 3.6M transitions: the paper's 50 hours
 at 20 Hz) loads each size in a fresh process and reports the load from disk (opening the dataset
-included), the bulk load of an open dataset, lerobot's ``ReplayBuffer.from_lerobot_dataset`` on the same
-open dataset (at the largest size timed on a sample of its episodes and extrapolated by transitions), their
-ratio (target >= 100 at every size) and the process's peak memory (target: 3.6M in < 60 s within 4 GB).
+included, and its peak memory), the time ``LeRobotDataset`` takes to open it, the bulk load of the open
+dataset, lerobot's ``ReplayBuffer.from_lerobot_dataset`` on the same open dataset (at the largest size timed
+on a sample of its episodes and extrapolated by transitions), their ratio (target >= 100 at every size) and
+the process's peak memory (target: 3.6M loaded from disk in < 60 s within 4 GB).
 The 7k set is the collected one (150 spiral episodes); 80k is made by lerobot's own ``aggregate_datasets``
 from copies of it and 3.6M from copies of the 80k one, cached in ``~/.cache/shield-data/bench`` (or
 ``$SHIELD_BENCH_CACHE``); the 3.6M one is skipped, with a line that says so, when the disk has too little room.
@@ -183,14 +184,18 @@ def _sweep(sizes: list[str], base: pathlib.Path) -> None:
         t_lerobot = m["t_lerobot_s"] * m["transitions"] / m["lerobot_transitions"]
         print(f"replay_{size}_transitions: {m['transitions']}")
         print(f"replay_{size}_load_from_disk_s: {m['t_disk_s']:.2f}")
+        print(f"replay_{size}_load_from_disk_peak_rss_mb: {m['peak_rss_disk_mb']:.0f}  # the process after that load "
+              f"alone, interpreter and imports included")
+        print(f"replay_{size}_lerobot_dataset_open_s: {m['t_lerobot_open_s']:.1f}  # LeRobotDataset(root) for the "
+              f"loads below: converts the parquet files into the datasets cache unless they are there already")
         print(f"replay_{size}_bulk_load_s: {m['t_bulk_s']:.3f}")
         extrapolated = m["lerobot_transitions"] < m["transitions"]
         note = (f"  # extrapolated from {m['lerobot_transitions']} transitions ({m['t_lerobot_s']:.1f} s)"
                 if extrapolated else "")
         print(f"replay_{size}_lerobot_replaybuffer_s: {t_lerobot:.1f}{note}")
         print(f"replay_{size}_ratio: {t_lerobot / m['t_bulk_s']:.1f}")
-        print(f"replay_{size}_peak_rss_mb: {m['peak_rss_mb']:.0f}  # the loading process, interpreter and "
-              f"imports included ({m['imports_rss_mb']:.0f} MB before loading)")
+        print(f"replay_{size}_peak_rss_mb: {m['peak_rss_mb']:.0f}  # the loading process after both loads and "
+              f"LeRobotDataset's open, interpreter and imports included ({m['imports_rss_mb']:.0f} MB before loading)")
 
 
 def _cache_dir() -> pathlib.Path:
@@ -233,6 +238,16 @@ def _big_dataset(base: pathlib.Path, want: int, size: str) -> pathlib.Path | Non
 
 
 def _rss_mb() -> float:
+    """Peak resident memory of this process so far, in MB.
+
+    Linux's ``VmHWM`` belongs to the address space, which ``exec`` replaces; ``ru_maxrss`` is kept across
+    ``exec``, so in the sweep's child it would report the (larger) parent that forked it."""
+    try:
+        for line in pathlib.Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
@@ -251,9 +266,12 @@ def _measure(root: pathlib.Path, lerobot_episodes: int) -> dict:
     t0 = time.perf_counter()
     rt = load_replay("local/x", root)
     t_disk = time.perf_counter() - t0
+    peak_disk = _rss_mb()
     n = len(rt)
     del rt
+    t0 = time.perf_counter()
     lds = LeRobotDataset("local/x", root=root)
+    t_open = time.perf_counter() - t0
     t0 = time.perf_counter()
     rt = load_replay("local/x", root, dataset=lds)
     t_bulk = time.perf_counter() - t0
@@ -264,8 +282,9 @@ def _measure(root: pathlib.Path, lerobot_episodes: int) -> dict:
     t0 = time.perf_counter()
     rb = ReplayBuffer.from_lerobot_dataset(lds, device="cpu", state_keys=[schema.OBS_STATE], use_drq=False)
     t_lerobot = time.perf_counter() - t0
-    return {"transitions": n, "t_disk_s": t_disk, "t_bulk_s": t_bulk, "t_lerobot_s": t_lerobot,
-            "lerobot_transitions": len(rb), "peak_rss_mb": peak, "imports_rss_mb": imports}
+    return {"transitions": n, "t_disk_s": t_disk, "t_lerobot_open_s": t_open, "t_bulk_s": t_bulk,
+            "t_lerobot_s": t_lerobot, "lerobot_transitions": len(rb), "peak_rss_disk_mb": peak_disk,
+            "peak_rss_mb": peak, "imports_rss_mb": imports}
 
 
 def _mcap_ros2_write(eps: list, out: pathlib.Path) -> tuple[int, float]:

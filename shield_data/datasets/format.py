@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -101,6 +102,34 @@ def read_info(root: pathlib.Path) -> dict:
     return info
 
 
+def _check_local(repo_id: str, root: str | pathlib.Path | None) -> pathlib.Path | None:
+    """Validate a dataset's ``info.json`` (fps, features) before LeRobot reads it: at a local ``root``, or
+    ``repo_id`` in the cache when it is already there."""
+    if root is not None:
+        root = pathlib.Path(root)
+        if not root.is_dir():
+            raise DatasetError(root, "no such dataset directory")
+        read_info(root)
+        return root
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    cached = pathlib.Path(HF_LEROBOT_HOME) / repo_id
+    if (cached / INFO_FILE).is_file():
+        read_info(cached)
+    return None
+
+
+@contextlib.contextmanager
+def _lerobot_errors(where: object, what: str):
+    """LeRobot raises many kinds (multi-line ones too): name the dataset, keep the gist, on one line."""
+    try:
+        yield
+    except DatasetError:
+        raise
+    except Exception as exc:
+        raise DatasetError(where, f"cannot load with {what}: {type(exc).__name__}: {_gist(exc)}") from exc
+
+
 def load_dataset(repo_id: str, root: str | pathlib.Path | None = None):
     """Open a LeRobot dataset (local ``root``, or ``repo_id`` in the Hugging Face cache) with clear errors.
 
@@ -108,24 +137,20 @@ def load_dataset(repo_id: str, root: str | pathlib.Path | None = None):
     back as one-line ``DatasetError``s naming the dataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    if root is not None:
-        root = pathlib.Path(root)
-        if not root.is_dir():
-            raise DatasetError(root, "no such dataset directory")
-        read_info(root)
-    else:  # a dataset in the cache: validate what is already there before lerobot reads it
-        from lerobot.utils.constants import HF_LEROBOT_HOME
-
-        cached = pathlib.Path(HF_LEROBOT_HOME) / repo_id
-        if (cached / INFO_FILE).is_file():
-            read_info(cached)
-    try:
+    root = _check_local(repo_id, root)
+    with _lerobot_errors(root or repo_id, "LeRobotDataset"):
         return LeRobotDataset(repo_id, root=root, video_backend="pyav")
-    except DatasetError:
-        raise
-    except Exception as exc:  # lerobot raises many kinds (multi-line ones too); name the dataset, keep the gist
-        raise DatasetError(root or repo_id, f"cannot load with LeRobotDataset: {type(exc).__name__}: "
-                                            f"{_gist(exc)}") from exc
+
+
+def load_metadata(repo_id: str, root: str | pathlib.Path):
+    """Open the metadata of the local dataset at ``root`` (``LeRobotDatasetMetadata``: info, codebase version,
+    tasks, episodes, stats) with the same checks and one-line errors as :func:`load_dataset`, without
+    loading its data (see :func:`data_table`)."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    root = _check_local(repo_id, root)
+    with _lerobot_errors(root, "LeRobotDatasetMetadata"):
+        return LeRobotDatasetMetadata(repo_id, root)
 
 
 _COMMAND = re.compile(r"python -m [\w.]+(?: --[\w-]+=\S+)*")
@@ -146,8 +171,88 @@ def _gist(exc: BaseException) -> str:
 
 def table_of(ds) -> pa.Table:
     """The Arrow table behind an open ``LeRobotDataset``."""
-    data = ds.hf_dataset.data
+    return _arrow(ds.hf_dataset)
+
+
+def _arrow(hf_dataset) -> pa.Table:
+    data = hf_dataset.data
     return data.table if hasattr(data, "table") else data
+
+
+def data_files(meta) -> list[pathlib.Path]:
+    """The data parquet files that an open ``LeRobotDatasetMetadata`` lists for its episodes, in the order
+    LeRobot reads them (sorted paths)."""
+    if meta.episodes is None or len(meta.episodes) == 0:
+        raise DatasetError(meta.root, "no episodes in meta/episodes")
+    eps = _arrow(meta.episodes)
+    try:
+        pairs = np.unique(np.stack([column(eps, "data/chunk_index", meta.root).reshape(-1).astype(np.int64),
+                                    column(eps, "data/file_index", meta.root).reshape(-1).astype(np.int64)], 1),
+                          axis=0)
+    except pa.ArrowException as exc:
+        raise DatasetError(meta.root, f"meta/episodes: data/chunk_index or data/file_index unreadable "
+                                      f"({one_line(exc, 200)})") from None
+    return sorted(pathlib.Path(meta.root) / meta.data_path.format(chunk_index=int(c), file_index=int(f))
+                  for c, f in pairs)
+
+
+def data_columns(meta) -> list[str]:
+    """The columns of a dataset's data files according to its metadata (LeRobot's Hugging Face features:
+    every feature but the videos)."""
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    return list(get_hf_features_from_features(meta.features))
+
+
+def data_table(meta, columns: Iterable[str]) -> pa.Table:
+    """``columns`` of a local dataset's data, read straight from the parquet files its metadata lists.
+
+    ``meta`` is an open ``LeRobotDatasetMetadata`` (:func:`load_metadata`). The table holds the same rows,
+    in the same order and of the same types as ``table_of(LeRobotDataset(...))`` (each column cast to
+    LeRobot's Hugging Face feature type), but only ``columns`` (each one of :func:`data_columns`): it skips the
+    ``datasets`` library's conversion of every column into an Arrow cache, which costs minutes for millions
+    of rows. Files are memory-mapped. Raises ``DatasetError`` naming the file for a missing or unreadable
+    file, columns that differ from ``info.json``'s features, a value that does not fit its feature's type,
+    and an episode of ``meta/episodes`` that no file holds."""
+    import pyarrow.parquet as pq
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    target = get_hf_features_from_features(meta.features).arrow_schema
+    columns = list(columns)
+    tables = []
+    for path in data_files(meta):
+        if not path.is_file():
+            raise DatasetError(path, "data file listed in meta/episodes is missing")
+        try:
+            pf = pq.ParquetFile(path, memory_map=True)
+            names = pf.schema_arrow.names
+            if set(names) != set(target.names):
+                raise DatasetError(path, f"columns differ from info.json's features: missing "
+                                         f"{sorted(set(target.names) - set(names))}, not in features "
+                                         f"{sorted(set(names) - set(target.names))}")
+            table = pf.read(columns=[c for c in columns if c in names])
+        except (pa.ArrowException, OSError) as exc:
+            raise DatasetError(path, f"unreadable parquet file: {one_line(exc, 200)}") from None
+        for i, key in enumerate(table.column_names):
+            want = target.field(key).type
+            if table.schema.field(key).type != want:
+                try:
+                    table = table.set_column(i, pa.field(key, want), table.column(key).cast(want))
+                except (pa.ArrowException, ValueError) as exc:
+                    raise DatasetError(path, f"feature {key!r}: {table.schema.field(key).type} does not cast to "
+                                             f"{want} ({one_line(exc, 200)})") from None
+        tables.append(table)
+    table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
+    if "episode_index" in table.column_names:
+        held = np.zeros(meta.total_episodes, bool)
+        ep = column(table, "episode_index", meta.root).reshape(-1)
+        held[ep[(ep >= 0) & (ep < len(held))]] = True
+        if not held.all():
+            missing = np.flatnonzero(~held)
+            raise DatasetError(meta.root, f"no data rows for episodes {missing[:5].tolist()}"
+                                          f"{' ...' if len(missing) > 5 else ''} of meta/episodes "
+                                          f"({len(missing)} of {len(held)})")
+    return table
 
 
 def column(table: pa.Table, key: str, where: object) -> np.ndarray:
@@ -217,6 +322,9 @@ def sidecar_by_episode(rows: list[dict], where: object) -> dict[int, dict]:
 def final_states(root: pathlib.Path) -> dict[int, np.ndarray]:
     """The logged final state (s_T) of each episode, from the sidecar."""
     path = pathlib.Path(root) / schema.SHIELD_EPISODES_FILE
+    fast = _final_states_arrow(path) if path.is_file() else None
+    if fast is not None:
+        return fast
     rows = sidecar_by_episode(read_sidecar(root), path)
     out = {}
     for k, row in rows.items():
@@ -226,6 +334,34 @@ def final_states(root: pathlib.Path) -> dict[int, np.ndarray]:
             except (TypeError, ValueError):
                 raise DatasetError(path, f"episode {k}: final_state is not a list of numbers") from None
     return out
+
+
+def _final_states_arrow(path: pathlib.Path) -> dict[int, np.ndarray] | None:
+    """:func:`final_states` through pyarrow's JSON reader, which parses only ``episode_index`` and
+    ``final_state`` (the sidecar of 3.6M steps is 160 MB: about 10x faster than ``json.loads`` line by line).
+
+    None wherever the answer could differ from the line-by-line reading, which then gives it (or its error
+    naming the line): text that is not UTF-8, a line that is not one JSON object, a missing or null
+    ``episode_index`` or ``final_state``, a value of another type."""
+    import pyarrow.json as pj
+
+    raw = path.read_bytes()
+    try:
+        raw.decode("utf-8")
+        table = pj.read_json(pa.BufferReader(raw), parse_options=pj.ParseOptions(
+            explicit_schema=pa.schema([("episode_index", pa.int64()), ("final_state", pa.list_(pa.float64()))]),
+            unexpected_field_behavior="ignore"))
+    except (UnicodeDecodeError, pa.ArrowException):
+        return None
+    episodes, states = table.column("episode_index"), table.column("final_state").combine_chunks()
+    if (table.num_rows != sum(1 for line in raw.split(b"\n") if line.strip()) or episodes.null_count
+            or states.null_count or states.flatten().null_count):
+        return None
+    offsets = states.offsets.to_numpy()
+    values = states.flatten().to_numpy().astype(np.float32)
+    offsets = offsets - offsets[0]
+    return {k: values[a:b] for k, a, b in zip(episodes.to_numpy().tolist(), offsets[:-1].tolist(),
+                                               offsets[1:].tolist(), strict=True)}
 
 
 def read_provenance(root: pathlib.Path) -> dict:

@@ -1,7 +1,8 @@
 """Load a LeRobot dataset in bulk into (s, a, r, s', terminated, truncated, source) tensors.
 
-The columns are read straight from the dataset's Arrow table (``LeRobotDataset.hf_dataset``), never through
-``__getitem__``, so loading costs one pass over contiguous buffers.
+The columns are read as whole Arrow columns, never through ``__getitem__``, so loading costs one pass over
+contiguous buffers: from the parquet files of a local dataset (opened and checked through LeRobot's
+metadata), or from the table of a ``LeRobotDataset`` that is already open.
 """
 
 from __future__ import annotations
@@ -13,12 +14,23 @@ import numpy as np
 import torch
 
 from shield_data import schema
-from shield_data.datasets.format import column, final_states, load_dataset, table_of
+from shield_data.datasets.format import (
+    column,
+    data_columns,
+    data_table,
+    final_states,
+    load_dataset,
+    load_metadata,
+    table_of,
+)
 from shield_data.errors import DatasetError
 
 __all__ = ["ReplayTensors", "load_dataset", "load_replay"]
 
 _REQUIRED = (schema.OBS_STATE, schema.ACTION, schema.REWARD, schema.DONE, "episode_index", "frame_index")
+_OPTIONAL = (schema.TRUNCATED, schema.ACTION_SOURCE)
+_READ = tuple(k for k in _REQUIRED if k != "frame_index") + _OPTIONAL
+"""The columns read: ``frame_index`` must be there but is not used."""
 
 
 @dataclasses.dataclass
@@ -48,13 +60,24 @@ class ReplayTensors:
 def load_replay(repo_id: str, root: str | pathlib.Path | None = None, *, dataset=None) -> ReplayTensors:
     """Bulk-load transitions from a dataset written by shield-data's converters.
 
-    Pass an already open ``LeRobotDataset`` as ``dataset`` to skip opening it again."""
-    ds = dataset if dataset is not None else load_dataset(repo_id, root)
+    A local ``root`` is opened through ``LeRobotDatasetMetadata`` (info, version, episodes) and its columns
+    are read from the parquet files the metadata lists (:func:`~shield_data.datasets.format.data_table`),
+    which skips the ``datasets`` library's conversion into an Arrow cache. Without ``root`` the dataset is
+    opened (and fetched if need be) as a ``LeRobotDataset``. Pass an already open ``LeRobotDataset`` as
+    ``dataset`` to read its table instead of opening it again."""
     where = root or repo_id
-    table = table_of(ds)
-    missing = [k for k in _REQUIRED if k not in table.column_names]
+    if dataset is not None or root is None:
+        ds = dataset if dataset is not None else load_dataset(repo_id, root)
+        meta, table = ds.meta, table_of(ds)
+        have = table.column_names
+    else:
+        meta, table = load_metadata(repo_id, root), None
+        have = data_columns(meta)
+    missing = [k for k in _REQUIRED if k not in have]
     if missing:
-        raise DatasetError(where, f"missing features {missing}; dataset has {sorted(table.column_names)}")
+        raise DatasetError(where, f"missing features {missing}; dataset has {sorted(have)}")
+    if table is None:
+        table = data_table(meta, [k for k in _READ if k in have])
     obs = column(table, schema.OBS_STATE, where).astype(np.float32)
     action = column(table, schema.ACTION, where).astype(np.float32)
     reward = column(table, schema.REWARD, where).reshape(-1).astype(np.float32)
@@ -73,7 +96,7 @@ def load_replay(repo_id: str, root: str | pathlib.Path | None = None, *, dataset
     next_obs[:-1] = obs[1:]
     next_obs[last] = obs[last]
     valid = np.ones(n, bool)
-    final = final_states(ds.root)
+    final = final_states(meta.root)
     for i in np.flatnonzero(last):
         if int(ep_idx[i]) in final:
             row = final[int(ep_idx[i])]
@@ -84,8 +107,8 @@ def load_replay(repo_id: str, root: str | pathlib.Path | None = None, *, dataset
         elif trunc[i]:
             valid[i] = False
     terminated = done & ~trunc
-    state_names = list(ds.meta.features.get(schema.OBS_STATE, {}).get("names") or [])
-    action_names = list(ds.meta.features.get(schema.ACTION, {}).get("names") or [])
+    state_names = list(meta.features.get(schema.OBS_STATE, {}).get("names") or [])
+    action_names = list(meta.features.get(schema.ACTION, {}).get("names") or [])
     t = torch.from_numpy
     return ReplayTensors(obs=t(obs), action=t(action), reward=t(reward), next_obs=t(next_obs),
                          terminated=t(terminated), truncated=t(trunc), source=t(source), episode_index=t(ep_idx),

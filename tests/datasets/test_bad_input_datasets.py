@@ -8,6 +8,7 @@ import os
 import shutil
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
@@ -254,6 +255,26 @@ def test_dataset_without_action_column(copy) -> None:
     _assert_found(copy, "missing features ['action']")
 
 
+LOAD_CASES = {  # load_replay reads the data files itself: each refusal names the file and the field
+    "listed data file missing": (EPISODES, _map_column("data/chunk_index", lambda v: v[:-1] + [3]),
+                                 "data/chunk-003/file-000.parquet", "data file listed in meta/episodes is missing"),
+    "column dropped": (DATA, lambda t: t.drop_columns(["frame_index"]), DATA,
+                       "columns differ from info.json's features: missing \\['frame_index'\\]"),
+    "action of 3 values": (DATA, CASES["action of 3 values"][1], DATA, "feature 'action': .* does not cast to"),
+    "episode without rows": (DATA, lambda t: t.filter(pc.not_equal(t.column("episode_index"), 2)), "",
+                             "no data rows for episodes \\[2\\] of meta/episodes"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(LOAD_CASES))
+def test_load_replay_names_the_data_file(copy, name) -> None:
+    rel, edit, where, message = LOAD_CASES[name]
+    _edit_parquet(copy / rel, edit)
+    with pytest.raises(DatasetError, match=message) as err:
+        load_replay("local/usb-demos", copy)
+    assert err.value.where == (copy / where if where else copy) and "\n" not in str(err.value)
+
+
 def test_old_codebase_version_is_one_line(copy) -> None:
     _edit_info(copy, codebase_version="v2.1")
     with pytest.raises(DatasetError, match="cannot load with LeRobotDataset") as err:
@@ -290,13 +311,17 @@ def test_check_cli_exits_1_with_findings(copy, capsys) -> None:
     assert "frame_index is 7" in out.out and "Traceback" not in out.out + out.err
 
 
-@pytest.mark.parametrize("rel, check", [(DATA, "data: unreadable parquet file"),
-                                        (EPISODES, "episodes meta: unreadable parquet file"),
-                                        ("meta/tasks.parquet", "load: cannot load with LeRobotDataset")])
-def test_a_cut_parquet_file(copy, rel, check) -> None:
+@pytest.mark.parametrize("rel, check, loading", [
+    (DATA, "data: unreadable parquet file", "unreadable parquet file: Parquet magic bytes"),  # read by pyarrow
+    (EPISODES, "episodes meta: unreadable parquet file", "cannot load with LeRobotDataset.*: .*Parquet magic bytes"),
+    ("meta/tasks.parquet", "load: cannot load with LeRobotDataset",
+     "cannot load with LeRobotDataset.*: .*Parquet magic bytes")])
+def test_a_cut_parquet_file(copy, rel, check, loading) -> None:
     data = (copy / rel).read_bytes()
     (copy / rel).write_bytes(data[: len(data) // 2])
     _assert_found(copy, check)
-    with pytest.raises(DatasetError, match="cannot load with LeRobotDataset: .*Parquet magic bytes") as err:
+    with pytest.raises(DatasetError, match=loading) as err:
         load_replay("local/usb-demos", copy)
     assert "\n" not in str(err.value)
+    if rel == DATA:
+        assert err.value.where == copy / DATA

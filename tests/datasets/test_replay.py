@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 
@@ -133,3 +134,104 @@ def test_directory_that_is_not_a_dataset(tmp_path) -> None:
     with pytest.raises(DatasetError, match="not a LeRobot dataset") as err:
         load_replay("local/logs", tmp_path / "logs")
     assert str(tmp_path / "logs") in str(err.value)
+
+
+@pytest.fixture(scope="module")
+def multi_file(tmp_path_factory, dataset):
+    """Three copies of ``dataset`` aggregated by lerobot into one data file per chunk (chunks 000-002), with
+    the sidecar tiled to match."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    from shield_data.datasets.format import read_sidecar, write_sidecar
+
+    root = tmp_path_factory.mktemp("multi") / "multi"
+    aggregate_datasets([dataset.repo_id] * 3, "local/multi", roots=[dataset.root] * 3, aggr_root=root,
+                       data_files_size_in_mb=0, chunk_size=1)
+    side, per = read_sidecar(dataset.root), dataset.report.episodes
+    write_sidecar(root, [{**r, "episode_index": r["episode_index"] + c * per} for c in range(3) for r in side])
+    assert len(list((root / "data").glob("*/*.parquet"))) == 3
+    return root
+
+
+@pytest.mark.parametrize("which", ["dataset", "mixed", "multi_file"])
+def test_direct_read_equals_lerobot_dataset(which, request) -> None:
+    """Loading a local root reads the parquet files with pyarrow; the tensors (and the Arrow columns) are
+    exactly those of the table of an open LeRobotDataset."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from shield_data.datasets.format import data_columns, data_table, load_metadata, table_of
+
+    root = {"dataset": lambda r: r.root, "mixed": lambda r: r[0], "multi_file": lambda r: r}[which](
+        request.getfixturevalue(which))
+    direct = load_replay("local/x", root)
+    ds = LeRobotDataset("local/x", root=root, video_backend="pyav")
+    through_lerobot = load_replay("local/x", root, dataset=ds)
+    for f in dataclasses.fields(direct):
+        a, b = getattr(direct, f.name), getattr(through_lerobot, f.name)
+        if isinstance(a, torch.Tensor):
+            assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), f.name
+        else:
+            assert a == b, f.name
+    meta = load_metadata("local/x", root)
+    table, theirs = data_table(meta, data_columns(meta)), table_of(ds)
+    assert table.schema.remove_metadata() == theirs.schema.remove_metadata()
+    assert table.equals(theirs)
+
+
+def _final_states_line_by_line(root):
+    """final_states as it was before its pyarrow fast path: json.loads line by line."""
+    from shield_data.datasets.format import read_sidecar, sidecar_by_episode
+
+    path = root / schema.SHIELD_EPISODES_FILE
+    out = {}
+    for k, row in sidecar_by_episode(read_sidecar(root), path).items():
+        if "final_state" in row:
+            try:
+                out[k] = np.asarray(row["final_state"], np.float32).reshape(-1)
+            except (TypeError, ValueError):
+                raise DatasetError(path, f"episode {k}: final_state is not a list of numbers") from None
+    return out
+
+
+SIDECARS = {
+    "plain": b'{"episode_index": 0, "final_state": [0.1, -2e-7, 3], "meta": {"a": [1, "x"]}}\n'
+             b'{"episode_index": 1, "final_state": [1.5, 2.5, 0.30000000000000004]}\n',
+    "blank and CRLF lines": b'{"episode_index": 0, "final_state": [1]}\r\n\n  \n{"episode_index": 1, "final_state": [2]}\n',
+    "a row without final_state": b'{"episode_index": 0, "final_state": [1]}\n{"episode_index": 1}\n',
+    "repeated episode": b'{"episode_index": 0, "final_state": [1]}\n{"episode_index": 0, "final_state": [2]}\n',
+    "NaN": b'{"episode_index": 0, "final_state": [NaN, 1]}\n',
+    "nested list": b'{"episode_index": 0, "final_state": [[1, 2], [3, 4]]}\n',
+    "scalar": b'{"episode_index": 0, "final_state": 5}\n',
+    "null value": b'{"episode_index": 0, "final_state": [null, 1]}\n',
+    "two objects on a line": b'{"episode_index": 0, "final_state": [1]} {"episode_index": 1, "final_state": [2]}\n',
+    "non-UTF-8 key": b'{"episode_index": 0, "t\xffsk": 1, "final_state": [1]}\n',
+    "string index": b'{"episode_index": "0", "final_state": [1]}\n',
+    "words": b'{"episode_index": 0, "final_state": ["a"]}\n',
+    "empty": b"",
+}
+
+
+@pytest.mark.parametrize("name", sorted(SIDECARS))
+def test_final_states_equal_line_by_line_reading(name, tmp_path) -> None:
+    """final_states reads the sidecar with pyarrow where it can: the same states (bit for bit), or the same
+    error naming the file and line, as json.loads line by line."""
+    from shield_data.datasets.format import final_states
+
+    (tmp_path / "meta").mkdir()
+    (tmp_path / schema.SHIELD_EPISODES_FILE).write_bytes(SIDECARS[name])
+    try:
+        want = _final_states_line_by_line(tmp_path)
+    except DatasetError as exc:
+        with pytest.raises(DatasetError) as err:
+            final_states(tmp_path)
+        assert str(err.value) == str(exc)
+        return
+    got = final_states(tmp_path)
+    if name in ("plain", "blank and CRLF lines", "repeated episode", "NaN"):  # these take the fast path
+        from shield_data.datasets.format import _final_states_arrow
+
+        assert _final_states_arrow(tmp_path / schema.SHIELD_EPISODES_FILE) is not None
+    assert got.keys() == want.keys()
+    for k in want:
+        assert got[k].dtype == want[k].dtype == np.float32
+        np.testing.assert_array_equal(got[k].view(np.int32), want[k].view(np.int32))
