@@ -736,17 +736,21 @@ def run_cell(cell: Cell, out: pathlib.Path, cli: Callable[[list[str]], int], *, 
     return result
 
 
+def _source_result(cell: Cell, out: pathlib.Path, what: str) -> dict[str, Any]:
+    """The finished result of the cell ``cell`` builds on (``cell.source``); ``what``: what it does with it."""
+    assert cell.source is not None
+    path = cell_result_path(out, cell.source)
+    if not path.is_file():
+        raise ReproduceError(f"cell {cell.name}: {what}; that cell is not finished ({path}): run it first")
+    return _read(path)
+
+
 def _transfer(steps: _Steps, cell: Cell, out: pathlib.Path, work: pathlib.Path,
               workers: int) -> tuple[dict[str, Any], dict[int, pathlib.Path], list[dict[str, Any]]]:
     """Each training seed of the source cell, its actor evaluated at this cell's location on the same held-out
     seeds; returns the source's result, its run directories by seed and the seed rows (the source's training
     figures, this location's k/n)."""
-    assert cell.source is not None
-    src_path = cell_result_path(out, cell.source)
-    if not src_path.is_file():
-        raise ReproduceError(f"cell {cell.name}: tests {cell.source}'s actors at the {cell.condition} location; "
-                             f"that cell is not finished ({src_path}): run it first")
-    src = _read(src_path)
+    src = _source_result(cell, out, f"tests {cell.source}'s actors at the {cell.condition} location")
     runs, rows = {}, []
     for r in src["seeds"]:
         s = r["seed"]
@@ -785,12 +789,7 @@ def _headline(steps: _Steps, cell: Cell, out: pathlib.Path, work: pathlib.Path, 
     pooled k/n and its Wilson interval."""
     from shield_data.training.evaluate import wilson_interval
 
-    assert cell.source is not None
-    src_path = cell_result_path(out, cell.source)
-    if not src_path.is_file():
-        raise ReproduceError(f"cell {cell.name}: re-evaluates {cell.source}'s selected actor; that cell is not "
-                             f"finished ({src_path}): run it first")
-    src = _read(src_path)
+    src = _source_result(cell, out, f"re-evaluates {cell.source}'s selected actor")
     chunks, times, faults = [], [], 0
     for c, argv in enumerate(headline_commands(cell, out, work, workers)):
         label = f"eval chunk {c}"
