@@ -54,9 +54,10 @@ def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
     path = pathlib.Path(spec)
     if not path.exists():
         raise PolicyError(spec, "is neither 'scripted', 'spiral' nor an existing run directory")
-    from shield_data.training.ddpg import load_actor
+    from shield_data.training.algos import load_actor, run_algo
 
-    actor, cfg = load_actor(path)
+    actor, cfg = load_actor(path)  # by the run's recorded algo: DDPG's actor or SAC's mean action
+    algo = run_algo(path)
     if cfg.get("task") and cfg["task"] != task.name:
         raise PolicyError(spec, f"was trained on task {cfg['task']!r}, not {task.name!r}")
     torch.set_num_threads(1)
@@ -70,7 +71,7 @@ def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
         featurizer = Featurizer(modality, vae, frame=cfg.get("obs_frame", "reset"), origin=cfg.get("obs_origin"))
     except ConfigError as exc:
         raise PolicyError(spec, f"run config does not match its files: {exc}") from exc
-    return ActorPolicy(actor, featurizer, name=f"ddpgfd:{path.name}"), f"ddpgfd:{path.resolve()}"
+    return ActorPolicy(actor, featurizer, name=f"{algo}:{path.name}"), f"{algo}:{path.resolve()}"
 
 
 def policy_modality(policy: Policy) -> str | None:

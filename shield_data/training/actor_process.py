@@ -58,8 +58,8 @@ def build_actor(spec: dict[str, Any]):
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor import EpisodeActor, make_corrector
+    from shield_data.training.algos import actor_network
     from shield_data.training.features import Featurizer
-    from shield_data.training.networks import Actor, ObsEncoder
 
     task = get_task(spec["task"])
     if spec.get("epsilon") is not None:
@@ -72,7 +72,7 @@ def build_actor(spec: dict[str, Any]):
     featurizer = Featurizer(spec["modality"], vae, frame=spec.get("obs_frame", "reset"), origin=spec.get("obs_origin"))
     env = InsertionEnv(task, spec["modality"], robot=spec["robot"], condition=spec["condition"],
                        sensor_noise=spec["sensor_noise"])
-    network = Actor(ObsEncoder(spec["obs_indices"], spec["obs_scale"]), spec["action_dim"], tuple(spec["hidden"]))
+    network = actor_network(spec)  # the run's algo's acting network (DDPG's actor, SAC's mean action)
     corrector = make_corrector(spec.get("corrector", "none"), task)
     return EpisodeActor(env, network, featurizer, corrector=corrector, policy_id=spec["policy_id"],
                         noise=spec.get("noise", 0.0))
@@ -88,8 +88,10 @@ def run_actor(run_dir: pathlib.Path, actor_id: int, *, watch_parent: bool = True
     spec = json.loads((run_dir / SPEC).read_text())
     torch.set_num_threads(1)
     n_actors, deadline = int(spec["actors"]), float(spec["deadline_s"])
-    heartbeat = Heartbeat(actor_alive(run_dir, actor_id), period_s=float(spec.get("heartbeat_s", 0.5)))
+    # built before the first beat: until then the learner allows its longer STARTUP_S (imports and the sim;
+    # a SAC run's network imports LeRobot's policies, which alone can take longer than the deadline)
     actor = build_actor(spec)
+    heartbeat = Heartbeat(actor_alive(run_dir, actor_id), period_s=float(spec.get("heartbeat_s", 0.5)))
     actor.policy = _Beating(actor.policy, heartbeat)
     stack = contextlib.ExitStack()
     if spec.get("corrector") == "teleop":  # a person at this actor's viewer corrects it

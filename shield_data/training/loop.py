@@ -27,11 +27,13 @@ from shield_data.sim_collect.arm import ROBOTS
 from shield_data.sim_collect.observation import get_modality
 from shield_data.sim_collect.tasks import apply_condition, get_task
 from shield_data.training.actor import CORRECTORS
+from shield_data.training.algos import ALGOS
 from shield_data.training.curriculum import CurriculumConfig
 from shield_data.training.ddpg import DDPGConfig
 from shield_data.training.demos import DemoSource
 from shield_data.training.features import FRAMES, Featurizer
 from shield_data.training.model_card import write_model_card
+from shield_data.training.sac import RLPDConfig, SACConfig
 from shield_data.training.system import AsyncLoop, Run, SyncLoop, build_parts, check_resumable
 from shield_data.training.vae import load_vae
 
@@ -59,9 +61,12 @@ class ReplayConfig:
 
 @dataclasses.dataclass
 class TrainConfig:
-    """``shield-data train``: DDPGfD offline on a dataset, then online in sim.
+    """``shield-data train``: DDPGfD (or a comparison learner, ``--algo``) offline on a dataset, then online in sim.
 
     Attributes:
+        algo: the learner: ddpgfd (DDPG with demonstrations in the replay, ``--ddpg.*``) | sac (LeRobot's own
+            SAC and gaussian actor, ``--sac.*``) | rlpd (that SAC with symmetric demo/online sampling, LayerNorm
+            critics and a critic ensemble, ``--rlpd.*``); the actors act with the deterministic action.
         dataset: root directory of the LeRobot dataset with the demonstrations (None: ``repo_id`` in the
             local Hugging Face / LeRobot cache).
         out: run directory (checkpoints, config, online MCAP logs, training log, progress events); must not
@@ -117,7 +122,9 @@ class TrainConfig:
         sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).
         checkpoint_every: online episodes between checkpoints.
         torch_threads: torch intra-op threads of the learner.
-        ddpg: learner hyper-parameters.
+        ddpg: learner hyper-parameters of ``--algo ddpgfd``.
+        sac: learner hyper-parameters of ``--algo sac``.
+        rlpd: learner hyper-parameters of ``--algo rlpd``.
         replay: replay options.
         curriculum: task (perturbation) and action-space curricula of the online phase; the stopping
             window counts only episodes at their final levels.
@@ -125,6 +132,7 @@ class TrainConfig:
 
     dataset: pathlib.Path | None = None
     out: pathlib.Path | None = None
+    algo: str = "ddpgfd"
     repo_id: str | None = None
     resume: pathlib.Path | None = None
     feature_map: pathlib.Path | None = None
@@ -160,6 +168,8 @@ class TrainConfig:
     checkpoint_every: int = 10
     torch_threads: int = 1
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    rlpd: RLPDConfig = dataclasses.field(default_factory=RLPDConfig)
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     curriculum: CurriculumConfig = dataclasses.field(default_factory=CurriculumConfig)
 
@@ -187,6 +197,11 @@ class TrainConfig:
             raise ConfigError("obs_frame", self.obs_frame, f"unknown observation frame; known: {', '.join(FRAMES)}")
         if self.robot not in ROBOTS:
             raise ConfigError("robot", self.robot, f"unknown robot; known: {', '.join(ROBOTS)}")
+        if self.algo not in ALGOS:
+            raise ConfigError("algo", self.algo, f"unknown learner; known: {', '.join(ALGOS)}")
+        if self.algo != "ddpgfd" and self.replay.prioritized:
+            raise ConfigError("replay.prioritized", True, f"--algo {self.algo} samples uniformly or symmetrically "
+                                                          "(rlpd); prioritised replay is DDPGfD's option")
         if self.corrector not in CORRECTORS:
             raise ConfigError("corrector", self.corrector, f"unknown corrector; known: {', '.join(CORRECTORS)}")
         if self.modality is None:
@@ -236,7 +251,8 @@ class TrainConfig:
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["ddpg"]["hidden"] = list(self.ddpg.hidden)
+        for f in ALGOS.values():
+            d[f]["hidden"] = list(getattr(self, f).hidden)
         for k in ("dataset", "out", "vae", "resume", "feature_map"):
             d[k] = None if getattr(self, k) is None else str(getattr(self, k))
         return d
@@ -246,6 +262,8 @@ class TrainConfig:
         """The config a run recorded (``config.json["train"]``)."""
         d = dict(d)
         d["ddpg"] = DDPGConfig(**d["ddpg"])
+        d["sac"] = SACConfig(**d.get("sac", {}))  # runs from before --algo have neither
+        d["rlpd"] = RLPDConfig(**d.get("rlpd", {}))
         d["replay"] = ReplayConfig(**d.get("replay", {}))
         d["curriculum"] = CurriculumConfig(**d["curriculum"])
         if d.get("epsilon") is not None:
@@ -320,7 +338,7 @@ def obs_origin(cfg: TrainConfig) -> list[float]:
 
 
 def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str, Any]:
-    """Run DDPGfD; returns a summary and leaves ``cfg.out`` with actor/critic safetensors + config.json.
+    """Run DDPGfD (or ``cfg.algo``'s learner); returns a summary and leaves ``cfg.out`` with actor/critic safetensors + config.json.
 
     ``progress`` gets typed events (``shield_data.progress``): ``TrainProgress`` after each offline chunk
     and each online episode, ``Note`` for remarks such as curriculum promotions, ``TrainFinished`` at the
@@ -359,7 +377,7 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     cfg.out.mkdir(parents=True, exist_ok=True)
     if cfg.vae is not None and not resuming:  # the run carries its frozen encoder, so eval needs nothing else
         shutil.copytree(cfg.vae, cfg.out / "vae", ignore=shutil.ignore_patterns(".*"))
-    extra = {"task": None if demos.offline_only else cfg.task, "condition": cfg.condition, "modality": cfg.modality, "robot": cfg.robot,
+    extra = {"algo": cfg.algo, "task": None if demos.offline_only else cfg.task, "condition": cfg.condition, "modality": cfg.modality, "robot": cfg.robot,
              "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "obs_names": featurizer.names,
              "obs_frame": featurizer.frame, "obs_origin": featurizer.origin,
              "vae": "vae" if cfg.vae is not None else None, "action_names": demos.action_names,

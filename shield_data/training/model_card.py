@@ -17,6 +17,10 @@ from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
 __all__ = ["is_run_dir", "model_card_fields", "render_model_card", "write_model_card"]
 
 
+ALGORITHMS = {"ddpgfd": "DDPGfD", "sac": "SAC (LeRobot's)", "rlpd": "RLPD-style SAC (LeRobot's)"}
+"""The card's name of each ``--algo`` a run records."""
+
+
 def _seconds(v: float | None) -> str:
     return "–" if v is None else f"{v:.2f} s"
 
@@ -76,7 +80,8 @@ def model_card_fields(run: pathlib.Path, results: list[dict[str, Any]] | None = 
             vae = f"frozen beta-VAE latent means (latent {vcfg['latent']}, beta {vcfg['beta']}, {vcfg['steps']} steps)"
         except (OSError, ValueError, KeyError):
             vae = "frozen beta-VAE latent means"
-    hyper = {"ddpg": cfg.get("ddpg"), "curriculum": train.get("curriculum"),
+    algo = {"ddpgfd": "ddpg"}.get(cfg.get("algo", "ddpgfd"), cfg.get("algo"))  # its learner config's key
+    hyper = {"algo": cfg.get("algo", "ddpgfd"), algo: cfg.get(algo), "curriculum": train.get("curriculum"),
              "updates_per_step": train.get("updates_per_step"), "seed": train.get("seed"),
              "epsilon": train.get("epsilon")}
     return {
@@ -93,6 +98,7 @@ def model_card_fields(run: pathlib.Path, results: list[dict[str, Any]] | None = 
         "evaluation": _results_table(results) if results else (
             "Not evaluated yet: `shield-data eval --policy RUN_DIR --out RUN_DIR/RESULTS.json`, then "
             "`shield-data card RUN_DIR` to put the results here."),
+        "algo": hyper["algo"], "algorithm": ALGORITHMS.get(hyper["algo"], hyper["algo"]),
         "hyper": json.dumps(hyper, indent=1), "vae_files": ", `vae/` (the frozen encoder)" if cfg.get("vae") else "",
     }
 

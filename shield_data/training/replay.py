@@ -13,6 +13,8 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from shield_data.schema import ActionSource
+
 _FIELDS = ("obs", "action", "reward", "next_obs", "discount1", "nobs", "nreturn", "ndiscount", "source")
 
 
@@ -157,3 +159,47 @@ class PrioritizedReplay(UniformReplay):
         idx = batch["index"].numpy()
         self._prio[idx] = pr
         self._max = max(self._max, float(pr.max()))
+
+
+class SymmetricReplay:
+    """RLPD's symmetric sampling (Ball et al. 2023) over a ``UniformReplay``: ``demo_fraction`` of each
+    minibatch from the demonstration rows, the rest from the online rows (the agent's and the corrector's),
+    uniform within each; uniform over every row while either side is empty. A wrapper, as Acme mixes
+    demonstrations in (``LfdAdder``): the learner samples it like any replay."""
+
+    def __init__(self, inner: UniformReplay, demo_fraction: float = 0.5) -> None:
+        self.inner, self.demo_fraction = inner, demo_fraction
+        self._rows = {True: np.zeros(0, np.int64), False: np.zeros(0, np.int64)}  # demo?: row indices
+
+    @property
+    def episodes(self) -> int:
+        return self.inner.episodes
+
+    @property
+    def source_counts(self) -> np.ndarray:
+        return self.inner.source_counts
+
+    def add_episode(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, terminated: bool,
+                    sources: np.ndarray, *, bootstrap_last: bool = True) -> None:
+        before = len(self.inner)
+        self.inner.add_episode(states, actions, rewards, terminated, sources, bootstrap_last=bootstrap_last)
+        rows = np.arange(before, len(self.inner))
+        demo = self.inner._data["source"][rows] == int(ActionSource.DEMO)
+        for side in (True, False):
+            self._rows[side] = np.concatenate([self._rows[side], rows[demo == side]])
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        """``round(demo_fraction * batch_size)`` demonstration rows first, then the online rows."""
+        demo, online = self._rows[True], self._rows[False]
+        if not len(demo) or not len(online):
+            return self.inner.sample(rng, batch_size)
+        k = int(round(self.demo_fraction * batch_size))
+        idx = np.concatenate([demo[rng.integers(0, len(demo), size=k)],
+                              online[rng.integers(0, len(online), size=batch_size - k)]])
+        return self.inner._gather(idx)
+
+    def update(self, batch: dict[str, torch.Tensor], td: torch.Tensor) -> None:
+        """Uniform within each side: the TD errors change nothing."""

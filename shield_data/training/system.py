@@ -1,7 +1,8 @@
 """The SHIELD learning system composed from its parts (paper Sec. III-IV, Fig. 1), in the Acme shape.
 
-Parts, each swappable and tested on its own: a ``DDPGLearner`` (``ddpg``), a replay (``replay``: uniform
-and never evicting by default), a demonstration source (``demos``), the curricula (``curriculum``), a
+Parts, each swappable and tested on its own: a learner (``ddpg.DDPGLearner``, or ``sac.SACLearner`` on
+LeRobot's SAC: ``--algo``, ``algos``), a replay (``replay``: uniform and never evicting by default; RLPD's
+symmetric sampler wraps it), a demonstration source (``demos``), the curricula (``curriculum``), a
 corrector (``actor.make_corrector``) and the actor (``actor.EpisodeActor``). ``build_parts`` composes them
 from one ``TrainConfig``; two loops drive them:
 
@@ -48,12 +49,14 @@ from shield_data.training.actor_process import (
     actor_report,
     build_actor,
 )
+from shield_data.training.algos import learner_config, make_learner
 from shield_data.training.curriculum import Curriculum
 from shield_data.training.ddpg import DDPGLearner
 from shield_data.training.demos import DemoSource
 from shield_data.training.episodes import add_episodes, from_episode
 from shield_data.training.features import Featurizer
-from shield_data.training.replay import PrioritizedReplay, Replay, UniformReplay
+from shield_data.training.replay import PrioritizedReplay, Replay, SymmetricReplay, UniformReplay
+from shield_data.training.sac import SACLearner
 from shield_data.training.transport import Heartbeat, ReportTail, WeightStore, read_reports
 
 CHECKPOINT_DIR = "checkpoint"
@@ -70,7 +73,7 @@ stream and from evaluation seeds, which the caller chooses (``shield-data eval -
 class Parts:
     """The composed system: what ``build_parts`` makes from a ``TrainConfig``."""
 
-    learner: DDPGLearner
+    learner: DDPGLearner | SACLearner
     replay: Replay
     demos: DemoSource
     curriculum: Curriculum
@@ -80,16 +83,22 @@ class Parts:
 
 
 def make_replay(cfg: Any, obs_dim: int, action_dim: int) -> Replay:
-    """The replay a config asks for: uniform (never evicting) by default, TD-prioritised with ``--replay.prioritized``."""
-    kw = {"gamma": cfg.ddpg.gamma, "n_step": cfg.ddpg.n_step}
+    """The replay a config asks for: uniform (never evicting) by default, TD-prioritised with
+    ``--replay.prioritized``, symmetric (RLPD) where the learner config has a ``demo_fraction``; its targets
+    use the chosen learner's ``gamma`` and ``n_step``."""
+    lc = learner_config(cfg)
+    kw = {"gamma": lc.gamma, "n_step": lc.n_step}
     if cfg.replay.prioritized:
         return PrioritizedReplay(obs_dim, action_dim, alpha=cfg.replay.alpha, beta=cfg.replay.beta, **kw)
+    if getattr(lc, "demo_fraction", None) is not None:
+        return SymmetricReplay(UniformReplay(obs_dim, action_dim, **kw), lc.demo_fraction)
     return UniformReplay(obs_dim, action_dim, **kw)
 
 
 def build_parts(cfg: Any, demos: DemoSource, featurizer: Featurizer, task: Any) -> Parts:
     """Compose the parts of ``cfg`` (a ``loop.TrainConfig``) around an opened demonstration source."""
-    learner = DDPGLearner(cfg.ddpg, demos.action_dim, featurizer.indices, featurizer.scale, seed=cfg.seed)
+    learner = make_learner(cfg, demos.action_dim, featurizer.indices, featurizer.scale)
+    lc, algo = learner_config(cfg), getattr(cfg, "algo", "ddpgfd")
     replay = make_replay(cfg, featurizer.dim, demos.action_dim)
     add_episodes(replay, featurizer, demos.episodes(reset_poses=featurizer.frame == "base"))
     curriculum = Curriculum.for_task(task, cfg.curriculum)
@@ -98,8 +107,9 @@ def build_parts(cfg: Any, demos: DemoSource, featurizer: Featurizer, task: Any) 
             "sensor_noise": cfg.sensor_noise, "vae": None if cfg.vae is None else str(cfg.out / "vae"),
             "obs_indices": featurizer.indices, "obs_scale": featurizer.scale, "action_dim": demos.action_dim,
             "obs_frame": featurizer.frame, "obs_origin": featurizer.origin,
-            "hidden": list(cfg.ddpg.hidden), "corrector": cfg.corrector, "seed": cfg.seed,
-            "policy_id": f"ddpgfd:{cfg.out.name}", "noise": cfg.ddpg.exploration_noise, "actors": cfg.actors,
+            "algo": algo, "hidden": list(lc.hidden), "latent_dim": getattr(lc, "latent_dim", None),
+            "corrector": cfg.corrector, "seed": cfg.seed, "policy_id": f"{algo}:{cfg.out.name}",
+            "noise": getattr(lc, "exploration_noise", 0.0), "actors": cfg.actors,
             "deadline_s": cfg.heartbeat_deadline_s, "heartbeat_s": 0.5, "start_index": 0}
     return Parts(learner, replay, demos, curriculum, featurizer, task, spec)
 
@@ -165,7 +175,7 @@ class Run:
     def learning_starts(self) -> int:
         """Replay rows before the learner's first update: a batch of online transitions when the run has no
         demonstrations (``--no-demos``); none otherwise."""
-        return 0 if getattr(self.cfg, "demos", True) else self.cfg.ddpg.batch_size
+        return 0 if getattr(self.cfg, "demos", True) else learner_config(self.cfg).batch_size
 
     def learn(self, n: int) -> dict[str, float] | None:
         """``n`` learner updates, or None while the replay holds fewer than ``learning_starts`` rows."""
