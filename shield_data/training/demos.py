@@ -57,7 +57,11 @@ class DemoSource:
             fmap = FeatureMap.load(feature_map)
             if modality is not None:
                 check_modality(fmap, modality)
-        ds = load_dataset(repo_id, dataset)  # opened once: the replay columns, and the frames if any
+        # A local dataset of ours whose frames are not needed is read from its parquet files (load_replay's
+        # fast path, no Arrow-cache conversion); otherwise it is opened once as a LeRobotDataset for the
+        # replay columns and the frames.
+        fast = dataset is not None and fmap is None and camera is None
+        ds = None if fast else load_dataset(repo_id, dataset)
         task, offline_only = None, False
         if fmap is not None:
             rt = load_mapped_replay(dataset, fmap, repo_id=repo_id, dataset=ds)
@@ -76,7 +80,7 @@ class DemoSource:
             frames = dataset_frames(dataset, camera, repo_id=repo_id, dataset=ds)
             if len(frames) != len(rt):
                 raise DatasetError(where, f"camera {camera!r} has {len(frames)} frames for {len(rt)} steps")
-        root = pathlib.Path(ds.root)
+        root = pathlib.Path(dataset) if ds is None else pathlib.Path(ds.root)
         return cls(where, repo_id, root, rt, frames, task, offline_only)
 
     @classmethod
