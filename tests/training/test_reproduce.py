@@ -331,6 +331,8 @@ EXPECTED_FLIPS = {
     "ablation-no-offline": {"train": {"offline_steps": (2000, 0)}},
     "ablation-no-demos": {"train": {"demos": (True, False), "offline_steps": (2000, 0)}},
     "ablation-absolute-coords": {"train": {"obs_frame": ("reset", "base")}},
+    "ablation-sac": {"train": {"algo": ("ddpgfd", "sac")}},
+    "ablation-rlpd": {"train": {"algo": ("ddpgfd", "rlpd")}},
 }
 
 
