@@ -12,7 +12,7 @@ ids, and every cycle would run through it), but the ``__init__`` files' own impo
 Layers, bottom up (a unit is a top-level module or subpackage of ``shield_data``)::
 
     foundation   errors schema episode geometry progress card_templates (cards)   import each other only
-                 executors
+                 executors files
     logs                                                                            foundation
     sim_collect                                                                     foundation, logs
     datasets                                                                        the above
@@ -33,7 +33,8 @@ import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "shield_data"
 
-FOUNDATION = ("errors", "schema", "episode", "geometry", "progress", "card_templates", "cards", "executors")
+FOUNDATION = ("errors", "schema", "episode", "geometry", "progress", "card_templates", "cards", "executors",
+              "files")
 LAYERS: dict[str, int] = {
     **dict.fromkeys(FOUNDATION, 0),
     "logs": 1,

@@ -17,6 +17,7 @@ from shield_data.datasets.format import (
     table_of,
 )
 from shield_data.errors import DatasetError
+from shield_data.files import write_atomic
 
 __all__ = ["PROVENANCE_FILE", "card_fields", "card_template", "render_card", "write_card"]
 
@@ -84,7 +85,5 @@ def write_card(root: pathlib.Path, repo_id: str | None = None) -> pathlib.Path:
     if not (root / "meta" / "info.json").is_file():
         raise DatasetError(root, "not a LeRobot dataset (no meta/info.json)")
     out = root / "README.md"
-    tmp = root / ".README.md.tmp"
-    tmp.write_text(render_card(root, repo_id))
-    tmp.replace(out)
+    write_atomic(out, render_card(root, repo_id))
     return out

@@ -18,6 +18,7 @@ import pyarrow as pa
 from shield_data import schema
 from shield_data.episode import Episode
 from shield_data.errors import DatasetError, one_line
+from shield_data.files import atomic_path, write_atomic
 from shield_data.schema import ActionSource
 
 PROVENANCE_FILE = "meta/shield_provenance.json"
@@ -301,11 +302,9 @@ def read_sidecar(root: pathlib.Path) -> list[dict]:
 def write_sidecar(root: pathlib.Path, rows: Iterable[dict]) -> None:
     """Write ``meta/shield_episodes.jsonl`` through a temp file (replaced atomically)."""
     path = pathlib.Path(root) / schema.SHIELD_EPISODES_FILE
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
         for row in rows:
             fh.write(json.dumps(row) + "\n")
-    tmp.replace(path)
 
 
 def sidecar_by_episode(rows: list[dict], where: object) -> dict[int, dict]:
@@ -391,9 +390,7 @@ def write_provenance(root: pathlib.Path, provenance: dict | None) -> None:
         return
     path = pathlib.Path(root) / PROVENANCE_FILE
     merged = merge_provenance(read_provenance(root), provenance)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(merged, indent=1))
-    tmp.replace(path)
+    write_atomic(path, json.dumps(merged, indent=1))
 
 
 # ---------------------------------------------------------------- writing

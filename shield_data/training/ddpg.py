@@ -21,6 +21,7 @@ from safetensors.torch import load_file, save, save_file
 from torch import nn
 
 from shield_data.errors import ConfigError
+from shield_data.files import atomic_path, write_atomic
 from shield_data.schema import ActionSource
 from shield_data.training.networks import Actor, Critic, ObsEncoder
 from shield_data.training.replay import Replay
@@ -218,10 +219,8 @@ class DDPGLearner:
         """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
         temp name and renamed, so a crash keeps the previous one."""
         tensors, meta = self.state_dict()
-        path = pathlib.Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
-        save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
 
     def restore_state(self, path: pathlib.Path) -> None:
         from safetensors import safe_open
@@ -241,14 +240,11 @@ class DDPGLearner:
         run_dir = pathlib.Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         for name, net in (("actor", self.actor), ("critic", self.critic)):
-            tmp = run_dir / f".{name}.safetensors.tmp"
-            save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(tmp),
-                      metadata={"format": "pt", "learner_steps": str(self.steps)})
-            tmp.replace(run_dir / f"{name}.safetensors")
+            with atomic_path(run_dir / f"{name}.safetensors") as tmp:
+                save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(tmp),
+                          metadata={"format": "pt", "learner_steps": str(self.steps)})
         cfg = {"ddpg": dataclasses.asdict(self.cfg), "learner_steps": self.steps, **(extra or {})}
-        tmp = run_dir / ".config.json.tmp"
-        tmp.write_text(json.dumps(cfg, indent=1))
-        tmp.replace(run_dir / "config.json")
+        write_atomic(run_dir / "config.json", json.dumps(cfg, indent=1))
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:

@@ -12,6 +12,7 @@ import numpy as np
 
 from shield_data.errors import ConfigError
 from shield_data.executors import Executor, ExecutorKind, check_executor_fields
+from shield_data.files import write_atomic
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.arm import ROBOTS
 from shield_data.sim_collect.collector import (
@@ -162,6 +163,4 @@ def write_results(results: dict[str, Any], out: pathlib.Path) -> None:
 
         raise ShieldDataError(f"{out}: exists already, not overwriting")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(json.dumps(results, indent=1))
-    tmp.replace(out)
+    write_atomic(out, json.dumps(results, indent=1))

@@ -12,6 +12,7 @@ from typing import Any
 
 from shield_data.card_templates import card_template
 from shield_data.errors import PolicyError
+from shield_data.files import write_atomic
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
 
 __all__ = ["is_run_dir", "model_card_fields", "render_model_card", "write_model_card"]
@@ -111,7 +112,5 @@ def write_model_card(run: pathlib.Path, results: list[dict[str, Any]] | None = N
     """Write the filled card as the run's ``README.md`` (replacing an earlier card of the same run)."""
     run = pathlib.Path(run)
     text = render_model_card(run, results)
-    tmp = run / ".README.md.tmp"
-    tmp.write_text(text)
-    tmp.replace(run / "README.md")
+    write_atomic(run / "README.md", text)
     return run / "README.md"

@@ -47,6 +47,7 @@ from shield_data.executors import (
     default_workers,
     make_executor,
 )
+from shield_data.files import write_atomic
 from shield_data.progress import Note, ProgressSink, emit
 from shield_data.sim_collect.tasks import NIST_EPSILON, get_task
 
@@ -472,16 +473,14 @@ def cell_result_path(out: pathlib.Path, name: str) -> pathlib.Path:
     return pathlib.Path(out) / CELLS_DIR / f"{name}.json"
 
 
-def _write_atomic(path: pathlib.Path, data: bytes | str) -> bool:
+def _write_if_changed(path: pathlib.Path, data: bytes | str) -> bool:
     """Write ``path`` through a temp name and a rename, only if its content changes; whether it was written."""
     path = pathlib.Path(path)
     raw = data.encode() if isinstance(data, str) else data
     if path.is_file() and path.read_bytes() == raw:
         return False
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(raw)
-    os.replace(tmp, path)
+    write_atomic(path, raw)
     return True
 
 
@@ -738,7 +737,7 @@ def run_cell(cell: Cell, out: pathlib.Path, cli: Callable[[list[str]], int], *, 
             _copy_dir(runs[sel], out / POLICIES_DIR / cell.name, POLICY_FILES)
     result.update({"commands": steps.commands, "resumed": steps.resumed, "steps_run": steps.ran,
                    "wall_s": time.monotonic() - t0})
-    _write_atomic(cell_result_path(out, cell.name), json.dumps(result, indent=1))
+    _write_if_changed(cell_result_path(out, cell.name), json.dumps(result, indent=1))
     return result
 
 
@@ -817,9 +816,9 @@ def _headline(steps: _Steps, cell: Cell, out: pathlib.Path, work: pathlib.Path, 
 
 
 def _copy_sweep(src: pathlib.Path, dst: pathlib.Path) -> None:
-    _write_atomic(dst, src.read_bytes())
+    _write_if_changed(dst, src.read_bytes())
     if src.with_suffix(".png").is_file():
-        _write_atomic(dst.with_suffix(".png"), src.with_suffix(".png").read_bytes())
+        _write_if_changed(dst.with_suffix(".png"), src.with_suffix(".png").read_bytes())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -865,7 +864,7 @@ def reproduce(cfg: ReproduceConfig, *, cli: Callable[[list[str]], int],
     resumed: dict[str, list[str]] = {}
     if todo and not cfg.report_only:
         (out / WORK_DIR).mkdir(parents=True, exist_ok=True)
-        _write_atomic(out / WORK_DIR / ".gitignore", "# logs, datasets and run directories: not results\n*\n")
+        _write_if_changed(out / WORK_DIR / ".gitignore", "# logs, datasets and run directories: not results\n*\n")
         workers = cfg.workers or default_workers()
         # two waves: the cells that need another cell's result (the headline) run once that one is finished
         for wave in ([c for c in todo if c.source is None], [c for c in todo if c.source is not None]):
@@ -1158,7 +1157,7 @@ def update_readme(path: pathlib.Path, summary: list[dict[str, Any]]) -> bool:
     readme_section(text)
     head, rest = text.split(README_BEGIN, 1)
     tail = rest.split(README_END, 1)[1]
-    return _write_atomic(path, f"{head}{README_BEGIN}\n{render_readme_table(summary)}\n{README_END}{tail}")
+    return _write_if_changed(path, f"{head}{README_BEGIN}\n{render_readme_table(summary)}\n{README_END}{tail}")
 
 
 def _png(fig: Any) -> bytes:
@@ -1243,13 +1242,13 @@ def write_outputs(out: pathlib.Path, *, readme: pathlib.Path | None = None) -> d
     rows = summary_rows(cells)
     paths = {"summary": out / SUMMARY, "tables": out / TABLES, "commands": out / COMMANDS,
              "cycle_time": out / PLOTS_DIR / "cycle_time.png"}
-    _write_atomic(paths["summary"], json.dumps(rows, indent=1) + "\n")
-    _write_atomic(paths["tables"], render_tables(rows, cells))
-    _write_atomic(paths["commands"], render_commands(cells))
+    _write_if_changed(paths["summary"], json.dumps(rows, indent=1) + "\n")
+    _write_if_changed(paths["tables"], render_tables(rows, cells))
+    _write_if_changed(paths["commands"], render_commands(cells))
     for name, png in plot_sweeps(cells).items():
         paths[name.removesuffix(".png")] = out / PLOTS_DIR / name
-        _write_atomic(out / PLOTS_DIR / name, png)
-    _write_atomic(paths["cycle_time"], plot_cycle_times(cells))
+        _write_if_changed(out / PLOTS_DIR / name, png)
+    _write_if_changed(paths["cycle_time"], plot_cycle_times(cells))
     if readme is not None:
         update_readme(readme, rows)
         paths["readme"] = pathlib.Path(readme)

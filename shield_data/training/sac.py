@@ -33,6 +33,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from shield_data.errors import ConfigError
+from shield_data.files import atomic_path, write_atomic
 from shield_data.training.networks import ObsEncoder
 from shield_data.training.replay import Replay
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
@@ -269,10 +270,8 @@ class SACLearner:
         """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
         temp name and renamed, so a crash keeps the previous one."""
         tensors, meta = self.state_dict()
-        path = pathlib.Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
-        save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
 
     def restore_state(self, path: pathlib.Path) -> None:
         from safetensors import safe_open
@@ -290,15 +289,12 @@ class SACLearner:
         run_dir.mkdir(parents=True, exist_ok=True)
         critic = {k: v for k, v in self.algo.state_dict().items() if k.startswith("critic_ensemble.")}
         for name, sd in (("actor", self.actor.state_dict()), ("critic", critic)):
-            tmp = run_dir / f".{name}.safetensors.tmp"
-            save_file({k: v.detach().clone().contiguous() for k, v in sd.items()}, str(tmp),
-                      metadata={"format": "pt", "learner_steps": str(self.steps)})
-            tmp.replace(run_dir / f"{name}.safetensors")
+            with atomic_path(run_dir / f"{name}.safetensors") as tmp:
+                save_file({k: v.detach().clone().contiguous() for k, v in sd.items()}, str(tmp),
+                          metadata={"format": "pt", "learner_steps": str(self.steps)})
         cfg = {**(extra or {}), "algo": self.cfg.NAME, self.cfg.NAME: dataclasses.asdict(self.cfg),
                "learner_steps": self.steps}
-        tmp = run_dir / ".config.json.tmp"
-        tmp.write_text(json.dumps(cfg, indent=1))
-        tmp.replace(run_dir / "config.json")
+        write_atomic(run_dir / "config.json", json.dumps(cfg, indent=1))
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:

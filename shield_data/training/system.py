@@ -37,6 +37,7 @@ import torch
 
 from shield_data import schema
 from shield_data.errors import ConfigError, LogError
+from shield_data.files import atomic_path, write_atomic
 from shield_data.logs import read_episode
 from shield_data.progress import Note, StopReason, TrainProgress
 from shield_data.sim_collect.collector import episode_log_name, episode_seed
@@ -390,11 +391,9 @@ class Run:
         if self.best_state is not None:
             from safetensors.torch import save_file
 
-            save_file({k: v.contiguous() for k, v in self.best_state.items()}, str(ck / ".best.tmp"))
-            os.replace(ck / ".best.tmp", ck / "best_actor.safetensors")
-        tmp = ck / f".{STATE_FILE}.tmp"
-        tmp.write_text(json.dumps({"learner": name, **dataclasses.asdict(st)}))
-        os.replace(tmp, ck / STATE_FILE)
+            with atomic_path(ck / "best_actor.safetensors") as tmp:
+                save_file({k: v.contiguous() for k, v in self.best_state.items()}, str(tmp))
+        write_atomic(ck / STATE_FILE, json.dumps({"learner": name, **dataclasses.asdict(st)}))
         for old in ck.glob("learner_*.safetensors"):
             if old.name != name:
                 old.unlink(missing_ok=True)
@@ -683,10 +682,8 @@ class AsyncLoop:
         (cfg.out / "online_logs").mkdir(parents=True, exist_ok=True)
         spec = {**run.parts.actor_spec, "start_index": run.state.next_index}
         self._start = run.state.next_index
-        tmp = cfg.out / f".{pathlib.Path(SPEC).name}.tmp"
         (cfg.out / SPEC).parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(spec))
-        os.replace(tmp, cfg.out / SPEC)
+        write_atomic(cfg.out / SPEC, json.dumps(spec))
         self.publish()
         from shield_data.training.launchers import make_launcher
 

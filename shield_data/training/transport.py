@@ -23,6 +23,7 @@ import torch
 from safetensors.torch import load, save
 
 from shield_data.errors import ShieldDataError
+from shield_data.files import write_atomic
 
 
 class TransportError(ShieldDataError):
@@ -31,13 +32,6 @@ class TransportError(ShieldDataError):
     def __init__(self, path: pathlib.Path, why: str) -> None:
         self.path, self.why = path, why
         super().__init__(f"{path}: {why}")
-
-
-def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
 
 
 class WeightStore:
@@ -54,7 +48,7 @@ class WeightStore:
         data = save({k: v.detach().contiguous() for k, v in state.items()},
                     metadata={"version": str(version), "learner_steps": str(learner_steps),
                               "control": json.dumps(control)})
-        _write_atomic(self.path, data)
+        write_atomic(self.path, data)
 
     def publish_control(self, control: dict[str, Any]) -> None:
         """Re-publish the current weights with a new control block (e.g. the stop flag)."""

@@ -19,6 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from shield_data.errors import ConfigError, DatasetError
+from shield_data.files import atomic_path
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 
 SIZE = 64
@@ -135,9 +136,8 @@ def train_vae(images: np.ndarray, cfg: VAEConfig, *,
 def save_vae(model: BetaVAE, out: pathlib.Path, cfg: VAEConfig, extra: dict | None = None) -> None:
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".vae.safetensors.tmp"
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp), metadata={"format": "pt"})
-    tmp.replace(out / "vae.safetensors")
+    with atomic_path(out / "vae.safetensors") as tmp:
+        save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp), metadata={"format": "pt"})
     (out / "vae.json").write_text(json.dumps({"vae": dataclasses.asdict(cfg), **(extra or {})}, indent=1))
 
 
