@@ -19,7 +19,7 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from shield_data.executors import InProcess, LocalPool, RayPool
+from shield_data.executors import InProcess, LocalPool, RayPool, local_ray_options
 from shield_data.sim_collect.collector import EpisodeSetup
 from shield_data.training.evaluate import evaluate_policy
 
@@ -51,8 +51,7 @@ def main() -> None:
     local, t_local = timed(setup, LocalPool(workers=a.cpus), a.episodes, a.seed)
     print(f"local_{a.cpus}_workers_episodes_per_s: {a.episodes / t_local:.2f}")
     t0 = time.perf_counter()
-    ray.init(num_cpus=a.cpus, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
-             configure_logging=False)
+    ray.init(**local_ray_options(a.cpus), include_dashboard=False, log_to_driver=False, configure_logging=False)
     print(f"ray_start_s: {time.perf_counter() - t0:.2f}")
     try:
         on_ray, t_ray = timed(setup, RayPool(workers=a.cpus), a.episodes, a.seed)

@@ -31,6 +31,14 @@ ExecutorKind = Literal["local", "ray"]
 EXECUTORS: tuple[str, ...] = ("local", "ray")
 RAY_EXTRA = "pip install 'shield-data[ray]'"
 """How a user gets the optional Ray dependency (named in the error when it is missing)."""
+def local_ray_options(num_cpus: int) -> dict[str, Any]:
+    """``ray.init`` options of the private Ray a command starts on this machine: loopback only, ``num_cpus``
+    CPUs, and worker processes at the driver's priority. Ray renices its workers to 15 by default, which
+    starves them beside any other work (measured here: a busy task got 1.1 of 2 CPU-seconds next to two
+    nice-19 jobs, 1.9 at niceness 0); the local pool's workers run at the driver's priority too."""
+    return {"num_cpus": num_cpus, "_node_ip_address": "127.0.0.1", "_system_config": {"worker_niceness": 0}}
+
+
 DEFAULT_RETRIES = 2
 """Ray: how many times a job whose worker failed (a crash, a lost node) is submitted again."""
 
@@ -222,7 +230,7 @@ class RayPool:
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                   "configure_logging": False}
             if self.address is None:
-                kw.update(num_cpus=self.workers, _node_ip_address="127.0.0.1")
+                kw.update(local_ray_options(self.workers))
             else:
                 kw.update(address=self.address)
             try:

@@ -196,10 +196,26 @@ def test_ray_address_needs_the_ray_executor(capsys) -> None:
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
-             configure_logging=False)
+    from shield_data.executors import local_ray_options
+
+    ray.init(**local_ray_options(2), include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
+
+
+def test_ray_workers_run_at_the_drivers_priority(ray_cluster) -> None:
+    """The private Ray a command starts keeps its workers at the driver's niceness (Ray's default is 15,
+    which starves them next to any other work on the machine)."""
+    def no_state() -> None:  # closures: Ray sends them by value
+        return None
+
+    def niceness(state, job) -> dict:
+        import os
+
+        return {"nice": os.nice(0)}
+
+    got = [r["nice"] for _, r in RayPool(workers=2).map(no_state, niceness, [{}, {}])]
+    assert got == [os.nice(0)] * 2
 
 
 def test_ray_gives_the_local_eval_results(ray_cluster, tmp_path) -> None:

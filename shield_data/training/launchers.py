@@ -177,7 +177,9 @@ class RayLauncher:
         if not ray.is_initialized():
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
             if address is None:
-                kw.update(num_cpus=max(1, num_cpus), _node_ip_address="127.0.0.1")
+                from shield_data.executors import local_ray_options
+
+                kw.update(local_ray_options(max(1, num_cpus)))
             else:
                 kw.update(address=address)
             try:
