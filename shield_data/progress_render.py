@@ -44,10 +44,11 @@ def describe_train(ev: TrainProgress) -> str:
 class _Stage:
     """What the renderer remembers of one stage."""
 
-    def __init__(self, total: int | None, unit: str, now: float) -> None:
+    def __init__(self, total: int | None, unit: str, now: float, base: int = 0) -> None:
         self.total, self.unit = total, unit
         self.t0 = now
-        self.done = 0
+        self.base = base  # what was done before this process (a resumed run's episodes): not in the rate
+        self.done = base
         self.last_line = -float("inf")  # clock of the last plain line
         self.printed_done: int | None = None
         self.bar: Any = None
@@ -90,8 +91,8 @@ class ProgressRenderer:
             self._finish(event.stage, "")
         elif isinstance(event, TrainProgress):
             stage = train_stage(event.seed)
-            if stage not in self.stages:
-                self._start(stage, None, "ep")
+            if stage not in self.stages:  # the rate counts the episodes after the first event (a resumed run)
+                self._start(stage, None, "ep", base=max(event.episode, 0))
             self._advance(stage, max(event.episode, 0), None, describe_train(event))
         elif isinstance(event, TrainFinished):
             stage = train_stage(event.seed)
@@ -117,15 +118,15 @@ class ProgressRenderer:
         self.close(quiet=exc_type is not None)  # an error's own line stays the last word
 
     # -------------------------------------------------------------------------------------- stages
-    def _start(self, stage: str, total: int | None, unit: str) -> None:
+    def _start(self, stage: str, total: int | None, unit: str, base: int = 0) -> None:
         if stage in self.stages:
             self._finish(stage, "")
-        st = self.stages[stage] = _Stage(total, unit, self.clock())
+        st = self.stages[stage] = _Stage(total, unit, self.clock(), base)
         if self.tty:
             from tqdm import tqdm
 
             st.bar = tqdm(total=total, desc=stage, unit=unit, dynamic_ncols=True, file=self.stream,
-                          position=self._positions, leave=True)
+                          position=self._positions, leave=True, initial=base)
             self._positions += 1
 
     def _advance(self, stage: str, done: int, total: int | None, postfix: str) -> None:
@@ -176,8 +177,8 @@ class ProgressRenderer:
         st.last_line, st.printed_done = now, st.done
         text = f"{stage}: {self._count(st)}"
         elapsed = now - st.t0
-        if st.done and elapsed > 0:
-            rate = st.done / elapsed
+        if st.done > st.base and elapsed > 0:
+            rate = (st.done - st.base) / elapsed
             text += f" ({rate:.2f} {st.unit}/s"
             if st.total is not None and st.done < st.total:
                 text += f", ETA {_clock((st.total - st.done) / rate)}"

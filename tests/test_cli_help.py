@@ -310,6 +310,16 @@ def test_training_progress_in_a_log_file_per_seed() -> None:
     assert text.splitlines()[-1].startswith("train seed 0: 60 ep in 1:00") and "stopped (time)" in text
 
 
+def test_a_resumed_runs_rate_counts_only_its_new_episodes() -> None:
+    """A run resumed at episode 50 shows the rate of this process's episodes, not 50 over a second."""
+    show, out, clock = _plain()
+    for ep in range(51, 61):
+        clock.t = (ep - 50) * 2.0
+        show(_train(0, ep, clock.t))
+    rates = [float(m) for m in re.findall(r"\(([\d.]+) ep/s\)", out.getvalue())]
+    assert rates and all(r == 0.5 for r in rates), out.getvalue()
+
+
 def test_on_a_terminal_each_stage_is_a_bar() -> None:
     out = io.StringIO()
     show = ProgressRenderer(out, tty=True)
