@@ -17,12 +17,12 @@ import pathlib
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save, save_file
+from safetensors.torch import load_file, save
 from torch import nn
 
 from shield_data.errors import ConfigError
-from shield_data.files import atomic_path, write_atomic
 from shield_data.schema import ActionSource
+from shield_data.training.checkpoint import read_learner_state, save_learner_state, save_run
 from shield_data.training.networks import Actor, Critic, ObsEncoder
 from shield_data.training.replay import Replay
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
@@ -218,16 +218,10 @@ class DDPGLearner:
     def save_state(self, path: pathlib.Path) -> None:
         """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
         temp name and renamed, so a crash keeps the previous one."""
-        tensors, meta = self.state_dict()
-        with atomic_path(path) as tmp:
-            save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
+        save_learner_state(path, *self.state_dict())
 
     def restore_state(self, path: pathlib.Path) -> None:
-        from safetensors import safe_open
-
-        with safe_open(str(path), "pt") as fh:
-            meta = json.loads(fh.metadata()["learner"])
-        self.load_state_dict(load_file(str(path)), meta)
+        self.load_state_dict(*read_learner_state(path))
 
     def actor_bytes(self) -> bytes:
         """The actor's weights as safetensors bytes (what the learner publishes to actors)."""
@@ -237,14 +231,8 @@ class DDPGLearner:
     # ------------------------------------------------------------------------------------ checkpoints
     def save(self, run_dir: pathlib.Path, extra: dict | None = None) -> None:
         """safetensors weights + JSON config; written to temp names and renamed, so a crash keeps the last."""
-        run_dir = pathlib.Path(run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        for name, net in (("actor", self.actor), ("critic", self.critic)):
-            with atomic_path(run_dir / f"{name}.safetensors") as tmp:
-                save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(tmp),
-                          metadata={"format": "pt", "learner_steps": str(self.steps)})
         cfg = {"ddpg": dataclasses.asdict(self.cfg), "learner_steps": self.steps, **(extra or {})}
-        write_atomic(run_dir / "config.json", json.dumps(cfg, indent=1))
+        save_run(run_dir, {"actor": self.actor.state_dict(), "critic": self.critic.state_dict()}, self.steps, cfg)
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:

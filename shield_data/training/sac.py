@@ -29,11 +29,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 from torch import nn
 
 from shield_data.errors import ConfigError
-from shield_data.files import atomic_path, write_atomic
+from shield_data.training.checkpoint import read_learner_state, save_learner_state, save_run
 from shield_data.training.networks import ObsEncoder
 from shield_data.training.replay import Replay
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
@@ -269,32 +269,20 @@ class SACLearner:
     def save_state(self, path: pathlib.Path) -> None:
         """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
         temp name and renamed, so a crash keeps the previous one."""
-        tensors, meta = self.state_dict()
-        with atomic_path(path) as tmp:
-            save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
+        save_learner_state(path, *self.state_dict())
 
     def restore_state(self, path: pathlib.Path) -> None:
-        from safetensors import safe_open
-
-        with safe_open(str(path), "pt") as fh:
-            meta = json.loads(fh.metadata()["learner"])
-        self.load_state_dict(load_file(str(path)), meta)
+        self.load_state_dict(*read_learner_state(path))
 
     # ------------------------------------------------------------------------------------ checkpoints
     def save(self, run_dir: pathlib.Path, extra: dict | None = None) -> None:
         """The acting network (``actor.safetensors``: ``GaussianMeanActor``'s state dict), the critics and
         the JSON config (``algo`` and this config under its name); temp names renamed, so a crash keeps the
         last."""
-        run_dir = pathlib.Path(run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
         critic = {k: v for k, v in self.algo.state_dict().items() if k.startswith("critic_ensemble.")}
-        for name, sd in (("actor", self.actor.state_dict()), ("critic", critic)):
-            with atomic_path(run_dir / f"{name}.safetensors") as tmp:
-                save_file({k: v.detach().clone().contiguous() for k, v in sd.items()}, str(tmp),
-                          metadata={"format": "pt", "learner_steps": str(self.steps)})
         cfg = {**(extra or {}), "algo": self.cfg.NAME, self.cfg.NAME: dataclasses.asdict(self.cfg),
                "learner_steps": self.steps}
-        write_atomic(run_dir / "config.json", json.dumps(cfg, indent=1))
+        save_run(run_dir, {"actor": self.actor.state_dict(), "critic": critic}, self.steps, cfg)
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:

@@ -1,0 +1,43 @@
+"""A learner's files, the same for every algorithm: its full state as one safetensors file (the JSON rest in
+the file's metadata) and a run directory's weights and ``config.json``, each written whole or not at all
+(:mod:`shield_data.files`), so a crash keeps the previous version."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from typing import Any
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+
+from shield_data.files import atomic_path, write_atomic
+
+__all__ = ["read_learner_state", "save_learner_state", "save_run"]
+
+
+def save_learner_state(path: pathlib.Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    """``tensors`` as ``path``, with ``meta`` (JSON) under the metadata key ``learner``."""
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"learner": json.dumps(meta)})
+
+
+def read_learner_state(path: pathlib.Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """What :func:`save_learner_state` wrote: the tensors and the JSON metadata."""
+    with safe_open(str(path), "pt") as fh:
+        meta = json.loads(fh.metadata()["learner"])
+    return load_file(str(path)), meta
+
+
+def save_run(run_dir: pathlib.Path, weights: dict[str, dict[str, torch.Tensor]], steps: int,
+             config: dict[str, Any]) -> None:
+    """``NAME.safetensors`` for each state dict of ``weights`` (tagged with the learner step) and
+    ``config.json``, in ``run_dir``."""
+    run_dir = pathlib.Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name, sd in weights.items():
+        with atomic_path(run_dir / f"{name}.safetensors") as tmp:
+            save_file({k: v.detach().clone().contiguous() for k, v in sd.items()}, str(tmp),
+                      metadata={"format": "pt", "learner_steps": str(steps)})
+    write_atomic(run_dir / "config.json", json.dumps(config, indent=1))
