@@ -124,3 +124,13 @@ def train_run(tmp_path_factory: pytest.TempPathFactory, dataset: Dataset) -> Run
         )
     )
     return Run(dir=out, summary=summary, dataset=dataset)
+
+
+def start_local_ray():
+    """A private Ray of 2 CPUs on the loopback address, as the commands start one (``executors.local_ray_options``:
+    workers at the driver's priority); skips the test without the ``ray`` extra. The caller shuts it down."""
+    ray = pytest.importorskip("ray")
+    from shield_data.executors import local_ray_options
+
+    ray.init(**local_ray_options(2), include_dashboard=False, log_to_driver=False, configure_logging=False)
+    return ray

@@ -13,6 +13,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import start_local_ray
 
 from shield_data.cli import main
 from shield_data.executors import ExecutorError, InProcess, LocalPool, RayPool, make_executor
@@ -195,10 +196,7 @@ def test_ray_address_needs_the_ray_executor(capsys) -> None:
 # ------------------------------------------------------------------------------------------------- Ray
 @pytest.fixture(scope="module")
 def ray_cluster():
-    ray = pytest.importorskip("ray")
-    from shield_data.executors import local_ray_options
-
-    ray.init(**local_ray_options(2), include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray = start_local_ray()
     yield ray
     ray.shutdown()
 

@@ -15,6 +15,7 @@ import sys
 import time
 
 import pytest
+from conftest import start_local_ray
 
 from shield_data.cli import main
 from shield_data.errors import ConfigError
@@ -592,9 +593,7 @@ def test_reproduce_on_ray_without_ray_names_the_extra(monkeypatch, tmp_path, cap
 def ray_cluster():
     """A local Ray of 2 CPUs on the loopback address (as tests/test_executors.py's), for one test only: the
     other tests of this module need no Ray running beside them."""
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
-             configure_logging=False)
+    ray = start_local_ray()
     yield ray
     ray.shutdown()
 

@@ -16,6 +16,7 @@ import time
 
 import pytest
 import run_helpers  # noqa: E402
+from conftest import start_local_ray
 from run_helpers import assert_books_match_the_logs, config, readable_logs, reports  # noqa: E402
 
 from shield_data.errors import ConfigError, ShieldDataError
@@ -30,9 +31,7 @@ def small(dataset, out: pathlib.Path, **kw) -> dict:
 
 @pytest.fixture(scope="module")
 def ray_cluster():
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
-             configure_logging=False)
+    ray = start_local_ray()
     yield ray
     ray.shutdown()
 
