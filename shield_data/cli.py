@@ -717,6 +717,17 @@ def parse_args(argv: Sequence[str]) -> tuple[str, Any]:
                           registry=_REGISTRY)
 
 
+def as_flag(error: ShieldDataError, config: type) -> ShieldDataError:
+    """``error`` with its field named as the command-line flag (``ddpg.hidden`` -> ``--ddpg.hidden``,
+    ``online_episodes`` -> ``--online-episodes``) where the field is one of ``config``'s; else unchanged."""
+    if not isinstance(error, ConfigError) or error.field.startswith("-") or not dataclasses.is_dataclass(config):
+        return error
+    if error.field.split(".")[0] not in {f.name for f in dataclasses.fields(config)}:
+        return error
+    flag = "--" + error.field.replace("_", "-")
+    return ConfigError(flag, error.value, str(error).removeprefix(f"{error.field}={error.value!r}: "))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     # MUJOCO_GL's default (EGL, else OSMesa) was applied by ``import shield_data``, before any MuJoCo import.
     args = list(sys.argv[1:] if argv is None else argv)
@@ -728,12 +739,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     except _Rejected as exc:
-        print(f"shield-data {verb}: error: {exc.error}", file=sys.stderr)
+        print(f"shield-data {verb}: error: {as_flag(exc.error, VERBS[verb].config())}", file=sys.stderr)
         return 2
     try:
         return VERBS[verb].run(cfg)
     except ShieldDataError as exc:
-        print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
+        print(f"shield-data {verb}: error: {as_flag(exc, VERBS[verb].config())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"shield-data {verb}: interrupted", file=sys.stderr)

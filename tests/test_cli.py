@@ -272,6 +272,19 @@ def error_cases(tmp: pathlib.Path, dataset) -> dict[str, tuple[list, str]]:
             ["collect", "--task", "nist-usb", "--policy", "scripted", "--episodes", 0, "--out", tmp / "l"],
             "--episodes",
         ),
+        # errors of the library configs (TrainConfig, EvalConfig) name the flag, not the dataclass field
+        "bad train --ddpg.batch-size": (
+            ["train", "--dataset", dataset.root, "--out", tmp / "r", "--ddpg.batch-size", 0],
+            "error: --ddpg.batch-size=0: ",
+        ),
+        "bad train --online-episodes": (
+            ["train", "--dataset", dataset.root, "--out", tmp / "r", "--online-episodes", -1],
+            "error: --online-episodes=-1: ",
+        ),
+        "bad eval --episodes": (
+            ["eval", "--policy", "scripted", "--episodes", 0, "--out", tmp / "e.json"],
+            "error: --episodes=0: ",
+        ),
     }
 
 
@@ -288,6 +301,9 @@ CASES = [
     "bad --epsilon",
     "bad --repo-id",
     "bad --episodes",
+    "bad train --ddpg.batch-size",
+    "bad train --online-episodes",
+    "bad eval --episodes",
 ]
 
 

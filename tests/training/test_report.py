@@ -198,7 +198,7 @@ def test_the_report_verb(tmp_path, capsys) -> None:
     assert out[-1] == "plots: " + " ".join(str(run / "report" / n) for n in PLOTS.values())
     assert main(["report", str(run)]) == 2  # report/ now holds the plots: refused, one line
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("shield-data report: error: out=") and "not empty" in err[0]
+    assert len(err) == 1 and err[0].startswith("shield-data report: error: --out=") and "not empty" in err[0]
     assert main(["report", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2")]) == 2
     assert f"{tmp_path / 'nowhere' / TRAIN_LOG}: no training log" in capsys.readouterr().err
 
