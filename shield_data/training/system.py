@@ -62,6 +62,10 @@ from shield_data.training.transport import Heartbeat, ReportTail, WeightStore, r
 
 CHECKPOINT_DIR = "checkpoint"
 STATE_FILE = "state.json"
+BEST_WINDOW_FILE = "best_actor.safetensors"
+"""In the checkpoint: the actor weights that ended the best rolling window."""
+BEST_VALIDATED_FILE = "best_validated_actor.safetensors"
+"""In the checkpoint: the best-scoring weights of the validations during training."""
 TRAIN_SEED_OFFSET = 1_000_003
 """Online episode i of a run seeded s is seeded ``episode_seed(s + TRAIN_SEED_OFFSET, i)``."""
 VALIDATION_SEED_OFFSET = 2_000_003
@@ -133,6 +137,8 @@ class RunState:
     ingested: list[str] = dataclasses.field(default_factory=list)
     best_rate: float = -1.0
     best_at: int | None = None
+    best_validated: float = -1.0
+    best_validated_at: int | None = None
     validations: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     next_validation: int = 0
     curriculum: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -150,6 +156,7 @@ class Run:
         self.t0 = time.perf_counter()
         self.t_online: float | None = None
         self.best_state: dict[str, torch.Tensor] | None = None
+        self.validated_state: dict[str, torch.Tensor] | None = None  # the best-scoring validated weights
         self.stop: StopReason | None = None
         self.stop_reason = ""
         self.shipped: dict[str, Any] = {}
@@ -303,6 +310,9 @@ class Run:
         trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
         if full and self.rate >= trigger and st.episodes >= st.next_validation:
             k, n = self.validate(learner.actor.state_dict(), early_stop=True)
+            if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
+                st.best_validated, st.best_validated_at = k / n, row["index"]
+                self.validated_state = {name: w.detach().clone() for name, w in learner.actor.state_dict().items()}
             if k >= math_ceil(cfg.target_success * cfg.validation_episodes):
                 self.ship(learner.actor.state_dict(), f"validated at episode {row['index']}: {k}/{n}", k / n)
                 self.stop = StopReason.TARGET
@@ -354,7 +364,8 @@ class Run:
                         "success": success}
 
     def select(self) -> None:
-        """Without a validated stop: validate the best window's weights and the last, ship the better."""
+        """Without a validated stop: validate in full the last weights, the best window's and the best-scoring
+        validated ones, and ship the best (the first of a tie in that order)."""
         if self.shipped:
             return
         learner = self.parts.learner
@@ -362,14 +373,20 @@ class Run:
         if self.state.episodes == 0 or self.cfg.validation_episodes == 0:
             self.ship(last, "last", self.rate)
             return
-        kl, nl = self.validate(last, early_stop=False)
-        choice = (last, f"last (validation {kl}/{nl})", kl / nl)
+        st = self.state
+        candidates = [(last, "last (")]
         if self.best_state is not None:
-            kb, nb = self.validate(self.best_state, early_stop=False)
-            if kb > kl:
-                choice = (self.best_state, f"best window (ending at episode {self.state.best_at}, success "
-                                           f"{self.state.best_rate:.2f}; validation {kb}/{nb})", kb / nb)
-        self.ship(*choice)
+            candidates.append((self.best_state, f"best window (ending at episode {st.best_at}, success "
+                                                f"{st.best_rate:.2f}; "))
+        if self.validated_state is not None:
+            candidates.append((self.validated_state, f"best validated (at episode {st.best_validated_at}; "))
+        best: tuple[int, dict[str, torch.Tensor], str, float] | None = None
+        for weights, what in candidates:
+            k, n = self.validate(weights, early_stop=False)
+            if best is None or k > best[0]:
+                best = (k, weights, f"{what}validation {k}/{n})", k / n)
+        assert best is not None
+        self.ship(*best[1:])
 
     # -------------------------------------------------------------------------------------- checkpoints
     def checkpoint(self) -> None:
@@ -388,11 +405,12 @@ class Run:
         self._cpu0 = now
         name = f"learner_{learner.steps:09d}.safetensors"
         learner.save_state(ck / name)
-        if self.best_state is not None:
-            from safetensors.torch import save_file
+        from safetensors.torch import save_file
 
-            with atomic_path(ck / "best_actor.safetensors") as tmp:
-                save_file({k: v.contiguous() for k, v in self.best_state.items()}, str(tmp))
+        for state, file in ((self.best_state, BEST_WINDOW_FILE), (self.validated_state, BEST_VALIDATED_FILE)):
+            if state is not None:
+                with atomic_path(ck / file) as tmp:
+                    save_file({k: v.contiguous() for k, v in state.items()}, str(tmp))
         write_atomic(ck / STATE_FILE, json.dumps({"learner": name, **dataclasses.asdict(st)}))
         for old in ck.glob("learner_*.safetensors"):
             if old.name != name:
@@ -410,10 +428,12 @@ class Run:
         self.parts.learner.restore_state(ck / name)
         self.parts.curriculum.load_state_dict(self.state.curriculum)
         self.recent.extend(self.state.recent)
-        if (ck / "best_actor.safetensors").is_file():
-            from safetensors.torch import load_file
+        from safetensors.torch import load_file
 
-            self.best_state = load_file(str(ck / "best_actor.safetensors"))
+        if (ck / BEST_WINDOW_FILE).is_file():
+            self.best_state = load_file(str(ck / BEST_WINDOW_FILE))
+        if (ck / BEST_VALIDATED_FILE).is_file():
+            self.validated_state = load_file(str(ck / BEST_VALIDATED_FILE))
         done = set(self.state.ingested)
         fresh = []
         for p in sorted((self.cfg.out / "online_logs").glob("episode_*.mcap")):

@@ -96,10 +96,17 @@ def test_validation_decides_what_ships(dataset, tmp_path) -> None:
     if s["stop"] == StopReason.TARGET.value:
         assert vals[-1]["passed"] and s["selected_actor"].startswith("validated")
     else:  # one validation at each of episodes 5, 6, 7, each ended by its first failure (2 of 2 needed);
-        # then the last and the best window's weights, each over all validation episodes
-        assert s["online_episodes"] == 7 and len(vals) == 3 + 2 and not any(v["passed"] for v in vals[:3])
-        assert [v["episodes"] for v in vals] == [v["successes"] + 1 for v in vals[:3]] + [2, 2]
-        assert s["selected_actor"].startswith(("last (validation", "best window"))
+        # then the last, the best window's and the best-scoring validated weights, each over all episodes
+        assert s["online_episodes"] == 7 and len(vals) == 3 + 3 and not any(v["passed"] for v in vals[:3])
+        assert [v["episodes"] for v in vals] == [v["successes"] + 1 for v in vals[:3]] + [2, 2, 2]
+        assert s["selected_actor"].startswith(("last (validation", "best window", "best validated"))
+        scores = [v["successes"] / v["episodes"] for v in vals[:3]]
+        state = json.loads((tmp_path / "strict" / "checkpoint" / "state.json").read_text())
+        assert state["best_validated"] == max(scores) and state["best_validated_at"] == 4 + scores.index(max(scores))
+        assert (tmp_path / "strict" / "checkpoint" / "best_validated_actor.safetensors").is_file()
+        full = [v["successes"] for v in vals[3:]]  # the shipped one scored highest, the first of a tie
+        names = ["last (validation", "best window", "best validated"]
+        assert s["selected_actor"].startswith(names[full.index(max(full))])
 
 
 def _no_demos(tmp_path, **kw) -> TrainConfig:
