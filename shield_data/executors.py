@@ -194,7 +194,8 @@ class LocalPool:
                 yield i, fut.result()
 
 
-def _import_ray():
+def import_ray() -> Any:
+    """``ray``, or an ``ExecutorError`` whose one line names the optional extra to install."""
     try:
         import ray
     except ImportError:
@@ -224,7 +225,7 @@ class RayPool:
             ordered: bool = False, progress: ProgressSink | None = None) -> Iterator[tuple[int, dict]]:
         if not jobs:
             return
-        ray = _import_ray()
+        ray = import_ray()
         started = False
         if not ray.is_initialized():
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
@@ -295,7 +296,7 @@ def make_executor(kind: str = "local", *, workers: int | None = None, ray_addres
     check_executor_fields(kind, workers, ray_address, prefix="")
     n = workers if workers is not None else default_workers()
     if kind == "ray":
-        _import_ray()  # the one-line error naming the extra, before any work starts
+        import_ray()  # the one-line error naming the extra, before any work starts
         return RayPool(workers=n, address=ray_address, max_retries=max_retries)
     return InProcess() if n == 1 else LocalPool(workers=n)
 

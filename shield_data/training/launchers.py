@@ -26,6 +26,8 @@ import sys
 import time
 from typing import Any, Protocol
 
+from shield_data.executors import import_ray
+
 RAY_MAX_RESTARTS = 1000
 """Ray restarts of one actor before a fresh actor replaces it (the learner's own restarts are not capped)."""
 _RAY_WAIT_S = 5.0
@@ -153,13 +155,6 @@ class RayActorHandle:
     def worker_pid(self, timeout: float = 30.0) -> int:
         """The worker process id of this run of the actor (blocking, for tests and tools)."""
         return int(self._ray.get(self._pid_ref, timeout=timeout))
-
-
-def import_ray() -> Any:
-    """``ray``, or the one-line error naming the optional extra (``executors._import_ray``)."""
-    from shield_data.executors import _import_ray
-
-    return _import_ray()
 
 
 class RayLauncher:

@@ -230,7 +230,7 @@ class TrainConfig:
         for f in ("window", "checkpoint_every", "torch_threads", "actors", "publish_every"):
             if getattr(self, f) < 1:
                 raise ConfigError(f, getattr(self, f), "must be >= 1")
-        from shield_data.executors import _import_ray, check_executor_fields
+        from shield_data.executors import check_executor_fields, import_ray
 
         check_executor_fields(self.executor, None, self.ray_address, prefix="")
         if self.executor == "ray":
@@ -240,7 +240,7 @@ class TrainConfig:
             if self.corrector == "teleop":
                 raise ConfigError("executor", "ray", "--corrector teleop needs the actor's viewer on this machine: "
                                                      "use --executor local")
-            _import_ray()  # without the extra: the one-line error that names it
+            import_ray()  # without the extra: the one-line error that names it
         if not self.sync and not self.log_online:
             raise ConfigError("log_online", False, "the asynchronous system moves every online episode through its "
                                                    "MCAP log: keep --log-online, or train with --sync")

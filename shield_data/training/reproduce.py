@@ -42,9 +42,9 @@ from typing import Any
 from shield_data.errors import ConfigError, ShieldDataError
 from shield_data.executors import (
     ExecutorKind,
-    _import_ray,
     check_executor_fields,
     default_workers,
+    import_ray,
     make_executor,
 )
 from shield_data.files import write_atomic
@@ -431,7 +431,7 @@ class ReproduceConfig:
             raise ConfigError("--out", str(self.out), "is a file, not a results directory")
         check_executor_fields(self.executor, self.workers, self.ray_address)
         if self.executor == "ray":
-            _import_ray()  # without the extra: the one-line error that names it, before any cell starts
+            import_ray()  # without the extra: the one-line error that names it, before any cell starts
         if self.seeds is not None:
             if not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds):
                 raise ConfigError("--seeds", self.seeds, "needs distinct seeds >= 0")
