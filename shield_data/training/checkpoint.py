@@ -14,7 +14,7 @@ from safetensors.torch import load_file, save_file
 
 from shield_data.files import atomic_path, write_atomic
 
-__all__ = ["read_learner_state", "save_learner_state", "save_run"]
+__all__ = ["load_optimizer", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
 
 
 def save_learner_state(path: pathlib.Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
@@ -28,6 +28,29 @@ def read_learner_state(path: pathlib.Path) -> tuple[dict[str, torch.Tensor], dic
     with safe_open(str(path), "pt") as fh:
         meta = json.loads(fh.metadata()["learner"])
     return load_file(str(path)), meta
+
+
+def optimizer_tensors(opt: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, torch.Tensor], list[dict]]:
+    """An optimiser's state as flat tensors (``PREFIX/PARAM_INDEX/KEY``, copies) and its JSON param groups."""
+    sd = opt.state_dict()
+    tensors = {f"{prefix}/{idx}/{k}": torch.as_tensor(v).clone().contiguous()
+               for idx, st in sd["state"].items() for k, v in st.items()}
+    return tensors, sd["param_groups"]
+
+
+def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], prefix: str,
+                   param_groups: list[dict]) -> None:
+    """Restore ``opt`` from what :func:`optimizer_tensors` returned (``tensors`` may hold other names too)."""
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for k, v in prefixed(tensors, f"{prefix}/").items():
+        idx, key = k.split("/", 1)
+        state.setdefault(int(idx), {})[key] = v.clone()
+    opt.load_state_dict({"state": state, "param_groups": param_groups})
+
+
+def prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    """The entries of ``tensors`` whose names start with ``prefix``, the prefix stripped."""
+    return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
 
 
 def save_run(run_dir: pathlib.Path, weights: dict[str, dict[str, torch.Tensor]], steps: int,

@@ -22,7 +22,14 @@ from torch import nn
 
 from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
-from shield_data.training.checkpoint import read_learner_state, save_learner_state, save_run
+from shield_data.training.checkpoint import (
+    load_optimizer,
+    optimizer_tensors,
+    prefixed,
+    read_learner_state,
+    save_learner_state,
+    save_run,
+)
 from shield_data.training.networks import Actor, Critic, ObsEncoder
 from shield_data.training.replay import Replay
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
@@ -189,28 +196,16 @@ class DDPGLearner:
                 tensors[f"{name}/{k}"] = v.detach().clone().contiguous()
         meta: dict = {"steps": self.steps, "rng": self.rng.bit_generator.state}
         for name in ("actor_opt", "critic_opt"):
-            sd = getattr(self, name).state_dict()
-            for idx, st in sd["state"].items():
-                for k, v in st.items():
-                    tensors[f"{name}/{idx}/{k}"] = torch.as_tensor(v).clone().contiguous()
-            meta[name] = sd["param_groups"]
+            opt_tensors, meta[name] = optimizer_tensors(getattr(self, name), name)
+            tensors.update(opt_tensors)
         tensors["torch_rng"] = torch.get_rng_state()
         return tensors, meta
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         for name in ("actor", "critic", "actor_t", "critic_t"):
-            net = getattr(self, name)
-            pre = f"{name}/"
-            net.load_state_dict({k[len(pre):]: v for k, v in tensors.items() if k.startswith(pre)})
+            getattr(self, name).load_state_dict(prefixed(tensors, f"{name}/"))
         for name in ("actor_opt", "critic_opt"):
-            opt = getattr(self, name)
-            state: dict[int, dict] = {}
-            pre = f"{name}/"
-            for k, v in tensors.items():
-                if k.startswith(pre):
-                    idx, key = k[len(pre):].split("/", 1)
-                    state.setdefault(int(idx), {})[key] = v.clone()
-            opt.load_state_dict({"state": state, "param_groups": meta[name]})
+            load_optimizer(getattr(self, name), tensors, name, meta[name])
         torch.set_rng_state(tensors["torch_rng"])
         self.steps = int(meta["steps"])
         self.rng.bit_generator.state = meta["rng"]

@@ -33,7 +33,14 @@ from safetensors.torch import load_file
 from torch import nn
 
 from shield_data.errors import ConfigError
-from shield_data.training.checkpoint import read_learner_state, save_learner_state, save_run
+from shield_data.training.checkpoint import (
+    load_optimizer,
+    optimizer_tensors,
+    prefixed,
+    read_learner_state,
+    save_learner_state,
+    save_run,
+)
 from shield_data.training.networks import ObsEncoder
 from shield_data.training.replay import Replay
 from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
@@ -243,24 +250,17 @@ class SACLearner:
         tensors.update({f"algo/{k}": v for k, v in self.algo.state_dict().items()})
         meta: dict = {"steps": self.steps, "rng": self.rng.bit_generator.state}
         for name in self.OPTIMIZERS:
-            sd = self.optimizers[name].state_dict()
-            for idx, st in sd["state"].items():
-                for k, v in st.items():
-                    tensors[f"opt_{name}/{idx}/{k}"] = torch.as_tensor(v)
-            meta[f"opt_{name}"] = sd["param_groups"]
+            opt_tensors, meta[f"opt_{name}"] = optimizer_tensors(self.optimizers[name], f"opt_{name}")
+            tensors.update(opt_tensors)
         tensors["torch_rng"] = torch.get_rng_state()
         # copies: the shared encoder appears under several names, and safetensors refuses shared storage
         return {k: v.detach().clone().contiguous() for k, v in tensors.items()}, meta
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-        self.policy.load_state_dict(_prefixed(tensors, "policy/"))
-        self.algo.load_state_dict(_prefixed(tensors, "algo/"))
+        self.policy.load_state_dict(prefixed(tensors, "policy/"))
+        self.algo.load_state_dict(prefixed(tensors, "algo/"))
         for name in self.OPTIMIZERS:
-            state: dict[int, dict] = {}
-            for k, v in _prefixed(tensors, f"opt_{name}/").items():
-                idx, key = k.split("/", 1)
-                state.setdefault(int(idx), {})[key] = v.clone()
-            self.optimizers[name].load_state_dict({"state": state, "param_groups": meta[f"opt_{name}"]})
+            load_optimizer(self.optimizers[name], tensors, f"opt_{name}", meta[f"opt_{name}"])
         torch.set_rng_state(tensors["torch_rng"])
         self.steps = int(meta["steps"])
         self.algo.optimization_step = self.steps
@@ -303,10 +303,6 @@ def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:
         raise PolicyError(run_dir, f"cannot load the actor: {type(exc).__name__}: {exc}") from exc
     actor.eval()
     return actor, cfg
-
-
-def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
-    return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
 
 
 def _drop_layer_norms(module: nn.Module) -> None:
