@@ -429,6 +429,10 @@ class ReproduceConfig:
         self.out = pathlib.Path(self.out)
         if self.out.exists() and not self.out.is_dir():
             raise ConfigError("--out", str(self.out), "is a file, not a results directory")
+        if (self.out.is_dir() and not (self.out / CELLS_DIR).is_dir() and not (self.out / WORK_DIR).is_dir()
+                and any(self.out.iterdir())):
+            raise ConfigError("--out", str(self.out), f"is a directory of other files, not a results directory "
+                                                      f"(no {CELLS_DIR}/ or {WORK_DIR}/); not writing into it")
         check_executor_fields(self.executor, self.workers, self.ray_address)
         if self.executor == "ray":
             import_ray()  # without the extra: the one-line error that names it, before any cell starts

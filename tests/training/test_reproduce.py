@@ -109,6 +109,27 @@ def test_bad_config_names_the_value(kw, needle) -> None:
     assert needle in str(exc.value)
 
 
+def test_out_must_be_new_empty_or_a_results_directory(tmp_path, capsys) -> None:
+    other = tmp_path / "etc"
+    other.mkdir()
+    (other / "hosts").write_text("127.0.0.1 localhost\n")
+    with pytest.raises(ConfigError) as exc:
+        ReproduceConfig(quick=True, out=other)
+    assert str(other) in str(exc.value) and "not a results directory" in str(exc.value)
+    assert main(["reproduce", "--quick", "--out", str(other), "--report-only"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out=" in err[0]
+    assert sorted(p.name for p in other.iterdir()) == ["hosts"]  # nothing written
+    for ok in ("new", "empty", "started", "finished"):
+        d = tmp_path / ok
+        if ok != "new":
+            d.mkdir()
+        if ok in ("started", "finished"):
+            (d / ("work" if ok == "started" else "cells")).mkdir()
+            (d / "tables.md").write_text("x")
+        assert ReproduceConfig(quick=True, out=d).out == d
+
+
 def test_bad_preset_on_the_command_line(capsys) -> None:
     assert main(["reproduce", "--preset", "fast", "--out", "unused"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
