@@ -9,12 +9,13 @@ import pathlib
 from typing import Any
 
 import torch
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
+from shield_data.errors import PolicyError
 from shield_data.files import atomic_path, write_atomic
 
-__all__ = ["load_optimizer", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
+__all__ = ["load_optimizer", "load_weights", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
 
 
 def save_learner_state(path: pathlib.Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
@@ -51,6 +52,20 @@ def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
 def prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
     """The entries of ``tensors`` whose names start with ``prefix``, the prefix stripped."""
     return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+
+
+def load_weights(module: torch.nn.Module, path: pathlib.Path, run_dir: pathlib.Path) -> None:
+    """Load the safetensors file ``path`` into ``module``; a ``PolicyError`` of ``run_dir`` naming the file
+    when it is unreadable or does not fit the network."""
+    try:
+        sd = load_file(str(path))
+    except (OSError, SafetensorError) as exc:
+        raise PolicyError(run_dir, f"{path}: not a readable safetensors file ({exc})") from None
+    try:
+        module.load_state_dict(sd)
+    except RuntimeError as exc:
+        why = " ".join(str(exc).split())
+        raise PolicyError(run_dir, f"{path}: does not fit the network its config describes ({why[:300]})") from None
 
 
 def save_run(run_dir: pathlib.Path, weights: dict[str, dict[str, torch.Tensor]], steps: int,

@@ -12,18 +12,18 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import pathlib
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save
+from safetensors.torch import save
 from torch import nn
 
 from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
 from shield_data.training.checkpoint import (
     load_optimizer,
+    load_weights,
     optimizer_tensors,
     prefixed,
     read_learner_state,
@@ -32,7 +32,7 @@ from shield_data.training.checkpoint import (
 )
 from shield_data.training.networks import Actor, Critic, ObsEncoder
 from shield_data.training.replay import Replay
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
+from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
 
 
 @dataclasses.dataclass
@@ -235,15 +235,14 @@ def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:
     from shield_data.errors import PolicyError
 
     run_dir = pathlib.Path(run_dir)
-    cfg_path, w_path = run_dir / "config.json", run_dir / "actor.safetensors"
     if not is_run_dir(run_dir):
         raise PolicyError(run_dir, NOT_A_RUN)
+    cfg = read_run_config(run_dir)
     try:
-        cfg = json.loads(cfg_path.read_text())
         ddpg = DDPGConfig(**cfg["ddpg"])
         actor = Actor(ObsEncoder(cfg["obs_indices"], cfg["obs_scale"]), len(cfg["action_names"]), ddpg.hidden)
-        actor.load_state_dict(load_file(str(w_path)))
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PolicyError(run_dir, f"cannot load the actor: {type(exc).__name__}: {exc}") from exc
+        raise PolicyError(run_dir, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
+    load_weights(actor, run_dir / "actor.safetensors", run_dir)
     actor.eval()
     return actor, cfg

@@ -33,6 +33,7 @@ from shield_data.training.ddpg import DDPGConfig
 from shield_data.training.demos import DemoSource
 from shield_data.training.features import FRAMES, Featurizer
 from shield_data.training.model_card import write_model_card
+from shield_data.training.run_dir import read_run_config
 from shield_data.training.sac import RLPDConfig, SACConfig
 from shield_data.training.system import AsyncLoop, Run, SyncLoop, build_parts, check_resumable
 from shield_data.training.vae import load_vae
@@ -348,8 +349,12 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     resuming = cfg.resume is not None
     if resuming:
         check_resumable(cfg.resume)
-        recorded = json.loads((cfg.resume / "config.json").read_text())
-        cfg = TrainConfig.from_json({**recorded["train"], "out": str(cfg.resume)})
+        recorded = read_run_config(cfg.resume, flag="--resume")
+        try:
+            cfg = TrainConfig.from_json({**recorded["train"], "out": str(cfg.resume)})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError("--resume", str(cfg.resume), f"{cfg.resume / 'config.json'}: not a training config "
+                                                           f"this version can resume ({type(exc).__name__}: {exc})") from None
     else:
         _check_out(cfg.out)
     torch.set_num_threads(cfg.torch_threads)

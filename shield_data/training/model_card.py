@@ -13,7 +13,7 @@ from typing import Any
 from shield_data.card_templates import card_template
 from shield_data.errors import PolicyError
 from shield_data.files import write_atomic
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
+from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
 
 __all__ = ["is_run_dir", "model_card_fields", "render_model_card", "write_model_card"]
 
@@ -57,10 +57,7 @@ def model_card_fields(run: pathlib.Path, results: list[dict[str, Any]] | None = 
     run = pathlib.Path(run)
     if not is_run_dir(run):
         raise PolicyError(run, NOT_A_RUN)
-    try:
-        cfg = json.loads((run / "config.json").read_text())
-    except ValueError as exc:
-        raise PolicyError(run, f"config.json is not JSON: {exc}") from exc
+    cfg = read_run_config(run)
     train = cfg.get("train", {})
     summ = cfg.get("summary") or {}
     names = cfg.get("obs_names") or cfg.get("state_names") or []

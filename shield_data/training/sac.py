@@ -22,19 +22,18 @@ action ``tanh(mu(s))`` (``GaussianMeanActor``), like SHIELD's noise-free DDPG ac
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 from torch import nn
 
 from shield_data.errors import ConfigError
 from shield_data.training.checkpoint import (
     load_optimizer,
+    load_weights,
     optimizer_tensors,
     prefixed,
     read_learner_state,
@@ -43,7 +42,7 @@ from shield_data.training.checkpoint import (
 )
 from shield_data.training.networks import ObsEncoder
 from shield_data.training.replay import Replay
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir
+from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
 
 OBS_KEY = "observation.state"
 """LeRobot's ``OBS_STATE``: the one input feature of the gaussian actor (our featurizer's encoded row)."""
@@ -292,15 +291,15 @@ def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:
     run_dir = pathlib.Path(run_dir)
     if not is_run_dir(run_dir):
         raise PolicyError(run_dir, NOT_A_RUN)
+    cfg = read_run_config(run_dir)
     try:
-        cfg = json.loads((run_dir / "config.json").read_text())
         algo = cfg["algo"]
         sac = {"sac": SACConfig, "rlpd": RLPDConfig}[algo](**cfg[algo])
         actor = mean_actor(cfg["obs_indices"], cfg["obs_scale"], len(cfg["action_names"]), sac.hidden,
                            sac.latent_dim)
-        actor.load_state_dict(load_file(str(run_dir / "actor.safetensors")))
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PolicyError(run_dir, f"cannot load the actor: {type(exc).__name__}: {exc}") from exc
+        raise PolicyError(run_dir, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
+    load_weights(actor, run_dir / "actor.safetensors", run_dir)
     actor.eval()
     return actor, cfg
 

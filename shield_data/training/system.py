@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 
 from shield_data import schema
 from shield_data.errors import ConfigError, LogError
@@ -422,10 +423,19 @@ class Run:
         into the replay, later ones (finished after the checkpoint, or torn by a kill) as newly received
         episodes, so no logged interaction is lost."""
         ck = self.cfg.out / CHECKPOINT_DIR
-        data = json.loads((ck / STATE_FILE).read_text())
-        name = data.pop("learner")
-        self.state = RunState(**data)
-        self.parts.learner.restore_state(ck / name)
+        try:
+            data = json.loads((ck / STATE_FILE).read_text())
+            name = data.pop("learner")
+            self.state = RunState(**data)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ConfigError("--resume", str(self.cfg.out), f"{ck / STATE_FILE}: not a checkpoint state this "
+                                                             f"version reads ({type(exc).__name__}: {exc})") from None
+        try:
+            self.parts.learner.restore_state(ck / name)
+        except (OSError, SafetensorError, KeyError, ValueError, RuntimeError) as exc:
+            why = " ".join(str(exc).split())[:300]
+            raise ConfigError("--resume", str(self.cfg.out), f"{ck / name}: not a learner state this run can "
+                                                             f"restore ({type(exc).__name__}: {why})") from None
         self.parts.curriculum.load_state_dict(self.state.curriculum)
         self.recent.extend(self.state.recent)
         from safetensors.torch import load_file

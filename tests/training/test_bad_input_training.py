@@ -107,3 +107,60 @@ def test_dataset_of_another_layout_is_refused_before_training(dataset, tmp_path,
         train(_cfg(dataset, out, root))
     assert "\n" not in str(exc.value) and str(root) in str(exc.value)
     assert not out.exists()
+
+
+# ------------------------------------------------------------------------------------- a damaged run
+def _truncate(path: pathlib.Path) -> None:
+    path.write_bytes(path.read_bytes()[:100])
+
+
+def _narrow_hidden(path: pathlib.Path) -> None:
+    cfg = json.loads(path.read_text())
+    cfg["ddpg"]["hidden"] = [64, 64]
+    path.write_text(json.dumps(cfg))
+
+
+DAMAGES = {
+    "actor weights truncated": ("actor.safetensors", _truncate, "actor.safetensors: not a readable safetensors"),
+    "config not JSON": ("config.json", lambda p: p.write_text("{bad"), "config.json: not readable as JSON"),
+    "config not an object": ("config.json", lambda p: p.write_text("[1, 2]"), "config.json: not a JSON object"),
+    "weights of another shape": ("config.json", _narrow_hidden, "actor.safetensors: does not fit the network"),
+}
+
+
+def _damaged(train_run, tmp_path: pathlib.Path, file: str, damage) -> tuple[pathlib.Path, dict[str, bytes]]:
+    run = tmp_path / "run"
+    shutil.copytree(train_run.dir, run)
+    target = next(run.glob(file)) if "*" in file else run / file
+    damage(target)
+    return run, {str(p): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", list(DAMAGES))
+def test_eval_of_a_damaged_run_names_the_file_in_one_line(train_run, tmp_path, capsys, case) -> None:
+    from shield_data.cli import main
+
+    file, damage, needle = DAMAGES[case]
+    run, before = _damaged(train_run, tmp_path, file, damage)
+    assert main(["eval", "--policy", str(run), "--episodes", "1", "--out", str(tmp_path / "ev.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and str(run) in err[0], err
+    assert {str(p): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()} == before
+    assert not (tmp_path / "ev.json").exists()
+
+
+@pytest.mark.parametrize("file, damage, needle", [
+    ("config.json", lambda p: p.write_text("{bad"), "config.json: not readable as JSON"),
+    ("config.json", lambda p: p.write_text('{"train": {"seed": 0}}'), "config.json: not a training config"),
+    ("checkpoint/state.json", lambda p: p.write_text("{"), "state.json: not a checkpoint state"),
+    ("checkpoint/learner_*.safetensors", _truncate, "safetensors: not a learner state"),
+], ids=["config not JSON", "config of another shape", "state not JSON", "learner state truncated"])
+def test_resume_of_a_damaged_run_names_the_file_and_changes_nothing(train_run, tmp_path, capsys, file, damage,
+                                                                   needle) -> None:
+    from shield_data.cli import main
+
+    run, before = _damaged(train_run, tmp_path, file, damage)
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--resume=" in err[0] and needle in err[0], err
+    assert {str(p): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()} == before

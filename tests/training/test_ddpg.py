@@ -208,7 +208,7 @@ def test_load_actor_refuses_a_non_run_directory(tmp_path) -> None:
         load_actor(tmp_path)
     (tmp_path / "config.json").write_text("{}")
     (tmp_path / "actor.safetensors").write_bytes(b"")
-    with pytest.raises(PolicyError, match="cannot load the actor"):
+    with pytest.raises(PolicyError, match="cannot build the actor from config.json: KeyError"):
         load_actor(tmp_path)
 
 
