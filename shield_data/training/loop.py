@@ -118,6 +118,11 @@ class TrainConfig:
         validate_at: rolling success (full window, final curriculum level) at which the current weights are
             validated; they ship, and the run stops, when they pass ``target_success`` on the validation
             episodes (with ``validation_episodes`` 0 the rolling window itself must reach the target).
+            Every validation runs on a fresh block of validation seeds, so that repeated tries never select
+            weights for one fixed set of episodes.
+        validation_rounds: fresh blocks of ``validation_episodes`` the weights must pass in a row to ship (the
+            later ones confirm the first: a policy just under the target that passes one block by luck
+            seldom passes two).
         log_online: write every online episode to ``out/online_logs`` as MCAP (the asynchronous system's
             transport: always on there).
         sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).
@@ -164,6 +169,7 @@ class TrainConfig:
     window: int = 100
     validation_episodes: int = 200
     validate_at: float = 0.9
+    validation_rounds: int = 1
     log_online: bool = True
     sensor_noise: bool = True
     checkpoint_every: int = 10
@@ -228,7 +234,7 @@ class TrainConfig:
         for f in ("target_success", "validate_at"):
             if not 0 <= getattr(self, f) <= 1:
                 raise ConfigError(f, getattr(self, f), "must be in [0, 1]")
-        for f in ("window", "checkpoint_every", "torch_threads", "actors", "publish_every"):
+        for f in ("window", "checkpoint_every", "torch_threads", "actors", "publish_every", "validation_rounds"):
             if getattr(self, f) < 1:
                 raise ConfigError(f, getattr(self, f), "must be >= 1")
         from shield_data.executors import check_executor_fields, import_ray

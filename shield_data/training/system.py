@@ -70,8 +70,9 @@ BEST_VALIDATED_FILE = "best_validated_actor.safetensors"
 TRAIN_SEED_OFFSET = 1_000_003
 """Online episode i of a run seeded s is seeded ``episode_seed(s + TRAIN_SEED_OFFSET, i)``."""
 VALIDATION_SEED_OFFSET = 2_000_003
-"""Validation episode j: ``episode_seed(s + VALIDATION_SEED_OFFSET, j)``; disjoint from the training
-stream and from evaluation seeds, which the caller chooses (``shield-data eval --seed``)."""
+"""Episode j of validation block b (``validation_episodes`` n each): ``episode_seed(s + VALIDATION_SEED_OFFSET,
+b * n + j)``; disjoint from the training stream and from evaluation seeds, which the caller chooses
+(``shield-data eval --seed``). Each validation takes the next block."""
 
 
 # ------------------------------------------------------------------------------------------- composition
@@ -142,6 +143,7 @@ class RunState:
     best_validated_at: int | None = None
     validations: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     next_validation: int = 0
+    validation_blocks: int = 0
     curriculum: dict[str, Any] = dataclasses.field(default_factory=dict)
     actor_restarts: int = 0
     cpu_s: float = 0.0
@@ -310,26 +312,36 @@ class Run:
         # weights are checked on their own held-out validation seeds, and only a pass ships them.
         trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
         if full and self.rate >= trigger and st.episodes >= st.next_validation:
-            k, n = self.validate(learner.actor.state_dict(), early_stop=True)
+            need = math_ceil(cfg.target_success * cfg.validation_episodes)
+            rounds: list[tuple[int, int]] = []
+            while len(rounds) < cfg.validation_rounds and (not rounds or rounds[-1][0] >= need):
+                rounds.append(self.validate(learner.actor.state_dict(), early_stop=True))
+            k, n = sum(r[0] for r in rounds), sum(r[1] for r in rounds)
             if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
                 st.best_validated, st.best_validated_at = k / n, row["index"]
                 self.validated_state = {name: w.detach().clone() for name, w in learner.actor.state_dict().items()}
-            if k >= math_ceil(cfg.target_success * cfg.validation_episodes):
-                self.ship(learner.actor.state_dict(), f"validated at episode {row['index']}: {k}/{n}", k / n)
+            scores = ", ".join(f"{a}/{b}" for a, b in rounds)
+            if len(rounds) == cfg.validation_rounds and rounds[-1][0] >= need:
+                self.ship(learner.actor.state_dict(), f"validated at episode {row['index']}: {scores}", k / n)
                 self.stop = StopReason.TARGET
                 self.stop_reason = (f"recent success {self.rate:.2f} >= {trigger} and validation "
-                                    f"{k}/{n} >= {cfg.target_success} on held-out seeds")
+                                    f"{scores} >= {cfg.target_success} on held-out seeds")
             else:
                 st.next_validation = st.episodes + max(1, cfg.window // 5)
 
     # -------------------------------------------------------------------------------------- validation
-    def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool) -> tuple[int, int]:
-        """Run ``weights`` without a corrector on the validation seeds at the final curriculum level; early
-        stop once more failures than the target allows. Returns (successes, episodes run)."""
+    def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool,
+                 block: int | None = None) -> tuple[int, int]:
+        """Run ``weights`` without a corrector at the final curriculum level on validation seed block ``block``
+        (None: the next unused one); early stop once more failures than the target allows. Returns
+        (successes, episodes run)."""
         cfg = self.cfg
         n = cfg.validation_episodes
         if n == 0:
             return 1, 1
+        if block is None:
+            block = self.state.validation_blocks
+        self.state.validation_blocks = max(self.state.validation_blocks, block + 1)
         if self._validator is None:
             spec = {**self.parts.actor_spec, "corrector": "none", "noise": 0.0}
             self._validator = build_actor(spec)
@@ -343,7 +355,7 @@ class Run:
         k = fails = ran = 0
         t = time.perf_counter()
         for j in range(n):
-            r = v.run(index=j, seed=episode_seed(cfg.seed + VALIDATION_SEED_OFFSET, j), out_path=None,
+            r = v.run(index=j, seed=episode_seed(cfg.seed + VALIDATION_SEED_OFFSET, block * n + j), out_path=None,
                       options=final, meta={"phase": "validation"}).result
             ran += 1
             if self.loop is not None:  # actors must not take a long validation for a dead learner
@@ -352,7 +364,8 @@ class Run:
             fails += int(not r.success)
             if early_stop and (fails > allowed or k >= need):
                 break
-        row = {"phase": "validation", "successes": k, "episodes": ran, "learner_steps": self.parts.learner.steps,
+        row = {"phase": "validation", "block": block, "successes": k, "episodes": ran,
+               "learner_steps": self.parts.learner.steps,
                "passed": k >= need, "wall_s": self.elapsed,
                "seconds": time.perf_counter() - t}
         self.state.validations.append(row)
@@ -382,8 +395,9 @@ class Run:
         if self.validated_state is not None:
             candidates.append((self.validated_state, f"best validated (at episode {st.best_validated_at}; "))
         best: tuple[int, dict[str, torch.Tensor], str, float] | None = None
+        block = st.validation_blocks  # one fresh block for all the candidates: a fair comparison
         for weights, what in candidates:
-            k, n = self.validate(weights, early_stop=False)
+            k, n = self.validate(weights, early_stop=False, block=block)
             if best is None or k > best[0]:
                 best = (k, weights, f"{what}validation {k}/{n})", k / n)
         assert best is not None

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from shield_data.errors import ConfigError
 from shield_data.progress import Note, StopReason, TrainFinished, TrainProgress, from_dict
 from shield_data.training.curriculum import CurriculumConfig
 from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
@@ -99,6 +100,8 @@ def test_validation_decides_what_ships(dataset, tmp_path) -> None:
         # then the last, the best window's and the best-scoring validated weights, each over all episodes
         assert s["online_episodes"] == 7 and len(vals) == 3 + 3 and not any(v["passed"] for v in vals[:3])
         assert [v["episodes"] for v in vals] == [v["successes"] + 1 for v in vals[:3]] + [2, 2, 2]
+        # each try on a fresh block of validation seeds; the final candidates all on one more
+        assert [v["block"] for v in vals] == [0, 1, 2, 3, 3, 3]
         assert s["selected_actor"].startswith(("last (validation", "best window", "best validated"))
         scores = [v["successes"] / v["episodes"] for v in vals[:3]]
         state = json.loads((tmp_path / "strict" / "checkpoint" / "state.json").read_text())
@@ -107,6 +110,22 @@ def test_validation_decides_what_ships(dataset, tmp_path) -> None:
         full = [v["successes"] for v in vals[3:]]  # the shipped one scored highest, the first of a tie
         names = ["last (validation", "best window", "best validated"]
         assert s["selected_actor"].startswith(names[full.index(max(full))])
+
+
+def test_validation_rounds_confirm_a_pass_on_fresh_blocks(dataset, tmp_path) -> None:
+    """``validation_rounds=2``: the weights ship only after passing two fresh seed blocks in a row."""
+    base = dict(sync=True, dataset=dataset.root, repo_id=dataset.repo_id, offline_steps=2, window=5,
+                validation_episodes=2, validate_at=0.0, curriculum=CurriculumConfig(start_fraction=1.0), seed=1,
+                robot="floating", sensor_noise=False, validation_rounds=2)
+    s = train(TrainConfig(out=tmp_path / "pass", online_episodes=20, target_success=0.0, **base))
+    assert s["stop"] == StopReason.TARGET.value and s["online_episodes"] == 5
+    assert [v["block"] for v in s["validations"]] == [0, 1] and all(v["passed"] for v in s["validations"])
+    assert s["selected_actor"].count("/") == 2 and ", " in s["selected_actor"]  # both rounds' scores
+    state = json.loads((tmp_path / "pass" / "checkpoint" / "state.json").read_text())
+    assert state["validation_blocks"] == 2
+    with pytest.raises(ConfigError, match="validation_rounds"):
+        TrainConfig(out=tmp_path / "bad", validation_rounds=0, **{k: v for k, v in base.items()
+                                                                   if k != "validation_rounds"})
 
 
 def _no_demos(tmp_path, **kw) -> TrainConfig:

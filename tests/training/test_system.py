@@ -281,7 +281,9 @@ def test_liveness_then_resume_after_kill_9(dataset, tmp_path) -> None:
     after = log_files(run)
     for name, stat in killed.items():
         assert after[name] == stat, name  # resume wrote no log over an old one
-    assert len(after) > len(killed)
+    # every index 0..6 logged once; the resumed actors log the ones missing at the kill (none when the actors
+    # had run all seven before the learner died: on a busy machine they run ahead of its books)
+    assert sorted(after) == [f"episode_{i:06d}.mcap" for i in range(7)]
     # the replay: the dataset plus every logged step (torn logs' whole steps included)
     assert summary["replay_size"] == dataset.logs.steps + logged_steps(run)
     assert_books_match_the_logs(run, summary)
