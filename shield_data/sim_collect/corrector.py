@@ -24,7 +24,7 @@ import numpy as np
 
 from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
-from shield_data.sim_collect.policies import _GRAVITY_FZ, HoleVelocity, Policy, _servo
+from shield_data.sim_collect.policies import GRAVITY_FZ, HoleVelocity, Policy, servo
 
 
 @dataclasses.dataclass
@@ -118,7 +118,7 @@ class Corrector:
         hole = np.asarray(info["hole_rel"], dtype=float)
         if c.track:
             self.hole_vel.update(hole)
-        press = -(float(s[14]) - _GRAVITY_FZ)
+        press = -(float(s[14]) - GRAVITY_FZ)
         depth = hole[2] - p[2]
         if not self.active:
             why = self._stuck(p, hole, press, depth)
@@ -168,14 +168,14 @@ class Corrector:
         z_hover = target[2] + c.hover
         err = target[:2] - p[:2]
         if self.phase == "lift":
-            a[2] = _servo(np.array([z_hover]), p[2:3], c.gain, c.max_lin_speed)[0]
+            a[2] = servo(np.array([z_hover]), p[2:3], c.gain, c.max_lin_speed)[0]
             if p[2] > z_hover - 0.3 * c.hover:
                 self.phase = "move"
         if self.phase == "move":
-            a[:2] = _servo(target[:2], p[:2], c.gain, c.max_lin_speed)
+            a[:2] = servo(target[:2], p[:2], c.gain, c.max_lin_speed)
             if c.track:
                 a[:2] += self.hole_vel.value[:2] / c.max_lin_speed
-            a[2] = _servo(np.array([z_hover]), p[2:3], c.gain, c.max_lin_speed)[0]
+            a[2] = servo(np.array([z_hover]), p[2:3], c.gain, c.max_lin_speed)[0]
             if max(abs(err[0]), abs(err[1])) < c.align_tol and abs(p[2] - z_hover) < c.hover:
                 self.active, self.phase = False, ""
                 self.cooldown = c.cooldown_steps

@@ -16,7 +16,8 @@ import numpy as np
 from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
 
-_GRAVITY_FZ = 0.196  # the plug's weight as the wrist F/T reads it at rest (N); both baselines tare it
+GRAVITY_FZ = 0.196
+"""The plug's weight as the wrist F/T reads it at rest (N); the baselines and the corrector tare it."""
 
 
 class Policy(Protocol):
@@ -29,7 +30,7 @@ class Policy(Protocol):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]: ...
 
 
-def _servo(target: np.ndarray, pos: np.ndarray, gain: float, vmax: float) -> np.ndarray:
+def servo(target: np.ndarray, pos: np.ndarray, gain: float, vmax: float) -> np.ndarray:
     """Normalised velocity that moves ``pos`` towards ``target`` with a proportional gain (1/s)."""
     return np.clip(gain * (target - pos) / vmax, -1.0, 1.0)
 
@@ -130,17 +131,17 @@ class ScriptedDemonstrator:
         c = self.cfg
         s = info["state"]
         ff = self._track(info) if c.track else 0.0
-        p, fz = s[:3], s[14] - _GRAVITY_FZ
+        p, fz = s[:3], s[14] - GRAVITY_FZ
         depth = self.est[2] - p[2]  # how far the tip is below the hole mouth
         a = np.zeros(4)
         target = self.est[:2]
         if self.phase == "align":
-            a[:2] = _servo(target, p[:2], c.gain, c.max_lin_speed)
-            a[2] = _servo(self.est[2] + self.hover, p[2], c.gain, c.max_lin_speed)[()]
+            a[:2] = servo(target, p[:2], c.gain, c.max_lin_speed)
+            a[2] = servo(self.est[2] + self.hover, p[2], c.gain, c.max_lin_speed)[()]
             if np.max(np.abs(target - p[:2])) < c.align_tol:
                 self.phase = "descend"
         elif self.phase == "descend":
-            a[:2] = _servo(target, p[:2], c.gain, c.max_lin_speed)
+            a[:2] = servo(target, p[:2], c.gain, c.max_lin_speed)
             a[2] = -self.speed
             if depth > 0.0015:
                 self.phase = "insert"
@@ -154,7 +155,7 @@ class ScriptedDemonstrator:
             if c.settle_wiggle > 0:
                 w = 0.9 * self.settle
                 goal = self.settle_at + c.settle_wiggle * np.array([math.cos(w), math.sin(w)])
-                a[:2] = _servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
+                a[:2] = servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
             else:
                 a[:2] = 0.0
             a[2] = -0.3
@@ -169,7 +170,7 @@ class ScriptedDemonstrator:
                 self.theta, r = 0.0, c.search_pitch
             self.theta += 0.5
             goal = target + r * np.array([math.cos(self.theta), math.sin(self.theta)])
-            a[:2] = _servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
+            a[:2] = servo(goal, p[:2], 2 * c.gain, c.max_lin_speed)
             a[2] = -0.15 if -fz < 4.0 else 0.05
             if depth > 0.0015:
                 self.phase = "insert"
@@ -293,7 +294,7 @@ class SpiralSearch:
         self.cfg = config or SpiralConfig()
 
     def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
-        self.zero = np.array([0.0, 0.0, _GRAVITY_FZ, 0.0, 0.0, 0.0])  # the F/T reading that means no contact
+        self.zero = np.array([0.0, 0.0, GRAVITY_FZ, 0.0, 0.0, 0.0])  # the F/T reading that means no contact
         if self.cfg.tare:
             self.zero = np.array(info["state"][12:18], dtype=float)
         self.phase = "approach"
@@ -340,7 +341,7 @@ class SpiralSearch:
             goal = self.center + r * np.array([math.cos(self.theta), math.sin(self.theta)])
             yielding = (hold or stall) and c.hold_compliance > 0 and self.settle == 0
             if not yielding:
-                a[:2] = _servo(goal, p[:2], c.control_hz, c.max_lin_speed)
+                a[:2] = servo(goal, p[:2], c.control_hz, c.max_lin_speed)
             if c.lateral_compliance > 0 or yielding:
                 gain = c.hold_compliance if yielding else c.lateral_compliance
                 a[:2] -= gain * np.array([fx, fy])

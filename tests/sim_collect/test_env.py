@@ -57,7 +57,7 @@ def drive(env: InsertionEnv, action: np.ndarray, steps: int | None = None):
 
 def press(state: np.ndarray) -> float:
     """Force pushing the plug down its axis (N), tared by the plug's weight at rest."""
-    return float(policies._GRAVITY_FZ - state[14])
+    return float(policies.GRAVITY_FZ - state[14])
 
 
 # ------------------------------------------------------------------------------------------ gym API
@@ -329,7 +329,7 @@ def test_plug_offset_by_1p5mm_jams_on_the_panel(make_env, task) -> None:
     # Steady contact: the averaged F/T reads the actuator's press, which the impedance target gap bounds.
     wrench = np.array(wrench)
     tail = wrench[-50:]
-    assert np.all(policies._GRAVITY_FZ - tail[:, 2] > 5.0)
+    assert np.all(policies.GRAVITY_FZ - tail[:, 2] > 5.0)
     force = press(info["state"])
     actuator = -float(env.physics.data.actuator_force[2])
     np.testing.assert_allclose(force, actuator, rtol=0.01)
