@@ -12,7 +12,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
-from shield_data.errors import PolicyError
+from shield_data.errors import PolicyError, one_line
 from shield_data.files import atomic_path, write_atomic
 
 __all__ = ["load_optimizer", "load_weights", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
@@ -64,8 +64,8 @@ def load_weights(module: torch.nn.Module, path: pathlib.Path, run_dir: pathlib.P
     try:
         module.load_state_dict(sd)
     except RuntimeError as exc:
-        why = " ".join(str(exc).split())
-        raise PolicyError(run_dir, f"{path}: does not fit the network its config describes ({why[:300]})") from None
+        raise PolicyError(run_dir, f"{path}: does not fit the network its config describes "
+                                   f"({one_line(exc, 300)})") from None
 
 
 def save_run(run_dir: pathlib.Path, weights: dict[str, dict[str, torch.Tensor]], steps: int,

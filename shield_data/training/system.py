@@ -37,7 +37,7 @@ import torch
 from safetensors import SafetensorError
 
 from shield_data import schema
-from shield_data.errors import ConfigError, LogError
+from shield_data.errors import ConfigError, LogError, one_line
 from shield_data.files import atomic_path, write_atomic
 from shield_data.logs import read_episode
 from shield_data.progress import Note, StopReason, TrainProgress
@@ -447,9 +447,8 @@ class Run:
         try:
             self.parts.learner.restore_state(ck / name)
         except (OSError, SafetensorError, KeyError, ValueError, RuntimeError) as exc:
-            why = " ".join(str(exc).split())[:300]
             raise ConfigError("--resume", str(self.cfg.out), f"{ck / name}: not a learner state this run can "
-                                                             f"restore ({type(exc).__name__}: {why})") from None
+                                                             f"restore ({type(exc).__name__}: {one_line(exc, 300)})") from None
         self.parts.curriculum.load_state_dict(self.state.curriculum)
         self.recent.extend(self.state.recent)
         from safetensors.torch import load_file
