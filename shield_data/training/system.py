@@ -143,7 +143,6 @@ class RunState:
     best_validated_at: int | None = None
     validations: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     next_validation: int = 0
-    validation_blocks: int = 0
     curriculum: dict[str, Any] = dataclasses.field(default_factory=dict)
     actor_restarts: int = 0
     cpu_s: float = 0.0
@@ -340,8 +339,7 @@ class Run:
         if n == 0:
             return 1, 1
         if block is None:
-            block = self.state.validation_blocks
-        self.state.validation_blocks = max(self.state.validation_blocks, block + 1)
+            block = self.next_block()
         if self._validator is None:
             spec = {**self.parts.actor_spec, "corrector": "none", "noise": 0.0}
             self._validator = build_actor(spec)
@@ -373,6 +371,10 @@ class Run:
         self.runlog.event(Note(f"validation: {k}/{ran} on held-out seeds ({'passed' if row['passed'] else 'failed'})"))
         return k, ran
 
+    def next_block(self) -> int:
+        """The first validation seed block no validation has used (rows from before blocks all used block 0)."""
+        return 1 + max((v.get("block", 0) for v in self.state.validations), default=-1)
+
     def ship(self, weights: dict[str, torch.Tensor], selected: str, success: float) -> None:
         self.shipped = {"weights": {k: v.detach().clone() for k, v in weights.items()}, "selected": selected,
                         "success": success}
@@ -395,7 +397,7 @@ class Run:
         if self.validated_state is not None:
             candidates.append((self.validated_state, f"best validated (at episode {st.best_validated_at}; "))
         best: tuple[int, dict[str, torch.Tensor], str, float] | None = None
-        block = st.validation_blocks  # one fresh block for all the candidates: a fair comparison
+        block = self.next_block()  # one fresh block for all the candidates: a fair comparison
         for weights, what in candidates:
             k, n = self.validate(weights, early_stop=False, block=block)
             if best is None or k > best[0]:

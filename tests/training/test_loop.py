@@ -122,7 +122,7 @@ def test_validation_rounds_confirm_a_pass_on_fresh_blocks(dataset, tmp_path) -> 
     assert [v["block"] for v in s["validations"]] == [0, 1] and all(v["passed"] for v in s["validations"])
     assert s["selected_actor"].count("/") == 2 and ", " in s["selected_actor"]  # both rounds' scores
     state = json.loads((tmp_path / "pass" / "checkpoint" / "state.json").read_text())
-    assert state["validation_blocks"] == 2
+    assert [v["block"] for v in state["validations"]] == [0, 1]  # what a resumed run takes the next block from
     with pytest.raises(ConfigError, match="validation_rounds"):
         TrainConfig(out=tmp_path / "bad", validation_rounds=0, **{k: v for k, v in base.items()
                                                                    if k != "validation_rounds"})
