@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -14,8 +15,9 @@ from safetensors.torch import load_file, save_file
 
 from shield_data.errors import PolicyError, one_line
 from shield_data.files import atomic_path, write_atomic
+from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
 
-__all__ = ["load_optimizer", "load_weights", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
+__all__ = ["load_optimizer", "load_run_actor", "load_weights", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
 
 
 def save_learner_state(path: pathlib.Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
@@ -66,6 +68,23 @@ def load_weights(module: torch.nn.Module, path: pathlib.Path, run_dir: pathlib.P
     except RuntimeError as exc:
         raise PolicyError(run_dir, f"{path}: does not fit the network its config describes "
                                    f"({one_line(exc, 300)})") from None
+
+
+def load_run_actor(run_dir: pathlib.Path, build: Callable[[dict[str, Any]], torch.nn.Module]
+                   ) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """A run directory's acting network, made by ``build(config)`` and loaded from ``actor.safetensors``
+    (eval mode), and its config; a ``PolicyError`` naming what is missing or wrong."""
+    run_dir = pathlib.Path(run_dir)
+    if not is_run_dir(run_dir):
+        raise PolicyError(run_dir, NOT_A_RUN)
+    cfg = read_run_config(run_dir)
+    try:
+        actor = build(cfg)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise PolicyError(run_dir, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
+    load_weights(actor, run_dir / "actor.safetensors", run_dir)
+    actor.eval()
+    return actor, cfg
 
 
 def save_run(run_dir: pathlib.Path, weights: dict[str, dict[str, torch.Tensor]], steps: int,

@@ -23,7 +23,7 @@ from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
 from shield_data.training.checkpoint import (
     load_optimizer,
-    load_weights,
+    load_run_actor,
     optimizer_tensors,
     prefixed,
     read_learner_state,
@@ -32,7 +32,6 @@ from shield_data.training.checkpoint import (
 )
 from shield_data.training.networks import Actor, Critic, ObsEncoder
 from shield_data.training.replay import Replay
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
 
 
 @dataclasses.dataclass
@@ -232,17 +231,9 @@ class DDPGLearner:
 
 def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:
     """The trained actor and the run config of a run directory (safetensors + JSON; no pickle)."""
-    from shield_data.errors import PolicyError
 
-    run_dir = pathlib.Path(run_dir)
-    if not is_run_dir(run_dir):
-        raise PolicyError(run_dir, NOT_A_RUN)
-    cfg = read_run_config(run_dir)
-    try:
-        ddpg = DDPGConfig(**cfg["ddpg"])
-        actor = Actor(ObsEncoder(cfg["obs_indices"], cfg["obs_scale"]), len(cfg["action_names"]), ddpg.hidden)
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PolicyError(run_dir, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
-    load_weights(actor, run_dir / "actor.safetensors", run_dir)
-    actor.eval()
-    return actor, cfg
+    def build(cfg: dict) -> Actor:
+        hidden = DDPGConfig(**cfg["ddpg"]).hidden
+        return Actor(ObsEncoder(cfg["obs_indices"], cfg["obs_scale"]), len(cfg["action_names"]), hidden)
+
+    return load_run_actor(run_dir, build)

@@ -33,7 +33,7 @@ from torch import nn
 from shield_data.errors import ConfigError
 from shield_data.training.checkpoint import (
     load_optimizer,
-    load_weights,
+    load_run_actor,
     optimizer_tensors,
     prefixed,
     read_learner_state,
@@ -42,7 +42,6 @@ from shield_data.training.checkpoint import (
 )
 from shield_data.training.networks import ObsEncoder
 from shield_data.training.replay import Replay
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
 
 OBS_KEY = "observation.state"
 """LeRobot's ``OBS_STATE``: the one input feature of the gaussian actor (our featurizer's encoded row)."""
@@ -286,22 +285,13 @@ class SACLearner:
 
 def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:
     """The trained mean actor and the run config of a SAC or RLPD run directory (safetensors + JSON)."""
-    from shield_data.errors import PolicyError
 
-    run_dir = pathlib.Path(run_dir)
-    if not is_run_dir(run_dir):
-        raise PolicyError(run_dir, NOT_A_RUN)
-    cfg = read_run_config(run_dir)
-    try:
+    def build(cfg: dict) -> GaussianMeanActor:
         algo = cfg["algo"]
         sac = {"sac": SACConfig, "rlpd": RLPDConfig}[algo](**cfg[algo])
-        actor = mean_actor(cfg["obs_indices"], cfg["obs_scale"], len(cfg["action_names"]), sac.hidden,
-                           sac.latent_dim)
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PolicyError(run_dir, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
-    load_weights(actor, run_dir / "actor.safetensors", run_dir)
-    actor.eval()
-    return actor, cfg
+        return mean_actor(cfg["obs_indices"], cfg["obs_scale"], len(cfg["action_names"]), sac.hidden, sac.latent_dim)
+
+    return load_run_actor(run_dir, build)
 
 
 def _drop_layer_norms(module: nn.Module) -> None:
