@@ -97,15 +97,37 @@ class Executor(Protocol):
         ...
 
 
-def _ordered(results: Iterator[tuple[int, dict]]) -> Iterator[tuple[int, dict]]:
+@dataclasses.dataclass(frozen=True)
+class _Failed:
+    """A job's error, carried as its result so that an ordered map raises it in job order."""
+
+    error: BaseException
+
+
+def _ordered(results: Iterator[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:
     """Re-order ``(i, result)`` pairs by ``i`` (0, 1, 2, ...), holding early ones back."""
-    held: dict[int, dict] = {}
+    held: dict[int, Any] = {}
     nxt = 0
     for i, r in results:
         held[i] = r
         while nxt in held:
             yield nxt, held.pop(nxt)
             nxt += 1
+
+
+def _settle(results: Iterator[tuple[int, Any]], ordered: bool) -> Iterator[tuple[int, dict]]:
+    """Yield the jobs' results, raising the first failure met: with ``ordered``, the failure of the earliest
+    failing job, after the results of every job before it (whichever job happened to fail first in time),
+    so that a run over the same bad inputs always names the same one."""
+    try:
+        for i, r in (_ordered(results) if ordered else results):
+            if isinstance(r, _Failed):
+                raise r.error
+            yield i, r
+    finally:
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()  # the pool's generator stops submitting and cancels what is still pending
 
 
 @dataclasses.dataclass
@@ -158,7 +180,7 @@ class LocalPool:
     """Jobs run in ``workers`` local worker processes (``spawn``: torch and MuJoCo are not fork-safe).
 
     Each worker builds its state once; an error in a job is raised here (shield-data's errors pickle with
-    their fields) after the pool has been shut down."""
+    their fields) after the pool has been shut down: in an ordered map, the earliest failing job's error."""
 
     workers: int
 
@@ -174,14 +196,13 @@ class LocalPool:
         pool = concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_watch_parent,
                                                       initargs=(os.getpid(),))
         try:
-            results = self._run(pool, setup, work, jobs, _window(n))
-            yield from (_ordered(results) if ordered else results)
+            yield from _settle(self._run(pool, setup, work, jobs, _window(n)), ordered)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
     @staticmethod
     def _run(pool: concurrent.futures.Executor, setup: Callable[[], Any], work: Callable[[Any, dict], dict],
-             jobs: Sequence[dict], window: int) -> Iterator[tuple[int, dict]]:
+             jobs: Sequence[dict], window: int) -> Iterator[tuple[int, Any]]:
         pending: dict[concurrent.futures.Future, int] = {}
         nxt = 0
         while nxt < len(jobs) or pending:
@@ -191,7 +212,8 @@ class LocalPool:
             done, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
             for fut in sorted(done, key=pending.__getitem__):
                 i = pending.pop(fut)
-                yield i, fut.result()
+                exc = fut.exception()
+                yield i, (_Failed(exc) if exc is not None else fut.result())
 
 
 def import_ray() -> Any:
@@ -212,7 +234,8 @@ class RayPool:
     whose head is there. A job whose task fails for a system reason (its worker crashed, its node was lost)
     is submitted again, at most ``max_retries`` times, each retry reported as a progress ``Note``; jobs that
     still fail are named in one ``ExecutorError`` once the others have finished. An error of shield-data's
-    own (a bad input: it would fail again) is raised as it is, at once.
+    own (a bad input: it would fail again) is raised as it is, at once (in an ordered map, once the
+    jobs before it are done).
 
     Workers must import ``shield_data`` (install it on every node) and write to paths the driver reads: on a
     cluster, give output paths on a shared filesystem."""
@@ -240,14 +263,13 @@ class RayPool:
                 raise ExecutorError(f"cannot start or join Ray at {self.address or 'this machine'}: {exc}") from None
             started = True
         try:
-            results = self._run(ray, setup, work, jobs, progress)
-            yield from (_ordered(results) if ordered else results)
+            yield from _settle(self._run(ray, setup, work, jobs, progress), ordered)
         finally:
             if started:
                 ray.shutdown()
 
     def _run(self, ray: Any, setup: Callable[[], Any], work: Callable[[Any, dict], dict], jobs: Sequence[dict],
-             progress: ProgressSink | None) -> Iterator[tuple[int, dict]]:
+             progress: ProgressSink | None) -> Iterator[tuple[int, Any]]:
         task = ray.remote(num_cpus=1, max_retries=0)(run_job)
         setup_ref, work_ref = ray.put(setup), ray.put(work)
         window = _window(max(1, int(ray.cluster_resources().get("CPU", self.workers))))
@@ -255,34 +277,37 @@ class RayPool:
         tries = [0] * len(jobs)
         failed: dict[int, str] = {}
         nxt = 0
-        while nxt < len(jobs) or pending:
-            while nxt < len(jobs) and len(pending) < window:
-                pending[task.remote(setup_ref, work_ref, jobs[nxt])] = nxt
-                nxt += 1
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                i = pending.pop(ref)
-                try:
-                    result = ray.get(ref)
-                except ray.exceptions.RayTaskError as exc:
-                    cause = getattr(exc, "cause", None)
-                    if isinstance(cause, ShieldDataError):
-                        for other in pending:
-                            ray.cancel(other)
-                        raise cause from None
-                    why = f"{type(cause).__name__ if cause is not None else 'task error'}: {cause or exc}"
-                except ray.exceptions.RayError as exc:  # the worker died, the node was lost, ...
-                    why = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
-                else:
-                    yield i, result
-                    continue
-                tries[i] += 1
-                if tries[i] <= self.max_retries:
-                    emit(progress, Note(f"job {i} failed ({why}); retry {tries[i]}/{self.max_retries}"))
-                    pending[task.remote(setup_ref, work_ref, jobs[i])] = i
-                else:
-                    emit(progress, Note(f"job {i} failed after {tries[i]} attempts ({why})"))
-                    failed[i] = why
+        try:
+            while nxt < len(jobs) or pending:
+                while nxt < len(jobs) and len(pending) < window:
+                    pending[task.remote(setup_ref, work_ref, jobs[nxt])] = nxt
+                    nxt += 1
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    i = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        cause = getattr(exc, "cause", None)
+                        if isinstance(cause, ShieldDataError):  # a bad input: it would fail again
+                            yield i, _Failed(cause.with_traceback(None))
+                            continue
+                        why = f"{type(cause).__name__ if cause is not None else 'task error'}: {cause or exc}"
+                    except ray.exceptions.RayError as exc:  # the worker died, the node was lost, ...
+                        why = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
+                    else:
+                        yield i, result
+                        continue
+                    tries[i] += 1
+                    if tries[i] <= self.max_retries:
+                        emit(progress, Note(f"job {i} failed ({why}); retry {tries[i]}/{self.max_retries}"))
+                        pending[task.remote(setup_ref, work_ref, jobs[i])] = i
+                    else:
+                        emit(progress, Note(f"job {i} failed after {tries[i]} attempts ({why})"))
+                        failed[i] = why
+        finally:
+            for ref in pending:  # a failure raised (or the caller stopped): the rest is not needed
+                ray.cancel(ref)
         if failed:
             listed = "; ".join(f"job {i}: {why}" for i, why in sorted(failed.items())[:5])
             raise ExecutorError(f"{len(failed)} of {len(jobs)} jobs failed after {self.max_retries + 1} attempts "

@@ -112,6 +112,35 @@ if __name__ == "__main__":
 """
 
 
+def _no_state() -> None:
+    return None
+
+
+def _slow_or_failing(state, job) -> dict:
+    """Job 0 takes a while and then fails; job 1 fails at once; the others succeed."""
+    import time
+
+    from shield_data.errors import LogError
+
+    if job["i"] == 0:
+        time.sleep(1.0)
+    if job["i"] in (0, 1):
+        raise LogError(pathlib.Path(f"log_{job['i']}.mcap"), "bad")
+    return {"i": job["i"]}
+
+
+def test_an_ordered_map_raises_the_earliest_failing_jobs_error() -> None:
+    """Whichever job fails first in time, an ordered map names the earliest one in job order (a directory of
+    bad logs always reports the same file)."""
+    from shield_data.errors import LogError
+
+    jobs = [{"i": i} for i in range(4)]
+    with pytest.raises(LogError, match="log_0.mcap"):
+        list(LocalPool(workers=2).map(_no_state, _slow_or_failing, jobs, ordered=True))
+    with pytest.raises(LogError, match="log_1.mcap"):  # unordered: the first to fail, job 1
+        list(LocalPool(workers=2).map(_no_state, _slow_or_failing, jobs))
+
+
 def test_workers_leave_when_their_parent_is_killed(tmp_path) -> None:
     import signal
     import subprocess
@@ -255,3 +284,26 @@ def test_ray_retries_a_crashed_worker_and_reports_one_that_keeps_failing(ray_clu
     with pytest.raises(ExecutorError, match=r"1 of 1 jobs failed after 2 attempts"):
         list(RayPool(workers=2, max_retries=1).map(lambda: None, flaky,
                                                     [{"x": 0, "crash": "always", "marker": str(marker)}]))
+
+
+def test_ray_ordered_map_raises_the_earliest_failing_jobs_error(ray_cluster) -> None:
+    from shield_data.errors import LogError
+
+    def no_state() -> None:  # closures: Ray sends them by value
+        return None
+
+    def slow_or_failing(state, job) -> dict:
+        import pathlib
+        import time
+
+        from shield_data.errors import LogError
+
+        if job["i"] == 0:
+            time.sleep(1.0)
+        if job["i"] in (0, 1):
+            raise LogError(pathlib.Path(f"log_{job['i']}.mcap"), "bad")
+        return {"i": job["i"]}
+
+    jobs = [{"i": i} for i in range(4)]
+    with pytest.raises(LogError, match="log_0.mcap"):
+        list(RayPool(workers=2).map(no_state, slow_or_failing, jobs, ordered=True))
