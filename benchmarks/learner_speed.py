@@ -5,6 +5,8 @@
   sizes, batch size, Adam optimisers (same learning rates and weight decay), 1-step + n-step TD losses with
   the same target bounds and Polyak update, sampling its minibatches from the same numpy arrays (target
   >= 0.85). The two are timed in turn (A, B, A, B, ...) in this process and the medians divided.
+* ``demo_over_default_steps_per_s``: updates/s of the learner with the demo preset's hidden sizes
+  (``DemoConfig.hidden``, 128x128) ÷ with the learner's default ones (256x256), timed in turn.
 * ``actor_ratio``: env steps/s of an ``EpisodeActor`` (the async system's actor: MCAP log per episode,
   ``keep=True``) on the same episode seeds while a learner process runs ``DDPGLearner`` updates
   continuously (multiprocessing spawn, one thread each) ÷ the same actor with the learner process idle
@@ -13,8 +15,8 @@
   learner slows the actor only by taking a core that was not free (a loaded machine), below 1 when it
   interferes otherwise (caches, memory bandwidth, the logging disk).
 * ``--time-to-target`` (off by default; ~10+ minutes): the demo preset (25 scripted demos, floating plug,
-  no sensor noise, epsilon (1.5, 1.5, 1) mm) trained to 99% success, asynchronous vs ``--sync``, the same
-  seed, in wall seconds and env steps.
+  no sensor noise, epsilon (1.5, 1.5, 1) mm, its learner sizes and validation) trained until an actor passes
+  validation, asynchronous vs ``--sync``, the same seed, in wall seconds and env steps.
 
 Every process uses ``torch.set_num_threads(1)``. Prints ``name: value`` lines and ends with the headline
 ``ratio: R`` (the learner ratio).
@@ -67,15 +69,16 @@ def collect_episodes(n: int, seed: int = 0) -> list:
             for i in range(n)]
 
 
-def build_learner(episodes: list, seed: int = 0):
-    """(featurizer, replay, learner) with the default configs, the replay holding ``episodes``."""
+def build_learner(episodes: list, seed: int = 0, hidden: tuple[int, ...] | None = None):
+    """(featurizer, replay, learner) with the default configs (``hidden``: other hidden layer sizes), the
+    replay holding ``episodes``."""
     from shield_data import schema
     from shield_data.training.ddpg import DDPGConfig, DDPGLearner
     from shield_data.training.episodes import add_episodes
     from shield_data.training.features import Featurizer
     from shield_data.training.replay import UniformReplay
 
-    cfg = DDPGConfig()
+    cfg = DDPGConfig() if hidden is None else DDPGConfig(hidden=hidden)
     feat = Featurizer(MODALITY)
     action_dim = len(schema.ACTION_NAMES_XYZRZ)
     replay = UniformReplay(feat.dim, action_dim, gamma=cfg.gamma, n_step=cfg.n_step)
@@ -161,6 +164,30 @@ def bench_learner(episodes: list, steps: int, repeats: int) -> dict[str, float]:
             "learner_steps_per_s": statistics.median(a), "bare_torch_steps_per_s": statistics.median(b),
             "learner_ratio_pairwise_median": statistics.median(ratios),
             "learner_ratio": statistics.median(a) / statistics.median(b)}
+
+
+def bench_hidden(episodes: list, steps: int, repeats: int) -> dict[str, float | str]:
+    """Learner updates/s with the demo preset's hidden sizes ÷ with the learner's default ones, interleaved
+    (the same replay, batch and optimiser)."""
+    from shield_data.demo import DemoConfig
+    from shield_data.training.ddpg import DDPGConfig
+
+    sizes = {"default": DDPGConfig().hidden, "demo": tuple(DemoConfig().hidden)}
+    learners = {k: build_learner(episodes, hidden=h) for k, h in sizes.items()}
+    rates: dict[str, list[float]] = {k: [] for k in sizes}
+    for _, replay, learner in learners.values():
+        learner.run(replay, 50)  # warm up
+    for _ in range(repeats):
+        for k, (_, replay, learner) in learners.items():
+            t0 = time.perf_counter()
+            learner.run(replay, steps)
+            rates[k].append(steps / (time.perf_counter() - t0))
+    out: dict[str, float | str] = {}
+    for k, h in sizes.items():
+        out[f"{k}_hidden"] = "x".join(map(str, h))
+        out[f"{k}_hidden_steps_per_s"] = statistics.median(rates[k])
+    out["demo_over_default_steps_per_s"] = statistics.median(rates["demo"]) / statistics.median(rates["default"])
+    return out
 
 
 # ---------------------------------------------------------------------------------- actor + learner
@@ -257,6 +284,7 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
     from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.ddpg import DDPGConfig
     from shield_data.training.loop import TrainConfig, train
 
     dc = DemoConfig(seed=seed)
@@ -274,7 +302,9 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
         cfg = TrainConfig(dataset=tmp / "dataset", repo_id=repo_id, out=tmp / f"run_{mode}", task=task.name,
                           modality=MODALITY, seed=dc.seed, offline_steps=dc.offline_steps,
                           online_minutes=online_minutes, robot=dc.robot, epsilon=tuple(dc.epsilon),
-                          sensor_noise=dc.sensor_noise, sync=sync)
+                          sensor_noise=dc.sensor_noise, sync=sync, validation_episodes=dc.validation_episodes,
+                          target_success=dc.validation_target, validation_rounds=dc.validation_rounds,
+                          online_episodes=dc.online_episodes, ddpg=DDPGConfig(hidden=tuple(dc.hidden)))
         s = train(cfg)
         out[f"{mode}_wall_s"] = s["wall_s"]
         out[f"{mode}_online_s"] = s["online_s"]
@@ -312,6 +342,7 @@ def main() -> None:
     print(f"torch_threads: {torch.get_num_threads()}")
     lr = bench_learner(episodes, args.steps, args.repeats)
     _print(lr)
+    _print(bench_hidden(episodes, args.steps, args.repeats))
     ar = None
     if not args.no_actor:
         ar = bench_actor(episodes, args.actor_episodes, args.actor_repeats)

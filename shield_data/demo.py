@@ -27,6 +27,9 @@ class DemoConfig:
     """base seed of the whole run."""
     online_minutes: float = 11.0
     """wall-clock budget of the online training phase."""
+    online_episodes: int = 3000
+    """the online episode cap over a seed's actors (``train``'s default is 600, which the preset's fast learner
+    reaches in 2-3 minutes: here the time budget and the validation stop a run)."""
     offline_steps: int = 2000
     """offline gradient updates on the demonstrations."""
     train_seeds: int = 2
@@ -37,6 +40,13 @@ class DemoConfig:
     validation_target: float = 0.995
     """the success rate it must reach on them (199/200: stricter than the 99 % it is evaluated at, since the
     weights are validated again and again while they train, and a 98 % policy passes 198/200 by chance)."""
+    validation_rounds: int = 2
+    """fresh blocks of validation episodes the weights must pass in a row to ship: a 98 % policy passes one
+    199/200 block with p ~ 0.09, two with p ~ 0.008 (a 99.5 % one: 0.74, 0.54)."""
+    hidden: tuple[int, ...] = (128, 128)
+    """hidden layer sizes of the learner's actor and critic (``--ddpg.hidden`` of ``train``, whose default is
+    256 256): 2.3x the updates per second of 256 256 on one core, and the learner's updates are what the
+    training phase waits for (``docs/benchmarks.md``)."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
     robot: str = "floating"
@@ -63,6 +73,7 @@ def run_demo(cfg: DemoConfig) -> int:
     from shield_data.sim_collect.policies import make_scripted_policy
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.ddpg import DDPGConfig
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
     from shield_data.training.loop import TrainConfig
     from shield_data.training.population import train_population
@@ -103,7 +114,9 @@ def run_demo(cfg: DemoConfig) -> int:
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
                        seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
                        epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise,
-                       validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target)
+                       validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target,
+                       validation_rounds=cfg.validation_rounds, online_episodes=cfg.online_episodes,
+                       ddpg=DDPGConfig(hidden=tuple(cfg.hidden)))
     with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)
     summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own

@@ -24,6 +24,7 @@ def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
     card = (run / "README.md").read_text()  # the model card carries the trained policy's evaluation
     k = results["ddpgfd"]["successes"]
     assert f"| ddpgfd (trained) | nist-usb | perturbation | {k}/2 |" in card
+    assert json.loads((run / "config.json").read_text())["ddpg"]["hidden"] == [128, 128]  # the preset's learner
     summary = json.loads((out / "summary.json").read_text())
     assert [r["policy"] for r in summary["results"]][1:] == ["scripted", "spiral"]
     # off a terminal (as in `make demo > log`) the training phase still shows each seed's progress in lines
