@@ -45,7 +45,7 @@ class DemoConfig:
     199/200 block with p ~ 0.09, two with p ~ 0.008 (a 99.5 % one: 0.74, 0.54)."""
     hidden: tuple[int, ...] = (128, 128)
     """hidden layer sizes of the learner's actor and critic (``--ddpg.hidden`` of ``train``, whose default is
-    256 256): 2.3x the updates per second of 256 256 on one core, and the learner's updates are what the
+    256 256): 2.0-2.4x the updates per second of 256 256 on one core, and the learner's updates are what the
     training phase waits for (``docs/benchmarks.md``)."""
     epsilon: tuple[float, float, float, float] = (0.0015, 0.0015, 0.001, 0.0)
     """the preset's reset perturbation bound 'x,y,z,rz' (m, m, m, rad) for demos, training and evaluation."""
