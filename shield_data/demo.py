@@ -32,9 +32,11 @@ class DemoConfig:
     reaches in 2-3 minutes: here the time budget and the validation stop a run)."""
     offline_steps: int = 2000
     """offline gradient updates on the demonstrations."""
-    train_seeds: int = 2
+    train_seeds: int = 1
     """training seeds run in parallel, each an asynchronous learner process and actor process; the first
-    whose actor passes validation is evaluated, else the best by validation success."""
+    whose actor passes validation is evaluated, else the best by validation success. One seed has both
+    cores (2.0-2.4 min of training in the measured runs); two hedge against a slow seed at half the speed
+    each (3.4-4.1 min; ``benchmarks/results/demo_preset.json``)."""
     validation_episodes: int = 200
     """held-out validation episodes an actor must pass before it is shipped and evaluated."""
     validation_target: float = 0.995
@@ -108,8 +110,8 @@ def run_demo(cfg: DemoConfig) -> int:
     print(f"  {rep.episodes} episodes, {rep.frames} frames", file=sys.stderr)
 
     seeds = [cfg.seed + i for i in range(cfg.train_seeds)]
-    _stage(f"train DDPGfD ({len(seeds)} seeds in parallel): {cfg.offline_steps} offline updates, then online "
-           f"for up to {cfg.online_minutes} min", t0)
+    _stage(f"train DDPGfD ({'1 seed' if len(seeds) == 1 else f'{len(seeds)} seeds in parallel'}): "
+           f"{cfg.offline_steps} offline updates, then online for up to {cfg.online_minutes} min", t0)
     run_root = out / "run"
     base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
                        seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
