@@ -289,21 +289,11 @@ def test_ray_retries_a_crashed_worker_and_reports_one_that_keeps_failing(ray_clu
 def test_ray_ordered_map_raises_the_earliest_failing_jobs_error(ray_cluster) -> None:
     from shield_data.errors import LogError
 
-    def no_state() -> None:  # closures: Ray sends them by value
-        return None
-
-    def slow_or_failing(state, job) -> dict:
-        import pathlib
-        import time
-
-        from shield_data.errors import LogError
-
-        if job["i"] == 0:
-            time.sleep(1.0)
-        if job["i"] in (0, 1):
-            raise LogError(pathlib.Path(f"log_{job['i']}.mcap"), "bad")
-        return {"i": job["i"]}
-
-    jobs = [{"i": i} for i in range(4)]
-    with pytest.raises(LogError, match="log_0.mcap"):
-        list(RayPool(workers=2).map(no_state, slow_or_failing, jobs, ordered=True))
+    module = sys.modules[__name__]
+    ray_cluster.cloudpickle.register_pickle_by_value(module)  # Ray's workers cannot import this test module
+    try:
+        jobs = [{"i": i} for i in range(4)]
+        with pytest.raises(LogError, match="log_0.mcap"):
+            list(RayPool(workers=2).map(_no_state, _slow_or_failing, jobs, ordered=True))
+    finally:
+        ray_cluster.cloudpickle.unregister_pickle_by_value(module)
