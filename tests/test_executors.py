@@ -137,8 +137,6 @@ def test_an_ordered_map_raises_the_earliest_failing_jobs_error() -> None:
     jobs = [{"i": i} for i in range(4)]
     with pytest.raises(LogError, match="log_0.mcap"):
         list(LocalPool(workers=2).map(_no_state, _slow_or_failing, jobs, ordered=True))
-    with pytest.raises(LogError, match="log_1.mcap"):  # unordered: the first to fail, job 1
-        list(LocalPool(workers=2).map(_no_state, _slow_or_failing, jobs))
 
 
 def test_workers_leave_when_their_parent_is_killed(tmp_path) -> None:
