@@ -21,7 +21,7 @@ import concurrent.futures
 import dataclasses
 import multiprocessing
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import Any, Literal, Protocol
 
 from shield_data.errors import ConfigError, ShieldDataError
@@ -115,7 +115,7 @@ def _ordered(results: Iterator[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:
             nxt += 1
 
 
-def _settle(results: Iterator[tuple[int, Any]], ordered: bool) -> Iterator[tuple[int, dict]]:
+def _settle(results: Generator[tuple[int, Any], None, None], ordered: bool) -> Iterator[tuple[int, dict]]:
     """Yield the jobs' results, raising the first failure met: with ``ordered``, the failure of the earliest
     failing job, after the results of every job before it (whichever job happened to fail first in time),
     so that a run over the same bad inputs always names the same one."""
@@ -125,9 +125,7 @@ def _settle(results: Iterator[tuple[int, Any]], ordered: bool) -> Iterator[tuple
                 raise r.error
             yield i, r
     finally:
-        close = getattr(results, "close", None)
-        if close is not None:
-            close()  # the pool's generator stops submitting and cancels what is still pending
+        results.close()  # the pool's generator stops submitting and cancels what is still pending
 
 
 @dataclasses.dataclass
@@ -202,7 +200,7 @@ class LocalPool:
 
     @staticmethod
     def _run(pool: concurrent.futures.Executor, setup: Callable[[], Any], work: Callable[[Any, dict], dict],
-             jobs: Sequence[dict], window: int) -> Iterator[tuple[int, Any]]:
+             jobs: Sequence[dict], window: int) -> Generator[tuple[int, Any], None, None]:
         pending: dict[concurrent.futures.Future, int] = {}
         nxt = 0
         while nxt < len(jobs) or pending:
@@ -269,7 +267,7 @@ class RayPool:
                 ray.shutdown()
 
     def _run(self, ray: Any, setup: Callable[[], Any], work: Callable[[Any, dict], dict], jobs: Sequence[dict],
-             progress: ProgressSink | None) -> Iterator[tuple[int, Any]]:
+             progress: ProgressSink | None) -> Generator[tuple[int, Any], None, None]:
         task = ray.remote(num_cpus=1, max_retries=0)(run_job)
         setup_ref, work_ref = ray.put(setup), ray.put(work)
         window = _window(max(1, int(ray.cluster_resources().get("CPU", self.workers))))
