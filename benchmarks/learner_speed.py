@@ -279,19 +279,15 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
     """The demo preset's pipeline (``shield_data.demo.run_demo``): 25 scripted demos -> MCAP -> LeRobot,
     then one training run to 99% success each asynchronous and synchronous, the same seed."""
     from shield_data.converters import convert_logs
-    from shield_data.demo import DemoConfig
+    from shield_data.demo import DemoConfig, preset_task, preset_train_config
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.ddpg import DDPGConfig
-    from shield_data.training.loop import TrainConfig, train
+    from shield_data.training.loop import train
 
     dc = DemoConfig(seed=seed)
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="shield-ttt-"))
-    task = get_task(TASK).replace(epsilon=tuple(dc.epsilon))
-    if not dc.yaw_alignment:
-        task = task.replace(demo=tuple(kv for kv in task.demo if kv[0] != "yaw_gain"))
+    task = preset_task(dc)
     env = InsertionEnv(task, MODALITY, robot=dc.robot, sensor_noise=dc.sensor_noise)
     collect(env, make_scripted_policy("scripted", task), episodes=dc.demos, seed=dc.seed, out_dir=tmp / "logs",
             policy_id="scripted")
@@ -299,12 +295,8 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
     convert_logs(tmp / "logs", repo_id=repo_id, root=tmp / "dataset")
     out: dict[str, float] = {}
     for mode, sync in (("async", False), ("sync", True)):
-        cfg = TrainConfig(dataset=tmp / "dataset", repo_id=repo_id, out=tmp / f"run_{mode}", task=task.name,
-                          modality=MODALITY, seed=dc.seed, offline_steps=dc.offline_steps,
-                          online_minutes=online_minutes, robot=dc.robot, epsilon=tuple(dc.epsilon),
-                          sensor_noise=dc.sensor_noise, sync=sync, validation_episodes=dc.validation_episodes,
-                          target_success=dc.validation_target, validation_rounds=dc.validation_rounds,
-                          online_episodes=dc.online_episodes, ddpg=DDPGConfig(hidden=tuple(dc.hidden)))
+        cfg = preset_train_config(dc, dataset=tmp / "dataset", repo_id=repo_id, out=tmp / f"run_{mode}",
+                                  online_minutes=online_minutes, sync=sync)
         s = train(cfg)
         out[f"{mode}_wall_s"] = s["wall_s"]
         out[f"{mode}_online_s"] = s["online_s"]

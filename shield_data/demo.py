@@ -8,9 +8,14 @@ import json
 import pathlib
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from shield_data.errors import ConfigError
 from shield_data.progress_render import ProgressRenderer
+
+if TYPE_CHECKING:
+    from shield_data.sim_collect.tasks import TaskSpec
+    from shield_data.training.loop import TrainConfig
 
 
 @dataclasses.dataclass
@@ -63,6 +68,32 @@ class DemoConfig:
     yaw error (off: the preset has no yaw error, and its measured results table predates it)."""
 
 
+def preset_task(cfg: DemoConfig) -> TaskSpec:
+    """The preset's task: nist-usb at ``cfg.epsilon``, the demonstrator's yaw alignment per ``cfg``."""
+    from shield_data.sim_collect.tasks import get_task
+
+    task = get_task("nist-usb").replace(epsilon=tuple(cfg.epsilon))
+    if not cfg.yaw_alignment:
+        task = task.replace(demo=tuple(kv for kv in task.demo if kv[0] != "yaw_gain"))
+    return task
+
+
+def preset_train_config(cfg: DemoConfig, *, dataset: pathlib.Path, repo_id: str, out: pathlib.Path,
+                        **overrides: object) -> TrainConfig:
+    """The preset's ``TrainConfig`` (learner, budget, validation) on ``dataset``; ``overrides`` for the
+    benchmarks that vary one field (``sync``, ``online_minutes``)."""
+    from shield_data.training.ddpg import DDPGConfig
+    from shield_data.training.loop import TrainConfig
+
+    kw: dict[str, object] = dict(dataset=dataset, repo_id=repo_id, out=out, task="nist-usb", modality="pose-ft", seed=cfg.seed,
+              offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
+              epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise,
+              validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target,
+              validation_rounds=cfg.validation_rounds, online_episodes=cfg.online_episodes,
+              ddpg=DDPGConfig(hidden=tuple(cfg.hidden)))
+    return TrainConfig(**{**kw, **overrides})
+
+
 def _stage(name: str, t0: float) -> None:
     print(f"[{time.perf_counter() - t0:6.1f}s] {name}", file=sys.stderr, flush=True)
 
@@ -73,11 +104,8 @@ def run_demo(cfg: DemoConfig) -> int:
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.sim_collect.tasks import get_task
     from shield_data.training.actor_policy import resolve_policy
-    from shield_data.training.ddpg import DDPGConfig
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
-    from shield_data.training.loop import TrainConfig
     from shield_data.training.population import train_population
     from shield_data.viz import record_episode
 
@@ -87,9 +115,7 @@ def run_demo(cfg: DemoConfig) -> int:
         raise ConfigError("--out", str(out), "exists already and is not empty, not overwriting")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    task = get_task("nist-usb").replace(epsilon=tuple(cfg.epsilon))
-    if not cfg.yaw_alignment:
-        task = task.replace(demo=tuple(kv for kv in task.demo if kv[0] != "yaw_gain"))
+    task = preset_task(cfg)
     env = InsertionEnv(task, "pose-ft", robot=cfg.robot, sensor_noise=cfg.sensor_noise)
     print(f"shield-data demo: task {task.name}, modality pose-ft, reset perturbation epsilon="
           f"{list(task.epsilon)} (x, y, z m; rz rad), {cfg.demos} scripted demos, {cfg.eval_episodes} "
@@ -113,12 +139,7 @@ def run_demo(cfg: DemoConfig) -> int:
     _stage(f"train DDPGfD ({'1 seed' if len(seeds) == 1 else f'{len(seeds)} seeds in parallel'}): "
            f"{cfg.offline_steps} offline updates, then online for up to {cfg.online_minutes} min", t0)
     run_root = out / "run"
-    base = TrainConfig(dataset=ds_root, repo_id=repo_id, out=run_root, task=task.name, modality="pose-ft",
-                       seed=cfg.seed, offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
-                       epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise,
-                       validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target,
-                       validation_rounds=cfg.validation_rounds, online_episodes=cfg.online_episodes,
-                       ddpg=DDPGConfig(hidden=tuple(cfg.hidden)))
+    base = preset_train_config(cfg, dataset=ds_root, repo_id=repo_id, out=run_root)
     with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)
     summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own
