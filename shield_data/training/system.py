@@ -10,9 +10,11 @@ from one ``TrainConfig``; two loops drive them:
   the learner then updates. Bit-reproducible for a seed.
 * ``AsyncLoop`` (the default): the learner updates continuously in this process and publishes weights
   every ``publish_every`` updates; ``--actors N`` actor processes (``actor_process``) roll out the latest
-  weights, log each episode to MCAP and report it; the learner reads the logs into the replay. Heartbeats
-  and deadlines keep a dead or stalled actor from hanging the learner (it is restarted and rejoins); a
-  dead learner stops its actors; Ctrl-C stops everything and leaves a resumable run.
+  weights, log each episode to MCAP and report it; the learner reads the logs into the replay. A
+  validation goes to the validator process (``validator``, started at the first one) with a snapshot of
+  the weights, and the learner goes on updating until its verdict. Heartbeats and deadlines keep a dead or
+  stalled actor or validator from hanging the learner (it is restarted and rejoins); a dead learner stops
+  them; Ctrl-C stops everything and leaves a resumable run.
 
 Both share ``Run``: the bookkeeping of every received episode (replay, curricula, rolling window,
 corrections, checkpoints, the validation that decides what is shipped). ``Run.checkpoint`` saves the full
@@ -29,7 +31,9 @@ import json
 import os
 import pathlib
 import subprocess
+import sys
 import time
+import uuid
 from typing import Any
 
 import numpy as np
@@ -60,6 +64,11 @@ from shield_data.training.features import Featurizer
 from shield_data.training.replay import PrioritizedReplay, Replay, SymmetricReplay, UniformReplay
 from shield_data.training.sac import SACLearner
 from shield_data.training.transport import Heartbeat, ReportTail, WeightStore, read_reports
+from shield_data.training.validator import ALIVE as VALIDATOR_ALIVE
+from shield_data.training.validator import LOG as VALIDATOR_LOG
+from shield_data.training.validator import REPORT as VALIDATOR_REPORT
+from shield_data.training.validator import REQUEST as VALIDATION_REQUEST
+from shield_data.training.validator import VALIDATION_SEED_OFFSET, run_round, validation_actor
 
 CHECKPOINT_DIR = "checkpoint"
 STATE_FILE = "state.json"
@@ -69,10 +78,6 @@ BEST_VALIDATED_FILE = "best_validated_actor.safetensors"
 """In the checkpoint: the best-scoring weights of the validations during training."""
 TRAIN_SEED_OFFSET = 1_000_003
 """Online episode i of a run seeded s is seeded ``episode_seed(s + TRAIN_SEED_OFFSET, i)``."""
-VALIDATION_SEED_OFFSET = 2_000_003
-"""Episode j of validation block b (``validation_episodes`` n each): ``episode_seed(s + VALIDATION_SEED_OFFSET,
-b * n + j)``; disjoint from the training stream and from evaluation seeds, which the caller chooses
-(``shield-data eval --seed``). Each validation takes the next block."""
 
 
 # ------------------------------------------------------------------------------------------- composition
@@ -163,6 +168,8 @@ class Run:
         self.stop_reason = ""
         self.shipped: dict[str, Any] = {}
         self._validator: EpisodeActor | None = None
+        self.validation_pending = False  # a candidate is with the asynchronous loop's validator process
+        self._block_floor = 0  # the first seed block not reserved by a pending validation
         self.loop: Any = None
         self._cpu0 = cpu_seconds()
 
@@ -310,23 +317,46 @@ class Run:
         # The rolling window mixes the weights of many updates; once it is close to the target, the current
         # weights are checked on their own held-out validation seeds, and only a pass ships them.
         trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
-        if full and self.rate >= trigger and st.episodes >= st.next_validation:
-            need = math_ceil(cfg.target_success * cfg.validation_episodes)
-            rounds: list[tuple[int, int]] = []
-            while len(rounds) < cfg.validation_rounds and (not rounds or rounds[-1][0] >= need):
-                rounds.append(self.validate(learner.actor.state_dict(), early_stop=True))
-            k, n = sum(r[0] for r in rounds), sum(r[1] for r in rounds)
-            if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
-                st.best_validated, st.best_validated_at = k / n, row["index"]
-                self.validated_state = {name: w.detach().clone() for name, w in learner.actor.state_dict().items()}
-            scores = ", ".join(f"{a}/{b}" for a, b in rounds)
-            if len(rounds) == cfg.validation_rounds and rounds[-1][0] >= need:
-                self.ship(learner.actor.state_dict(), f"validated at episode {row['index']}: {scores}", k / n)
-                self.stop = StopReason.TARGET
-                self.stop_reason = (f"recent success {self.rate:.2f} >= {trigger} and validation "
-                                    f"{scores} >= {cfg.target_success} on held-out seeds")
+        if full and self.rate >= trigger and st.episodes >= st.next_validation and not self.validation_pending:
+            weights = learner.actor.state_dict()
+            if self.loop is not None and self.loop.validates_aside:  # the learner goes on meanwhile
+                self.loop.request_validation(weights, row["index"])
             else:
-                st.next_validation = st.episodes + max(1, cfg.window // 5)
+                self.judge(self.validate_rounds(weights), weights, row["index"], self.rate)
+
+    def validate_rounds(self, weights: dict[str, torch.Tensor]) -> list[tuple[int, int]]:
+        """Validate ``weights`` in place on up to ``validation_rounds`` fresh blocks, stopping at a failed
+        round; returns each round's (successes, episodes run)."""
+        need = self.need
+        rounds: list[tuple[int, int]] = []
+        while len(rounds) < self.cfg.validation_rounds and (not rounds or rounds[-1][0] >= need):
+            rounds.append(self.validate(weights, early_stop=True))
+        return rounds
+
+    @property
+    def need(self) -> int:
+        """Successes a validation round needs to pass."""
+        return math_ceil(self.cfg.target_success * self.cfg.validation_episodes)
+
+    def judge(self, rounds: list[tuple[int, int]], weights: dict[str, torch.Tensor], index: int,
+              rate: float) -> None:
+        """What validation ``rounds`` of ``weights`` (the actor after episode ``index``, at rolling success
+        ``rate``) decide: the best-scoring validated weights so far, and a pass ships them and stops the run;
+        otherwise the next validation waits ``window // 5`` episodes."""
+        st, cfg = self.state, self.cfg
+        trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
+        k, n = sum(r[0] for r in rounds), sum(r[1] for r in rounds)
+        if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
+            st.best_validated, st.best_validated_at = k / n, index
+            self.validated_state = {name: w.detach().clone() for name, w in weights.items()}
+        scores = ", ".join(f"{a}/{b}" for a, b in rounds)
+        if len(rounds) == cfg.validation_rounds and rounds[-1][0] >= self.need:
+            self.ship(weights, f"validated at episode {index}: {scores}", k / n)
+            self.stop = StopReason.TARGET
+            self.stop_reason = (f"recent success {rate:.2f} >= {trigger} and validation "
+                                f"{scores} >= {cfg.target_success} on held-out seeds")
+        else:
+            st.next_validation = st.episodes + max(1, cfg.window // 5)
 
     # -------------------------------------------------------------------------------------- validation
     def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool,
@@ -341,39 +371,43 @@ class Run:
         if block is None:
             block = self.next_block()
         if self._validator is None:
-            spec = {**self.parts.actor_spec, "corrector": "none", "noise": 0.0}
-            self._validator = build_actor(spec)
+            self._validator = validation_actor(self.parts.actor_spec)
         v = self._validator
         v.load_weights({k: t.detach().clone() for k, t in weights.items()})
-        final = {"epsilon": tuple(self.parts.curriculum.task.target), "action_scale": 1.0}
+        # actors must not take a long validation for a dead learner
+        beat = None if self.loop is None else self.loop.keepalive
+        t = time.perf_counter()
+        k, ran = run_round(v, seed=cfg.seed, block=block, episodes=n, need=self.need, early_stop=early_stop,
+                           options=self.final_options(), on_episode=beat)
+        self.record_validation(block, k, ran, self.parts.learner.steps, time.perf_counter() - t)
+        return k, ran
+
+    def final_options(self) -> dict[str, Any]:
+        """The reset options a validation runs at: the final curriculum level, full action scale."""
+        final: dict[str, Any] = {"epsilon": tuple(self.parts.curriculum.task.target), "action_scale": 1.0}
         if self.parts.curriculum.task.socket is not None:
             final["socket_range"], final["socket_speed"] = self.parts.curriculum.task.socket
-        need = math_ceil(cfg.target_success * n)
-        allowed = n - need
-        k = fails = ran = 0
-        t = time.perf_counter()
-        for j in range(n):
-            r = v.run(index=j, seed=episode_seed(cfg.seed + VALIDATION_SEED_OFFSET, block * n + j), out_path=None,
-                      options=final, meta={"phase": "validation"}).result
-            ran += 1
-            if self.loop is not None:  # actors must not take a long validation for a dead learner
-                self.loop.keepalive()
-            k += int(r.success)
-            fails += int(not r.success)
-            if early_stop and (fails > allowed or k >= need):
-                break
+        return final
+
+    def record_validation(self, block: int, k: int, ran: int, learner_steps: int, seconds: float,
+                          **extra: Any) -> None:
+        """A validation round into the run state, the train log and the progress events."""
         row = {"phase": "validation", "block": block, "successes": k, "episodes": ran,
-               "learner_steps": self.parts.learner.steps,
-               "passed": k >= need, "wall_s": self.elapsed,
-               "seconds": time.perf_counter() - t}
+               "learner_steps": learner_steps, "passed": k >= self.need, "wall_s": self.elapsed,
+               "seconds": seconds, **extra}
         self.state.validations.append(row)
         self.runlog.metrics(row, flush=True)
         self.runlog.event(Note(f"validation: {k}/{ran} on held-out seeds ({'passed' if row['passed'] else 'failed'})"))
-        return k, ran
+
+    def reserve_blocks(self, n: int) -> list[int]:
+        """``n`` fresh seed blocks for a validation that runs elsewhere (the validator process)."""
+        b = self.next_block()
+        self._block_floor = b + n
+        return list(range(b, b + n))
 
     def next_block(self) -> int:
         """The first validation seed block no validation has used (rows from before blocks all used block 0)."""
-        return 1 + max((v.get("block", 0) for v in self.state.validations), default=-1)
+        return max(1 + max((v.get("block", 0) for v in self.state.validations), default=-1), self._block_floor)
 
     def ship(self, weights: dict[str, torch.Tensor], selected: str, success: float) -> None:
         self.shipped = {"weights": {k: v.detach().clone() for k, v in weights.items()}, "selected": selected,
@@ -563,6 +597,9 @@ def math_ceil(x: float) -> int:
 class SyncLoop:
     """Actor and learner alternating in one process (bit-reproducible for a seed)."""
 
+    validates_aside = False
+    """Validations run in place, between episodes."""
+
     def __init__(self, run: Run) -> None:
         self.run = run
         run.loop = self
@@ -637,10 +674,97 @@ class AsyncLoop:
         self._last_pub = -1
         self._control: dict[str, Any] = {}
         self._last_check = 0.0
+        # the validator process (validator.py): started at the first validation, restarted like an actor
+        self.requests = WeightStore(run.cfg.out / VALIDATION_REQUEST)
+        self.validator: subprocess.Popen | None = None
+        self._validator_started = 0.0
+        self._verdicts = ReportTail(run.cfg.out / VALIDATOR_REPORT)
+        self._pending: dict[str, Any] | None = None
+
+    @property
+    def validates_aside(self) -> bool:
+        """Validations go to the validator process (none to run: the window alone decides, in place)."""
+        return self.run.cfg.validation_episodes > 0
 
     def live_pids(self) -> list[int]:
         # a Ray actor's pid is None (its worker may be on another node): its CPU time is not counted
-        return [a.proc.pid for a in self.actors.values() if a.proc.pid is not None and a.proc.poll() is None]
+        pids = [a.proc.pid for a in self.actors.values() if a.proc.pid is not None and a.proc.poll() is None]
+        if self.validator is not None and self.validator.poll() is None:
+            pids.append(self.validator.pid)
+        return pids
+
+    # ----------------------------------------------------------------------------------- validation
+    def request_validation(self, weights: dict[str, torch.Tensor], index: int) -> None:
+        """Hand a snapshot of ``weights`` (the actor after episode ``index``) to the validator process; the
+        learner goes on updating, and ``poll_validator`` takes the verdict."""
+        run, cfg = self.run, self.run.cfg
+        snapshot = {k: v.detach().clone() for k, v in weights.items()}
+        request = {"request": uuid.uuid4().hex, "blocks": run.reserve_blocks(cfg.validation_rounds),
+                   "episodes": cfg.validation_episodes, "need": run.need, "seed": cfg.seed,
+                   "options": run.final_options(), "stop": False}
+        steps = run.parts.learner.steps
+        self._pending = {"request": request, "weights": snapshot, "index": index, "rate": run.rate,
+                         "learner_steps": steps}
+        run.validation_pending = True
+        self.requests.publish(snapshot, version=index, learner_steps=steps, control=request)
+        if self.validator is None:
+            self.start_validator()
+
+    def start_validator(self) -> None:
+        out = self.run.cfg.out
+        with open(out / VALIDATOR_LOG, "ab") as log:
+            self.validator = subprocess.Popen([sys.executable, "-m", "shield_data.training.validator", str(out)],
+                                              stdout=log, stderr=subprocess.STDOUT,
+                                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self._validator_started = time.monotonic()
+
+    def poll_validator(self) -> None:
+        """Take the pending validation's verdict if it has come; restart a dead or stalled validator (it
+        takes the pending request up again from the request file)."""
+        p = self._pending
+        if p is None:
+            return
+        for row in self._verdicts.read():
+            if row.get("request") != p["request"]["request"]:  # a verdict a restarted validator repeated
+                continue
+            run = self.run
+            for r in row["rounds"]:
+                run.record_validation(r["block"], r["successes"], r["episodes"], p["learner_steps"], r["seconds"],
+                                      validator=True)
+            rounds = [(r["successes"], r["episodes"]) for r in row["rounds"]]
+            self._pending, run.validation_pending = None, False
+            run.judge(rounds, p["weights"], p["index"], p["rate"])
+            return
+        v = self.validator
+        if v is None:
+            return
+        up = time.monotonic() - self._validator_started
+        age = Heartbeat.age(self.run.cfg.out / VALIDATOR_ALIVE)
+        limit = max(self.run.cfg.heartbeat_deadline_s, self.STARTUP_S) if age >= up else self.run.cfg.heartbeat_deadline_s
+        dead = v.poll() is not None
+        if dead or (up > limit and age > limit):
+            if not dead:
+                v.kill()
+                v.wait()
+            why = f"exited with code {v.returncode}" if dead else f"stalled: no heartbeat for {age:.0f} s"
+            self.run.runlog.event(Note(f"validator {why}; restarting it"))
+            self.start_validator()
+
+    def stop_validator(self) -> None:
+        v = self.validator
+        if v is None:
+            return
+        if v.poll() is None:
+            v.terminate()
+            try:
+                v.wait(5)
+            except subprocess.TimeoutExpired:
+                v.kill()
+                v.wait()
+        if self._pending is not None:
+            self.run.runlog.event(Note(f"the validation of the actor after episode {self._pending['index']} "
+                                       "was still running at the stop; not counted"))
+            self._pending, self.run.validation_pending = None, False
 
     def keepalive(self) -> None:
         """Tell the actors the learner is alive (during work that is not the update loop)."""
@@ -745,6 +869,9 @@ class AsyncLoop:
                 if run.done():
                     break
                 self.check_actors()
+                self.poll_validator()
+                if run.done():
+                    break
                 if run.learn(self.POLL_UPDATES) is None:  # --no-demos: waiting for a batch of transitions
                     time.sleep(0.01)
                 # a changed control block (corrections left, curriculum) goes out at once, not k updates later
@@ -754,11 +881,13 @@ class AsyncLoop:
             self.shutdown()
 
     def shutdown(self) -> None:
-        """Publish the stop flag, give the actors a moment to finish, then end them; take what they sent."""
+        """Publish the stop flag, give the actors a moment to finish, then end them and the validator; take
+        what the actors sent."""
         try:
             self.store.publish_control({"stop": True})
         except OSError:
             pass
+        self.stop_validator()
         t = time.monotonic()
         for a in self.actors.values():
             while a.proc.poll() is None and time.monotonic() - t < 10:
@@ -809,4 +938,5 @@ def seeds_disjoint(seed: int, n: int) -> bool:
     return not (a & b)
 
 
-__all__ = ["AsyncLoop", "Parts", "Run", "SyncLoop", "build_parts", "check_resumable", "make_replay"]
+__all__ = ["VALIDATION_SEED_OFFSET", "AsyncLoop", "Parts", "Run", "SyncLoop", "build_parts", "check_resumable",
+           "make_replay"]

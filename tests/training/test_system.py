@@ -323,3 +323,83 @@ def test_ctrl_c_leaves_a_resumable_run(dataset, tmp_path) -> None:
     assert len(online_rows(run)) > rows_before.count('"online"')
     assert summary["replay_size"] == dataset.logs.steps + logged_steps(run)
     assert_books_match_the_logs(run, summary)
+
+
+# ------------------------------------------------------------------------------------------ validator
+VALIDATOR_MODULE = "shield_data.training.validator"
+
+
+def module_pids(module: str, run_dir: pathlib.Path) -> list[int]:
+    """Live processes running ``python -m module`` on ``run_dir`` (by their command line)."""
+    pids = []
+    for d in pathlib.Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            args = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if module.encode() in args and str(run_dir).encode() in args:
+            pids.append(int(d.name))
+    return sorted(pids)
+
+
+def test_async_validation_runs_beside_the_learner(dataset, tmp_path) -> None:
+    """The asynchronous loop hands a validation to the validator process: the learner keeps updating
+    meanwhile, the pass ships the snapshot that was validated (not the learner's later weights), and the
+    process's rounds are what the in-place validation gives for those weights on those seed blocks."""
+    from shield_data.training.transport import WeightStore, read_reports
+    from shield_data.training.validator import run_round, validation_actor
+
+    out = tmp_path / "aside"
+    s = train(config(small(dataset, out, online_episodes=200, validate_at=0.0, target_success=0.0,
+                           validation_episodes=3, validation_rounds=2)))
+    assert s["stop"] == "target" and s["mode"] == "async"
+    vals = s["validations"]
+    assert [v["block"] for v in vals] == [0, 1] and all(v["validator"] and v["passed"] for v in vals)
+    verdicts = read_reports(out / "actors" / "validator.jsonl")
+    assert len(verdicts) == 1 and [r["block"] for r in verdicts[0]["rounds"]] == [0, 1]
+    assert s["learner_steps"] > vals[0]["learner_steps"]  # the learner went on while the validator worked
+    shipped = load_file(str(out / "actor.safetensors"))
+    validated = load_file(str(out / "checkpoint" / "best_validated_actor.safetensors"))
+    requested, meta = WeightStore(out / "live" / "validation.safetensors").read()
+    for k in shipped:
+        np.testing.assert_array_equal(shipped[k].numpy(), validated[k].numpy())
+        np.testing.assert_array_equal(shipped[k].numpy(), requested[k].numpy())
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    final = load_file(str(out / "checkpoint" / state["learner"]))
+    assert any(not np.array_equal(final[f"actor/{k}"].numpy(), shipped[k].numpy()) for k in shipped)
+    spec = json.loads((out / "live" / "actor_spec.json").read_text())
+    actor = validation_actor(spec)
+    actor.load_weights(shipped)
+    req = meta["control"]
+    for r in verdicts[0]["rounds"]:
+        assert run_round(actor, seed=0, block=r["block"], episodes=3, need=req["need"], early_stop=True,
+                         options=req["options"]) == (r["successes"], r["episodes"])
+    assert not module_pids(VALIDATOR_MODULE, out)  # ended with the run
+
+
+def test_a_killed_validator_is_restarted_and_its_verdict_still_comes(dataset, tmp_path) -> None:
+    import threading
+
+    out = tmp_path / "killed"
+    killed: list[int] = []
+
+    def kill_the_first_validator() -> None:
+        t = time.monotonic()
+        while time.monotonic() - t < 120:
+            pids = module_pids(VALIDATOR_MODULE, out)
+            if pids:  # at once: it is still importing, far from a verdict
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+                return
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=kill_the_first_validator, daemon=True)
+    watcher.start()
+    s = train(config(small(dataset, out, online_episodes=400, validate_at=0.0, target_success=0.0,
+                           validation_episodes=3)))
+    watcher.join(5)
+    assert killed and s["stop"] == "target"
+    assert "validator exited with code -9; restarting it" in (out / "progress.jsonl").read_text()
+    assert [v["validator"] for v in s["validations"]] == [True]
