@@ -16,7 +16,9 @@
   interferes otherwise (caches, memory bandwidth, the logging disk).
 * ``--time-to-target`` (off by default; ~10+ minutes): the demo preset (25 scripted demos, floating plug,
   no sensor noise, epsilon (1.5, 1.5, 1) mm, its learner sizes and validation) trained until an actor passes
-  validation, asynchronous vs ``--sync``, the same seed, in wall seconds and env steps.
+  validation, asynchronous vs ``--sync``, the same seed, in wall seconds and env steps, and env steps per
+  wall second (the throughput; wall = env steps needed / throughput). One seed per call: the env steps a
+  run needs vary 2x between runs of either mode, so compare modes over many seeds (docs/benchmarks.md).
 
 Every process uses ``torch.set_num_threads(1)``. Prints ``name: value`` lines and ends with the headline
 ``ratio: R`` (the learner ratio).
@@ -307,6 +309,11 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
         out[f"{mode}_stop"] = s["stop"]
     out["async_over_sync_wall"] = out["async_wall_s"] / out["sync_wall_s"]
     out["async_over_sync_env_steps"] = out["async_env_steps"] / max(1, out["sync_env_steps"])
+    # wall = env steps needed / env steps per wall second: the second factor is the system's throughput
+    # (steady from seed to seed), the first the learning's luck (it varies 2x between runs of either mode)
+    for mode in ("async", "sync"):
+        out[f"{mode}_env_steps_per_wall_s"] = out[f"{mode}_env_steps"] / out[f"{mode}_wall_s"]
+    out["async_over_sync_env_steps_per_wall_s"] = out["async_env_steps_per_wall_s"] / out["sync_env_steps_per_wall_s"]
     return out
 
 
