@@ -227,7 +227,9 @@ def test_final_states_equal_line_by_line_reading(name, tmp_path) -> None:
         assert str(err.value) == str(exc)
         return
     got = final_states(tmp_path)
-    if name in ("plain", "blank and CRLF lines", "repeated episode", "NaN"):  # these take the fast path
+    # Standard JSON takes the fast path. NaN is not JSON: pyarrow's reader took it up to 26 and refuses it
+    # from 27, where the line-by-line reading gives the same states (asserted below either way).
+    if name in ("plain", "blank and CRLF lines", "repeated episode"):
         from shield_data.datasets.format import _final_states_arrow
 
         assert _final_states_arrow(tmp_path / schema.SHIELD_EPISODES_FILE) is not None
