@@ -61,8 +61,8 @@ def _terminal_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def actor_pids(run_dir: pathlib.Path) -> list[int]:
-    """Live actor processes of a run (by their command line; zombies have none)."""
+def module_pids(module: str, run_dir: pathlib.Path) -> list[int]:
+    """Live processes running ``python -m module`` on ``run_dir`` (by their command line; zombies have none)."""
     pids = []
     for d in pathlib.Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -71,9 +71,14 @@ def actor_pids(run_dir: pathlib.Path) -> list[int]:
             args = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if ACTOR_MODULE.encode() in args and str(run_dir).encode() in args:
+        if module.encode() in args and str(run_dir).encode() in args:
             pids.append(int(d.name))
     return sorted(pids)
+
+
+def actor_pids(run_dir: pathlib.Path) -> list[int]:
+    """Live actor processes of a run."""
+    return module_pids(ACTOR_MODULE, run_dir)
 
 
 def wait_for(cond, timeout: float, what: str, proc: subprocess.Popen | None = None, out: pathlib.Path | None = None):
@@ -327,21 +332,6 @@ def test_ctrl_c_leaves_a_resumable_run(dataset, tmp_path) -> None:
 
 # ------------------------------------------------------------------------------------------ validator
 VALIDATOR_MODULE = "shield_data.training.validator"
-
-
-def module_pids(module: str, run_dir: pathlib.Path) -> list[int]:
-    """Live processes running ``python -m module`` on ``run_dir`` (by their command line)."""
-    pids = []
-    for d in pathlib.Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            args = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if module.encode() in args and str(run_dir).encode() in args:
-            pids.append(int(d.name))
-    return sorted(pids)
 
 
 def test_async_validation_runs_beside_the_learner(dataset, tmp_path) -> None:
