@@ -342,7 +342,8 @@ def test_async_validation_runs_beside_the_learner(dataset, tmp_path) -> None:
     from shield_data.training.validator import run_round, validation_actor
 
     out = tmp_path / "aside"
-    s = train(config(small(dataset, out, online_episodes=200, validate_at=0.0, target_success=0.0,
+    # the episode cap only has to outlast the validator's start (imports, its sim): the verdict stops the run
+    s = train(config(small(dataset, out, online_episodes=2000, validate_at=0.0, target_success=0.0,
                            validation_episodes=3, validation_rounds=2)))
     assert s["stop"] == "target" and s["mode"] == "async"
     vals = s["validations"]
@@ -387,7 +388,7 @@ def test_a_killed_validator_is_restarted_and_its_verdict_still_comes(dataset, tm
 
     watcher = threading.Thread(target=kill_the_first_validator, daemon=True)
     watcher.start()
-    s = train(config(small(dataset, out, online_episodes=400, validate_at=0.0, target_success=0.0,
+    s = train(config(small(dataset, out, online_episodes=2000, validate_at=0.0, target_success=0.0,
                            validation_episodes=3)))
     watcher.join(5)
     assert killed and s["stop"] == "target"
