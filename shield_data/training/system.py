@@ -316,8 +316,7 @@ class Run:
             self.checkpoint()
         # The rolling window mixes the weights of many updates; once it is close to the target, the current
         # weights are checked on their own held-out validation seeds, and only a pass ships them.
-        trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
-        if full and self.rate >= trigger and st.episodes >= st.next_validation and not self.validation_pending:
+        if full and self.rate >= self.trigger and st.episodes >= st.next_validation and not self.validation_pending:
             weights = learner.actor.state_dict()
             if self.loop is not None and self.loop.validates_aside:  # the learner goes on meanwhile
                 self.loop.request_validation(weights, row["index"])
@@ -334,6 +333,11 @@ class Run:
         return rounds
 
     @property
+    def trigger(self) -> float:
+        """The rolling success (full window) at which the current weights are validated."""
+        return self.cfg.validate_at if self.cfg.validation_episodes > 0 else self.cfg.target_success
+
+    @property
     def need(self) -> int:
         """Successes a validation round needs to pass."""
         return math_ceil(self.cfg.target_success * self.cfg.validation_episodes)
@@ -344,7 +348,6 @@ class Run:
         ``rate``) decide: the best-scoring validated weights so far, and a pass ships them and stops the run;
         otherwise the next validation waits ``window // 5`` episodes."""
         st, cfg = self.state, self.cfg
-        trigger = cfg.validate_at if cfg.validation_episodes > 0 else cfg.target_success
         k, n = sum(r[0] for r in rounds), sum(r[1] for r in rounds)
         if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
             st.best_validated, st.best_validated_at = k / n, index
@@ -353,7 +356,7 @@ class Run:
         if len(rounds) == cfg.validation_rounds and rounds[-1][0] >= self.need:
             self.ship(weights, f"validated at episode {index}: {scores}", k / n)
             self.stop = StopReason.TARGET
-            self.stop_reason = (f"recent success {rate:.2f} >= {trigger} and validation "
+            self.stop_reason = (f"recent success {rate:.2f} >= {self.trigger} and validation "
                                 f"{scores} >= {cfg.target_success} on held-out seeds")
         else:
             st.next_validation = st.episodes + max(1, cfg.window // 5)
@@ -586,6 +589,18 @@ def proc_cpu_seconds(pid: int) -> float:
         return 0.0
 
 
+def end_process(proc: Any) -> None:
+    """End a process still running (a ``subprocess.Popen`` or a launcher's handle): SIGTERM, then SIGKILL
+    if it has not exited within 5 s."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def math_ceil(x: float) -> int:
     """ceil with a tolerance, so 0.99 * 100 is 99."""
     import math
@@ -719,8 +734,8 @@ class AsyncLoop:
         self._validator_started = time.monotonic()
 
     def poll_validator(self) -> None:
-        """Take the pending validation's verdict if it has come; restart a dead or stalled validator (it
-        takes the pending request up again from the request file)."""
+        """Take the pending validation's verdict if it has come (``check_actors`` restarts a validator that
+        died or stalled meanwhile)."""
         p = self._pending
         if p is None:
             return
@@ -735,32 +750,11 @@ class AsyncLoop:
             self._pending, run.validation_pending = None, False
             run.judge(rounds, p["weights"], p["index"], p["rate"])
             return
-        v = self.validator
-        if v is None:
-            return
-        up = time.monotonic() - self._validator_started
-        age = Heartbeat.age(self.run.cfg.out / VALIDATOR_ALIVE)
-        limit = max(self.run.cfg.heartbeat_deadline_s, self.STARTUP_S) if age >= up else self.run.cfg.heartbeat_deadline_s
-        dead = v.poll() is not None
-        if dead or (up > limit and age > limit):
-            if not dead:
-                v.kill()
-                v.wait()
-            why = f"exited with code {v.returncode}" if dead else f"stalled: no heartbeat for {age:.0f} s"
-            self.run.runlog.event(Note(f"validator {why}; restarting it"))
-            self.start_validator()
 
     def stop_validator(self) -> None:
-        v = self.validator
-        if v is None:
+        if self.validator is None:
             return
-        if v.poll() is None:
-            v.terminate()
-            try:
-                v.wait(5)
-            except subprocess.TimeoutExpired:
-                v.kill()
-                v.wait()
+        end_process(self.validator)
         if self._pending is not None:
             self.run.runlog.event(Note(f"the validation of the actor after episode {self._pending['index']} "
                                        "was still running at the stop; not counted"))
@@ -796,26 +790,37 @@ class AsyncLoop:
         if now - self._last_check < 0.5:
             return
         self._last_check = now
-        deadline = self.run.cfg.heartbeat_deadline_s
         for a in list(self.actors.values()):
-            dead = a.proc.poll() is not None
-            age = Heartbeat.age(actor_alive(self.run.cfg.out, a.actor_id))
-            up = now - a.started
-            # no beat since it was spawned: still starting (imports, sim), given the longer STARTUP_S
-            limit = max(deadline, self.STARTUP_S) if age >= up else deadline
-            stalled = not dead and up > limit and age > limit
-            if dead or stalled:
-                if stalled:
-                    a.proc.kill()
-                    a.proc.wait()
-                why = (f"exited with code {a.proc.returncode}" if dead else f"stalled: no heartbeat for {age:.0f} s")
-                if dead and getattr(a.proc, "error", None):  # a Ray actor: what ended it
-                    why += f" ({a.proc.error})"
+            why = self._gone(a.proc, a.started, actor_alive(self.run.cfg.out, a.actor_id))
+            if why:
                 self.run.runlog.event(Note(f"actor {a.actor_id} {why}; restarting it"))
                 self.run.state.actor_restarts += 1
                 self.drain(a)
                 self.take_torn(a.actor_id)
                 self.spawn(a.actor_id)
+        if self._pending is not None and self.validator is not None:  # it takes the request up again
+            why = self._gone(self.validator, self._validator_started, self.run.cfg.out / VALIDATOR_ALIVE)
+            if why:
+                self.run.runlog.event(Note(f"validator {why}; restarting it"))
+                self.start_validator()
+
+    def _gone(self, proc: Any, started: float, alive: pathlib.Path) -> str:
+        """Why a process must be restarted: it exited, or its heartbeat is older than the deadline (it is
+        killed then); "" while it lives and beats."""
+        if proc.poll() is not None:
+            why = f"exited with code {proc.returncode}"
+            if getattr(proc, "error", None):  # a Ray actor: what ended it
+                why += f" ({proc.error})"
+            return why
+        deadline = self.run.cfg.heartbeat_deadline_s
+        age, up = Heartbeat.age(alive), time.monotonic() - started
+        # no beat since it was spawned: still starting (imports, sim), given the longer STARTUP_S
+        limit = max(deadline, self.STARTUP_S) if age >= up else deadline
+        if up > limit and age > limit:
+            proc.kill()
+            proc.wait()
+            return f"stalled: no heartbeat for {age:.0f} s"
+        return ""
 
     def take_torn(self, actor_id: int) -> None:
         """The log a dead actor left mid-episode (unreported) into the books as what it recorded, so no
@@ -892,13 +897,7 @@ class AsyncLoop:
         for a in self.actors.values():
             while a.proc.poll() is None and time.monotonic() - t < 10:
                 time.sleep(0.02)
-            if a.proc.poll() is None:
-                a.proc.terminate()
-                try:
-                    a.proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    a.proc.kill()
-                    a.proc.wait()
+            end_process(a.proc)
         if self.launcher is not None:
             self.launcher.close()
         # the episodes they finished meanwhile are logged and reported: into the books (not past the stop)
