@@ -17,8 +17,10 @@
 * ``--time-to-target`` (off by default; ~10+ minutes): the demo preset (25 scripted demos, floating plug,
   no sensor noise, epsilon (1.5, 1.5, 1) mm, its learner sizes and validation) trained until an actor passes
   validation, asynchronous vs ``--sync``, the same seed, in wall seconds and env steps, and env steps per
-  wall second (the throughput; wall = env steps needed / throughput). One seed per call: the env steps a
-  run needs vary 2x between runs of either mode, so compare modes over many seeds (docs/benchmarks.md).
+  wall second (the throughput; wall = env steps needed / throughput), and each shipped actor on 500
+  held-out episodes (``--eval-episodes``). One seed per call: the env steps a run needs vary 2x between
+  runs of either mode, so compare modes over many seeds (docs/benchmarks.md); ``--modes async`` runs one
+  mode only (several draws of the nondeterministic asynchronous run against one of the synchronous one).
 
 Every process uses ``torch.set_num_threads(1)``. Prints ``name: value`` lines and ends with the headline
 ``ratio: R`` (the learner ratio).
@@ -277,18 +279,25 @@ def bench_actor(episodes: list, n_episodes: int, repeats: int) -> dict[str, floa
 
 
 # ------------------------------------------------------------------------------------ time to target
-def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
+def time_to_target(seed: int, online_minutes: float, modes: tuple[str, ...] = ("async", "sync"),
+                   eval_episodes: int = 500, keep: pathlib.Path | None = None) -> dict[str, float]:
     """The demo preset's pipeline (``shield_data.demo.run_demo``): 25 scripted demos -> MCAP -> LeRobot,
-    then one training run to 99% success each asynchronous and synchronous, the same seed."""
+    then one training run to 99% success per mode (asynchronous, synchronous), the same seed; each shipped
+    actor is then evaluated on ``eval_episodes`` held-out episodes (the demo's evaluation seeds). ``keep``:
+    leave the runs there (else a temporary directory, removed)."""
     from shield_data.converters import convert_logs
     from shield_data.demo import DemoConfig, preset_task, preset_train_config
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
+    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.evaluate import evaluate_policy, wilson_interval
     from shield_data.training.loop import train
 
     dc = DemoConfig(seed=seed)
-    tmp = pathlib.Path(tempfile.mkdtemp(prefix="shield-ttt-"))
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=False)  # refuses an existing directory
+    tmp = keep or pathlib.Path(tempfile.mkdtemp(prefix="shield-ttt-"))
     task = preset_task(dc)
     env = InsertionEnv(task, MODALITY, robot=dc.robot, sensor_noise=dc.sensor_noise)
     collect(env, make_scripted_policy("scripted", task), episodes=dc.demos, seed=dc.seed, out_dir=tmp / "logs",
@@ -296,9 +305,10 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
     repo_id = "local/nist-usb-demos"
     convert_logs(tmp / "logs", repo_id=repo_id, root=tmp / "dataset")
     out: dict[str, float] = {}
-    for mode, sync in (("async", False), ("sync", True)):
-        cfg = preset_train_config(dc, dataset=tmp / "dataset", repo_id=repo_id, out=tmp / f"run_{mode}",
-                                  online_minutes=online_minutes, sync=sync)
+    for mode in modes:
+        run = tmp / f"run_{mode}"
+        cfg = preset_train_config(dc, dataset=tmp / "dataset", repo_id=repo_id, out=run,
+                                  online_minutes=online_minutes, sync=mode == "sync")
         s = train(cfg)
         out[f"{mode}_wall_s"] = s["wall_s"]
         out[f"{mode}_online_s"] = s["online_s"]
@@ -307,13 +317,21 @@ def time_to_target(seed: int, online_minutes: float) -> dict[str, float]:
         out[f"{mode}_learner_steps"] = s["learner_steps"]
         out[f"{mode}_final_window_success"] = s["final_window_success"]
         out[f"{mode}_stop"] = s["stop"]
-    out["async_over_sync_wall"] = out["async_wall_s"] / out["sync_wall_s"]
-    out["async_over_sync_env_steps"] = out["async_env_steps"] / max(1, out["sync_env_steps"])
-    # wall = env steps needed / env steps per wall second: the second factor is the system's throughput
-    # (steady from seed to seed), the first the learning's luck (it varies 2x between runs of either mode)
-    for mode in ("async", "sync"):
-        out[f"{mode}_env_steps_per_wall_s"] = out[f"{mode}_env_steps"] / out[f"{mode}_wall_s"]
-    out["async_over_sync_env_steps_per_wall_s"] = out["async_env_steps_per_wall_s"] / out["sync_env_steps_per_wall_s"]
+        # wall = env steps needed / env steps per wall second: the second factor is the system's throughput
+        # (steady from seed to seed), the first the learning's luck (it varies 2x between runs of either mode)
+        out[f"{mode}_env_steps_per_wall_s"] = s["env_steps"] / s["wall_s"]
+        if eval_episodes:  # what the stop shipped, on episodes neither training nor validation saw
+            policy, _ = resolve_policy(str(run), task)
+            r = evaluate_policy(env, policy, episodes=eval_episodes, seed=dc.seed + 100_000, policy_id=mode)
+            lo, hi = wilson_interval(r["successes"], r["episodes"])
+            out[f"{mode}_heldout"] = f"{r['successes']}/{r['episodes']} [{100 * lo:.1f}, {100 * hi:.1f}]"
+    if {"async", "sync"} <= set(modes):
+        out["async_over_sync_wall"] = out["async_wall_s"] / out["sync_wall_s"]
+        out["async_over_sync_env_steps"] = out["async_env_steps"] / max(1, out["sync_env_steps"])
+        out["async_over_sync_env_steps_per_wall_s"] = (out["async_env_steps_per_wall_s"]
+                                                       / out["sync_env_steps_per_wall_s"])
+    if keep is None:
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
@@ -333,6 +351,11 @@ def main() -> None:
     ap.add_argument("--time-to-target", action="store_true", help="also train the demo preset to 99%% async and "
                                                                   "sync (long: ~10+ minutes)")
     ap.add_argument("--online-minutes", type=float, default=11.0, help="online budget of each time-to-target run")
+    ap.add_argument("--modes", default="async,sync", help="time-to-target modes, in order: async,sync")
+    ap.add_argument("--eval-episodes", type=int, default=500,
+                    help="held-out episodes evaluating each time-to-target run's shipped actor (0: none)")
+    ap.add_argument("--keep", type=pathlib.Path, default=None,
+                    help="keep the time-to-target runs in this new directory (else removed)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     _torch_setup()
@@ -347,7 +370,10 @@ def main() -> None:
         ar = bench_actor(episodes, args.actor_episodes, args.actor_repeats)
         _print(ar)
     if args.time_to_target:
-        _print(time_to_target(args.seed, args.online_minutes))
+        modes = tuple(m.strip() for m in args.modes.split(","))
+        if not modes or not set(modes) <= {"async", "sync"}:
+            raise SystemExit(f"--modes {args.modes!r}: expected async, sync or async,sync")
+        _print(time_to_target(args.seed, args.online_minutes, modes, args.eval_episodes, args.keep))
     print(f"ratio: {lr['learner_ratio']:.3f}")
 
 

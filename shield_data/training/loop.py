@@ -123,6 +123,10 @@ class TrainConfig:
         validation_rounds: fresh blocks of ``validation_episodes`` the weights must pass in a row to ship (the
             later ones confirm the first: a policy just under the target that passes one block by luck
             seldom passes two).
+        revalidate_after: online episodes from a failed validation to the next one. None: ``window // 5``
+            where a validation stops the learner (``--sync``), and 0 where the validator process runs it
+            beside the learner (the asynchronous loop: a validation there costs the learner nothing, so the
+            newest weights are taken as soon as the last verdict comes).
         log_online: write every online episode to ``out/online_logs`` as MCAP (the asynchronous system's
             transport: always on there).
         sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).
@@ -170,6 +174,7 @@ class TrainConfig:
     validation_episodes: int = 200
     validate_at: float = 0.9
     validation_rounds: int = 1
+    revalidate_after: int | None = None
     log_online: bool = True
     sensor_noise: bool = True
     checkpoint_every: int = 10
@@ -226,6 +231,8 @@ class TrainConfig:
         for f in ("offline_steps", "online_episodes", "validation_episodes", "correction_budget"):
             if getattr(self, f) < 0:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")
+        if self.revalidate_after is not None and self.revalidate_after < 0:
+            raise ConfigError("revalidate_after", self.revalidate_after, "must be >= 0 (or unset)")
         for f in ("online_minutes", "updates_per_step"):
             if not getattr(self, f) >= 0:
                 raise ConfigError(f, getattr(self, f), "must be >= 0")

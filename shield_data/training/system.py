@@ -337,16 +337,24 @@ class Run:
         """The rolling success (full window) at which the current weights are validated."""
         return self.cfg.validate_at if self.cfg.validation_episodes > 0 else self.cfg.target_success
 
+    def revalidate_after(self, aside: bool) -> int:
+        """Episodes from a failed validation to the next: ``cfg.revalidate_after``, else none after one the
+        validator process ran beside the learner and ``window // 5`` after one that stopped it."""
+        if self.cfg.revalidate_after is not None:
+            return self.cfg.revalidate_after
+        return 0 if aside else max(1, self.cfg.window // 5)
+
     @property
     def need(self) -> int:
         """Successes a validation round needs to pass."""
         return math_ceil(self.cfg.target_success * self.cfg.validation_episodes)
 
     def judge(self, rounds: list[tuple[int, int]], weights: dict[str, torch.Tensor], index: int,
-              rate: float) -> None:
+              rate: float, *, aside: bool = False) -> None:
         """What validation ``rounds`` of ``weights`` (the actor after episode ``index``, at rolling success
         ``rate``) decide: the best-scoring validated weights so far, and a pass ships them and stops the run;
-        otherwise the next validation waits ``window // 5`` episodes."""
+        otherwise the next validation waits ``revalidate_after`` episodes (``aside``: the validator process
+        ran them beside the learner)."""
         st, cfg = self.state, self.cfg
         k, n = sum(r[0] for r in rounds), sum(r[1] for r in rounds)
         if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
@@ -359,7 +367,7 @@ class Run:
             self.stop_reason = (f"recent success {rate:.2f} >= {self.trigger} and validation "
                                 f"{scores} >= {cfg.target_success} on held-out seeds")
         else:
-            st.next_validation = st.episodes + max(1, cfg.window // 5)
+            st.next_validation = st.episodes + self.revalidate_after(aside)
 
     # -------------------------------------------------------------------------------------- validation
     def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool,
@@ -748,7 +756,7 @@ class AsyncLoop:
                                       validator=True)
             rounds = [(r["successes"], r["episodes"]) for r in row["rounds"]]
             self._pending, run.validation_pending = None, False
-            run.judge(rounds, p["weights"], p["index"], p["rate"])
+            run.judge(rounds, p["weights"], p["index"], p["rate"], aside=True)
             return
 
     def stop_validator(self) -> None:

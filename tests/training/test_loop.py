@@ -166,6 +166,37 @@ def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
     assert run.control()["allowed_env_steps"] == 256 + task.max_steps
 
 
+@pytest.mark.parametrize("kw, aside, wait", [({}, False, 20), ({}, True, 0), ({"revalidate_after": 7}, True, 7),
+                                            ({"revalidate_after": 0}, False, 0)])
+def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, aside, wait) -> None:
+    """After a failed validation the next waits ``window // 5`` episodes where validating stopped the learner,
+    none where the validator process ran it beside the learner, and ``revalidate_after`` when it is set; a
+    pass ships the weights and stops the run either way."""
+    import torch
+
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.demos import DemoSource
+    from shield_data.training.features import Featurizer
+    from shield_data.training.system import Run, build_parts
+
+    cfg = _no_demos(tmp_path, validation_episodes=200, target_success=0.995, window=100, **kw)
+    run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task)), None, {})
+    run.state.episodes = 130
+    weights = {"w": torch.ones(2)}
+    run.judge([(198, 200)], weights, 129, 0.93, aside=aside)
+    assert run.stop is None and run.state.next_validation == 130 + wait
+    assert run.state.best_validated == 198 / 200 and run.shipped == {}
+    run.judge([(199, 200)], weights, 140, 0.95, aside=aside)
+    assert run.stop is not None and run.stop.value == "target" and run.shipped["success"] == 199 / 200
+
+
+def test_revalidate_after_must_not_be_negative(tmp_path) -> None:
+    from shield_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="^revalidate_after=-1: must be >= 0"):
+        _no_demos(tmp_path, revalidate_after=-1)
+
+
 @pytest.mark.parametrize("kw, flag", [({"dataset": "ds"}, "--dataset"), ({"repo_id": "me/x"}, "--repo-id"),
                                       ({"offline_steps": 10}, "--offline-steps")])
 def test_no_demos_refuses_what_contradicts_it(tmp_path, kw, flag) -> None:
