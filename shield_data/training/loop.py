@@ -123,10 +123,9 @@ class TrainConfig:
         validation_rounds: fresh blocks of ``validation_episodes`` the weights must pass in a row to ship (the
             later ones confirm the first: a policy just under the target that passes one block by luck
             seldom passes two).
-        revalidate_after: online episodes from a failed validation to the next one. None: ``window // 5``
-            where a validation stops the learner (``--sync``), and 0 where the validator process runs it
-            beside the learner (the asynchronous loop: a validation there costs the learner nothing, so the
-            newest weights are taken as soon as the last verdict comes).
+        revalidate_after: online episodes from the start of a failed validation to the start of the next
+            (None: ``window // 5``). The validator process's verdict comes some episodes after its start (the
+            learner went on); the next validation starts at once when they are more than this.
         log_online: write every online episode to ``out/online_logs`` as MCAP (the asynchronous system's
             transport: always on there).
         sensor_noise: apply the env's default sensor noise online (``sim_collect.noise.SensorNoise``).

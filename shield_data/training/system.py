@@ -281,6 +281,11 @@ class Run:
         a = str(row.get("actor", 0))
         st.takeovers_by_actor[a] = st.takeovers_by_actor.get(a, 0) + int(row.get("takeovers", 0))
         st.correction_steps += int(row.get("correction_steps", 0))
+        # only an episode run at the curricula's current levels counts towards their promotion and the window:
+        # an asynchronous actor's episode may have started before the last promotion reached it
+        ran_at = (row.get("level", cur.level), row.get("options", {}).get("action_scale", cur.action.scale))
+        if ran_at != (cur.level, cur.action.scale):
+            return
         at_final = cur.final
         for note in cur.update(row["success"]):
             self.runlog.event(Note(f"curriculum: {note}"))
@@ -337,24 +342,18 @@ class Run:
         """The rolling success (full window) at which the current weights are validated."""
         return self.cfg.validate_at if self.cfg.validation_episodes > 0 else self.cfg.target_success
 
-    def revalidate_after(self, aside: bool) -> int:
-        """Episodes from a failed validation to the next: ``cfg.revalidate_after``, else none after one the
-        validator process ran beside the learner and ``window // 5`` after one that stopped it."""
-        if self.cfg.revalidate_after is not None:
-            return self.cfg.revalidate_after
-        return 0 if aside else max(1, self.cfg.window // 5)
-
     @property
     def need(self) -> int:
         """Successes a validation round needs to pass."""
         return math_ceil(self.cfg.target_success * self.cfg.validation_episodes)
 
     def judge(self, rounds: list[tuple[int, int]], weights: dict[str, torch.Tensor], index: int,
-              rate: float, *, aside: bool = False) -> None:
+              rate: float, *, started: int | None = None) -> None:
         """What validation ``rounds`` of ``weights`` (the actor after episode ``index``, at rolling success
         ``rate``) decide: the best-scoring validated weights so far, and a pass ships them and stops the run;
-        otherwise the next validation waits ``revalidate_after`` episodes (``aside``: the validator process
-        ran them beside the learner)."""
+        otherwise the next validation may start ``revalidate_after`` episodes after this one started
+        (``started``: the episode count then, where the validator process ran it beside the learner; None: now,
+        where it stopped the learner)."""
         st, cfg = self.state, self.cfg
         k, n = sum(r[0] for r in rounds), sum(r[1] for r in rounds)
         if k / n > st.best_validated:  # early-stopped: a better actor runs longer before its failures end it
@@ -367,7 +366,8 @@ class Run:
             self.stop_reason = (f"recent success {rate:.2f} >= {self.trigger} and validation "
                                 f"{scores} >= {cfg.target_success} on held-out seeds")
         else:
-            st.next_validation = st.episodes + self.revalidate_after(aside)
+            gap = cfg.revalidate_after if cfg.revalidate_after is not None else max(1, cfg.window // 5)
+            st.next_validation = (st.episodes if started is None else started) + gap
 
     # -------------------------------------------------------------------------------------- validation
     def validate(self, weights: dict[str, torch.Tensor], *, early_stop: bool,
@@ -727,7 +727,7 @@ class AsyncLoop:
                    "options": run.final_options(), "stop": False}
         steps = run.parts.learner.steps
         self._pending = {"request": request, "weights": snapshot, "index": index, "rate": run.rate,
-                         "learner_steps": steps}
+                         "learner_steps": steps, "episodes": run.state.episodes}
         run.validation_pending = True
         self.requests.publish(snapshot, version=index, learner_steps=steps, control=request)
         if self.validator is None:
@@ -756,7 +756,7 @@ class AsyncLoop:
                                       validator=True)
             rounds = [(r["successes"], r["episodes"]) for r in row["rounds"]]
             self._pending, run.validation_pending = None, False
-            run.judge(rounds, p["weights"], p["index"], p["rate"], aside=True)
+            run.judge(rounds, p["weights"], p["index"], p["rate"], started=p["episodes"])
             return
 
     def stop_validator(self) -> None:

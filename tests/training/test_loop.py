@@ -166,12 +166,12 @@ def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
     assert run.control()["allowed_env_steps"] == 256 + task.max_steps
 
 
-@pytest.mark.parametrize("kw, aside, wait", [({}, False, 20), ({}, True, 0), ({"revalidate_after": 7}, True, 7),
-                                            ({"revalidate_after": 0}, False, 0)])
-def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, aside, wait) -> None:
-    """After a failed validation the next waits ``window // 5`` episodes where validating stopped the learner,
-    none where the validator process ran it beside the learner, and ``revalidate_after`` when it is set; a
-    pass ships the weights and stops the run either way."""
+@pytest.mark.parametrize("kw, started, at", [({}, None, 150), ({}, 120, 140), ({}, 100, 120),
+                                             ({"revalidate_after": 7}, None, 137), ({"revalidate_after": 7}, 120, 127)])
+def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, started, at) -> None:
+    """After a failed validation the next may start ``revalidate_after`` (default ``window // 5``) episodes
+    after it started: now where validating stopped the learner, at ``started`` where the validator process
+    ran it while the run went on; a pass ships the weights and stops the run either way."""
     import torch
 
     from shield_data.sim_collect.tasks import get_task
@@ -183,11 +183,40 @@ def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, asid
     run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task)), None, {})
     run.state.episodes = 130
     weights = {"w": torch.ones(2)}
-    run.judge([(198, 200)], weights, 129, 0.93, aside=aside)
-    assert run.stop is None and run.state.next_validation == 130 + wait
+    run.judge([(198, 200)], weights, 129, 0.93, started=started)
+    assert run.stop is None and run.state.next_validation == at
     assert run.state.best_validated == 198 / 200 and run.shipped == {}
-    run.judge([(199, 200)], weights, 140, 0.95, aside=aside)
+    run.judge([(199, 200)], weights, 140, 0.95, started=started)
     assert run.stop is not None and run.stop.value == "target" and run.shipped["success"] == 199 / 200
+
+
+def test_only_episodes_at_the_current_levels_count_for_the_curricula_and_the_window(tmp_path) -> None:
+    """An asynchronous actor's episode that started before a promotion reached it (its report's level or
+    action scale is the old one) goes into the books but not into the promotion windows or the stopping
+    window."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.demos import DemoSource
+    from shield_data.training.features import Featurizer
+    from shield_data.training.system import Run, build_parts
+
+    cfg = _no_demos(tmp_path, curriculum=CurriculumConfig(start_fraction=0.25, levels=2, window=2,
+                                                          action_scale_start=0.5))
+    run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task)), None, {})
+    cur = run.parts.curriculum
+    run.runlog = type("Log", (), {"event": lambda self, e: None})()
+
+    def receive(i: int, level: int, scale: float) -> None:  # a faulted episode: no Episode enters the replay
+        run.receive(None, {"path": f"e{i}", "success": True, "steps": 5, "sim_fault": True, "level": level,
+                           "options": {"epsilon": [0, 0, 0, 0], "action_scale": scale}})
+
+    receive(0, 0, 0.5)
+    receive(1, 0, 0.5)  # two successes at level 0: both curricula promote (to level 1 and scale 1.0)
+    assert (cur.level, cur.action.scale, cur.final) == (1, 1.0, True)
+    receive(2, 0, 0.5)  # started before the promotion reached the actor
+    receive(3, 1, 0.5)
+    assert run.state.episodes == 4 and run.state.env_steps == 20 and list(run.recent) == []
+    receive(4, 1, 1.0)
+    assert list(run.recent) == [True]
 
 
 def test_revalidate_after_must_not_be_negative(tmp_path) -> None:
