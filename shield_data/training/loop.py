@@ -109,7 +109,8 @@ class TrainConfig:
         online_minutes: wall-clock budget of the online phase.
         cpu_minutes: CPU-time budget of the whole run (learner and actor processes, offline phase and
             validation included); None: no CPU budget.
-        updates_per_step: gradient updates per online env step (the synchronous loop).
+        updates_per_step: gradient updates per online env step; the asynchronous loop holds both sides to it
+            (actors wait while the learner is behind, the learner while it has trained on every env step).
         target_success: the success rate the actor must reach on the ``validation_episodes`` held-out
             validation episodes to ship and stop the run.
         window: episodes in the rolling success window.

@@ -8,8 +8,9 @@ from one ``TrainConfig``; two loops drive them:
 
 * ``SyncLoop`` (``--sync``): one process; the actor rolls an episode out with the learner's own network,
   the learner then updates. Bit-reproducible for a seed.
-* ``AsyncLoop`` (the default): the learner updates continuously in this process and publishes weights
-  every ``publish_every`` updates; ``--actors N`` actor processes (``actor_process``) roll out the latest
+* ``AsyncLoop`` (the default): the learner updates continuously in this process, as far as the env
+  steps received allow (``updates_per_step`` each; the actors, in turn, wait while it is behind), and
+  publishes weights every ``publish_every`` updates; ``--actors N`` actor processes (``actor_process``) roll out the latest
   weights, log each episode to MCAP and report it; the learner reads the logs into the replay. A
   validation goes to the validator process (``validator``, started at the first one) with a snapshot of
   the weights, and the learner goes on updating until its verdict. Heartbeats and deadlines keep a dead or
@@ -193,6 +194,17 @@ class Run:
         """Replay rows before the learner's first update: a batch of online transitions when the run has no
         demonstrations (``--no-demos``); none otherwise."""
         return 0 if getattr(self.cfg, "demos", True) else learner_config(self.cfg).batch_size
+
+    def updates_due(self, n: int) -> int:
+        """Of ``n`` updates, how many the learner may make now: at most ``updates_per_step`` per env step
+        received (past ``learning_starts``). The other side of the rate limiter (Acme's SampleToInsertRatio
+        blocks the learner too): an asynchronous learner never trains ahead of its data, e.g. on the
+        demonstrations alone while its actors start up."""
+        if self.cfg.updates_per_step <= 0:
+            return n
+        online = self.parts.learner.steps - self.cfg.offline_steps
+        due = (self.state.env_steps - self.learning_starts) * self.cfg.updates_per_step - online
+        return max(0, min(n, int(due)))
 
     def learn(self, n: int) -> dict[str, float] | None:
         """``n`` learner updates, or None while the replay holds fewer than ``learning_starts`` rows."""
@@ -885,7 +897,12 @@ class AsyncLoop:
                 self.poll_validator()
                 if run.done():
                     break
-                if run.learn(self.POLL_UPDATES) is None:  # --no-demos: waiting for a batch of transitions
+                n = run.updates_due(self.POLL_UPDATES)
+                if n == 0:  # every env step received is trained on: wait for the actors' next episode
+                    if self._last_pub != learner.steps:  # having told them how far they may run now
+                        self.publish()
+                    time.sleep(0.002)
+                elif run.learn(n) is None:  # --no-demos: waiting for a batch of transitions
                     time.sleep(0.01)
                 # a changed control block (corrections left, curriculum) goes out at once, not k updates later
                 if learner.steps - self._last_pub >= cfg.publish_every or self._changed(run.control()):

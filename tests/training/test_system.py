@@ -159,6 +159,18 @@ def test_async_run_logs_every_episode_with_its_weight_version(which, request, da
     assert not actor_pids(out)  # every actor process is gone
 
 
+@pytest.mark.parametrize("which", ["corrected_run", "two_actor_run"])
+def test_the_async_learner_never_trains_ahead_of_its_env_steps(which, request) -> None:
+    """The rate limiter's learner side: no online update before the first episode is received (the actors
+    were starting), and never more than ``updates_per_step`` (1) per env step received."""
+    out, summary = request.getfixturevalue(which)
+    cfg = json.loads((out / "config.json").read_text())["train"]
+    rows = online_rows(out)
+    assert rows[0]["learner_steps"] == cfg["offline_steps"]
+    assert all(r["learner_steps"] - cfg["offline_steps"] <= r["env_steps"] for r in rows)
+    assert summary["learner_steps"] - cfg["offline_steps"] <= summary["env_steps"]
+
+
 def test_corrections_flow_into_the_replay_and_the_dataset(corrected_run, tmp_path) -> None:
     from shield_data.converters import convert_logs
     from shield_data.datasets import load_dataset
