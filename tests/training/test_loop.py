@@ -137,6 +137,16 @@ def _no_demos(tmp_path, **kw) -> TrainConfig:
     return TrainConfig(**{**base, **kw})
 
 
+def _demo_free_run(cfg: TrainConfig):
+    """The ``Run`` of ``cfg`` with an empty demonstration source, not started."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.demos import DemoSource
+    from shield_data.training.features import Featurizer
+    from shield_data.training.system import Run, build_parts
+
+    return Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task)), None, {})
+
+
 def test_no_demos_learns_online_from_an_empty_replay(tmp_path) -> None:
     """``--no-demos``: no dataset; the replay holds only the agent's own steps, and the learner's first update
     waits for a batch of them (a 256 batch is more than one episode of at most 200 steps)."""
@@ -154,14 +164,10 @@ def test_no_demos_learns_online_from_an_empty_replay(tmp_path) -> None:
 def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
     """The rate limiter counts the rows the learner waits for: a lone actor may fill a whole batch before
     the learner's first update, instead of waiting for it (a deadlock)."""
-    from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.demos import DemoSource
-    from shield_data.training.features import Featurizer
-    from shield_data.training.system import Run, build_parts
 
     cfg = _no_demos(tmp_path, sync=False)
-    task = get_task(cfg.task)
-    run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), task), None, {})
+    run = _demo_free_run(cfg)
+    task = run.parts.task
     assert run.learning_starts == 256 and run.learn(10) is None and run.parts.learner.steps == 0
     assert run.control()["allowed_env_steps"] == 256 + task.max_steps
 
@@ -174,13 +180,9 @@ def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, star
     ran it while the run went on; a pass ships the weights and stops the run either way."""
     import torch
 
-    from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.demos import DemoSource
-    from shield_data.training.features import Featurizer
-    from shield_data.training.system import Run, build_parts
 
     cfg = _no_demos(tmp_path, validation_episodes=200, target_success=0.995, window=100, **kw)
-    run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task)), None, {})
+    run = _demo_free_run(cfg)
     run.state.episodes = 130
     weights = {"w": torch.ones(2)}
     run.judge([(198, 200)], weights, 129, 0.93, started=started)
@@ -194,14 +196,10 @@ def test_only_episodes_at_the_current_levels_count_for_the_curricula_and_the_win
     """An asynchronous actor's episode that started before a promotion reached it (its report's level or
     action scale is the old one) goes into the books but not into the promotion windows or the stopping
     window."""
-    from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.demos import DemoSource
-    from shield_data.training.features import Featurizer
-    from shield_data.training.system import Run, build_parts
 
     cfg = _no_demos(tmp_path, curriculum=CurriculumConfig(start_fraction=0.25, levels=2, window=2,
                                                           action_scale_start=0.5))
-    run = Run(cfg, build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task)), None, {})
+    run = _demo_free_run(cfg)
     cur = run.parts.curriculum
     run.runlog = type("Log", (), {"event": lambda self, e: None})()
 
