@@ -108,7 +108,8 @@ class TrainConfig:
         online_episodes: maximum online episodes (episode indices 0 .. online_episodes - 1, over all actors).
         online_minutes: wall-clock budget of the online phase.
         cpu_minutes: CPU-time budget of the whole run (learner and actor processes, offline phase and
-            validation included); None: no CPU budget.
+            validation included). The online phase stops early enough to leave the final selection's
+            validation inside it, at the rate the run's validations have measured. None: no CPU budget.
         updates_per_step: gradient updates per online env step; the asynchronous loop holds both sides to it
             (actors wait while the learner is behind, the learner while it has trained on every env step).
         target_success: the success rate the actor must reach on the ``validation_episodes`` held-out

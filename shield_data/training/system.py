@@ -267,9 +267,21 @@ class Run:
             self.stop, self.stop_reason = StopReason.EPISODES, "online_episodes reached"
         elif self.online_s > self.cfg.online_minutes * 60:
             self.stop, self.stop_reason = StopReason.TIME, "online_minutes reached"
-        elif self.cfg.cpu_minutes is not None and self.cpu_s() > self.cfg.cpu_minutes * 60:
+        elif (self.cfg.cpu_minutes is not None
+              and self.cpu_s() + self.selection_reserve_s() > self.cfg.cpu_minutes * 60):
             self.stop, self.stop_reason = StopReason.TIME, "cpu_minutes reached"
         return self.stop is not None
+
+    def selection_reserve_s(self) -> float:
+        """CPU seconds the final selection would take if the run stopped now, which the CPU budget keeps for
+        it: ``select``'s candidates, each validated on ``validation_episodes``, at the seconds per episode this
+        run's validations have taken so far (0 before the first one)."""
+        timed = [v for v in self.state.validations if v.get("episodes") and v.get("seconds") is not None]
+        if self.shipped or self.cfg.validation_episodes == 0 or not timed:
+            return 0.0
+        per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
+        candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)
+        return candidates * self.cfg.validation_episodes * per_episode
 
     def cpu_s(self) -> float:
         """CPU seconds of the run so far: this process, its finished children and its live actors, plus

@@ -217,6 +217,26 @@ def test_only_episodes_at_the_current_levels_count_for_the_curricula_and_the_win
     assert list(run.recent) == [True]
 
 
+def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path, monkeypatch) -> None:
+    """The online phase stops when the CPU used plus what ``select`` would spend validating its candidates
+    (at the run's measured seconds per validation episode) reaches ``cpu_minutes``."""
+    import torch
+
+    from shield_data.training.system import Run
+
+    cfg = _no_demos(tmp_path, validation_episodes=200, cpu_minutes=1.0)
+    run = _demo_free_run(cfg)
+    monkeypatch.setattr(Run, "cpu_s", lambda self: 50.0)
+    assert run.selection_reserve_s() == 0.0 and not run.done()  # nothing measured yet: nothing kept back
+    run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
+                             {"successes": 10, "episodes": 50, "seconds": 1.5}]  # 0.02 s an episode
+    assert run.selection_reserve_s() == pytest.approx(200 * 0.02)  # the last weights only
+    assert not run.done()  # 50 + 4 <= 60
+    run.best_state = run.validated_state = {"w": torch.ones(2)}
+    assert run.selection_reserve_s() == pytest.approx(3 * 200 * 0.02)
+    assert run.done() and run.stop.value == "time" and run.stop_reason == "cpu_minutes reached"  # 50 + 12 > 60
+
+
 def test_revalidate_after_must_not_be_negative(tmp_path) -> None:
     from shield_data.errors import ConfigError
 
