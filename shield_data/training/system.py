@@ -195,6 +195,11 @@ class Run:
         demonstrations (``--no-demos``); none otherwise."""
         return 0 if getattr(self.cfg, "demos", True) else learner_config(self.cfg).batch_size
 
+    @property
+    def online_updates(self) -> int:
+        """The learner's updates since the offline phase: what both sides of the rate limiter count."""
+        return self.parts.learner.steps - self.cfg.offline_steps
+
     def updates_due(self, n: int) -> int:
         """Of ``n`` updates, how many the learner may make now: at most ``updates_per_step`` per env step
         received (past ``learning_starts``). The other side of the rate limiter (Acme's SampleToInsertRatio
@@ -202,8 +207,7 @@ class Run:
         demonstrations alone while its actors start up."""
         if self.cfg.updates_per_step <= 0:
             return n
-        online = self.parts.learner.steps - self.cfg.offline_steps
-        due = (self.state.env_steps - self.learning_starts) * self.cfg.updates_per_step - online
+        due = (self.state.env_steps - self.learning_starts) * self.cfg.updates_per_step - self.online_updates
         return max(0, min(n, int(due)))
 
     def learn(self, n: int) -> dict[str, float] | None:
@@ -247,7 +251,7 @@ class Run:
             left = [max(0, s - c) for s, c in zip(correction_shares(self.cfg.correction_budget, n), counted)]
         allowed = None  # the rate limiter: actors wait while the learner is behind updates_per_step
         if self.cfg.updates_per_step > 0:
-            behind = (self.parts.learner.steps - self.cfg.offline_steps) / self.cfg.updates_per_step
+            behind = self.online_updates / self.cfg.updates_per_step
             allowed = int(behind) + self.learning_starts + self.cfg.actors * self.parts.task.max_steps
         return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
                 "corrections_left": left, "takeovers_counted": counted, "stop": stop, "env_steps": self.state.env_steps,

@@ -164,7 +164,6 @@ def test_no_demos_learns_online_from_an_empty_replay(tmp_path) -> None:
 def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
     """The rate limiter counts the rows the learner waits for: a lone actor may fill a whole batch before
     the learner's first update, instead of waiting for it (a deadlock)."""
-
     cfg = _no_demos(tmp_path, sync=False)
     run = _demo_free_run(cfg)
     task = run.parts.task
@@ -179,7 +178,6 @@ def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, star
     after it started: now where validating stopped the learner, at ``started`` where the validator process
     ran it while the run went on; a pass ships the weights and stops the run either way."""
     import torch
-
 
     cfg = _no_demos(tmp_path, validation_episodes=200, target_success=0.995, window=100, **kw)
     run = _demo_free_run(cfg)
@@ -196,7 +194,6 @@ def test_only_episodes_at_the_current_levels_count_for_the_curricula_and_the_win
     """An asynchronous actor's episode that started before a promotion reached it (its report's level or
     action scale is the old one) goes into the books but not into the promotion windows or the stopping
     window."""
-
     cfg = _no_demos(tmp_path, curriculum=CurriculumConfig(start_fraction=0.25, levels=2, window=2,
                                                           action_scale_start=0.5))
     run = _demo_free_run(cfg)
