@@ -68,6 +68,8 @@ class ActorResult:
     result: EpisodeResult
     takeovers: int
     correction_steps: int
+    seconds: float = 0.0
+    """wall seconds the episode took in its actor (what the CPU budget prices a validation episode by)"""
 
     def report_row(self, *, level: int, options: dict[str, Any], version: int, learner_steps: int,
                    actor: int) -> dict[str, Any]:
@@ -78,7 +80,7 @@ class ActorResult:
                 "steps": r.steps, "sim_fault": r.sim_fault, "version": version, "learner_steps": learner_steps,
                 "takeovers": self.takeovers, "correction_steps": self.correction_steps, "level": level,
                 "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()},
-                "actor": actor, "t": time.time()}
+                "actor": actor, "seconds": self.seconds, "t": time.time()}
 
 
 class EpisodeActor:
@@ -102,6 +104,7 @@ class EpisodeActor:
             policy = self.corrector(self.policy, takeovers_left)
         was_training = self.network.training
         self.network.eval()
+        t0 = time.perf_counter()
         try:
             r = run_episode(self.env, policy, seed=seed, index=index, out_path=out_path,
                             policy_id=self.policy_id, keep=True, options=options, extra_meta=meta)
@@ -109,7 +112,7 @@ class EpisodeActor:
             self.network.train(was_training)
         steps = int(getattr(policy, "corrected_steps", getattr(policy, "engaged_steps", 0)))
         takeovers = int(getattr(policy, "takeovers", 1 if steps else 0))  # a teleop episode: one engagement
-        return ActorResult(r, takeovers, steps)
+        return ActorResult(r, takeovers, steps, time.perf_counter() - t0)
 
 
 def correction_shares(budget: int, actors: int) -> list[int]:

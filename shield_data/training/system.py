@@ -152,6 +152,8 @@ class RunState:
     curriculum: dict[str, Any] = dataclasses.field(default_factory=dict)
     actor_restarts: int = 0
     cpu_s: float = 0.0
+    episode_seconds: float = 0.0
+    """the online episodes' own seconds in their actors (rows' ``seconds``), over ``env_steps``"""
 
 
 class Run:
@@ -279,11 +281,18 @@ class Run:
     def selection_reserve_s(self) -> float:
         """CPU seconds the final selection would take if the run stopped now, which the CPU budget keeps for
         it: ``select``'s candidates, each validated on ``validation_episodes``, at the seconds per episode this
-        run's validations have taken so far (0 before the first one)."""
-        timed = [v for v in self.state.validations if v.get("episodes") and v.get("seconds") is not None]
-        if self.shipped or self.cfg.validation_episodes == 0 or not timed:
+        run's validations have taken so far; before the first one, at the online episodes' seconds per env
+        step times the task's ``max_steps`` (a validation of a policy that still fails runs to the time limit),
+        and 0 before any online episode."""
+        if self.shipped or self.cfg.validation_episodes == 0:
             return 0.0
-        per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
+        timed = [v for v in self.state.validations if v.get("episodes") and v.get("seconds") is not None]
+        if timed:
+            per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
+        elif self.state.env_steps > 0:
+            per_episode = self.state.episode_seconds / self.state.env_steps * self.parts.task.max_steps
+        else:
+            return 0.0
         candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)
         return candidates * self.cfg.validation_episodes * per_episode
 
@@ -305,6 +314,7 @@ class Run:
         st.episodes += 1
         st.successes += int(row["success"])
         st.env_steps += int(row["steps"])
+        st.episode_seconds += float(row.get("seconds", 0.0))
         st.takeovers += int(row.get("takeovers", 0))
         a = str(row.get("actor", 0))
         st.takeovers_by_actor[a] = st.takeovers_by_actor.get(a, 0) + int(row.get("takeovers", 0))

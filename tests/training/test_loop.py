@@ -225,6 +225,10 @@ def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path
     run = _demo_free_run(cfg)
     monkeypatch.setattr(Run, "cpu_s", lambda self: 50.0)
     assert run.selection_reserve_s() == 0.0 and not run.done()  # nothing measured yet: nothing kept back
+    # before any validation: the online episodes' seconds per env step, times a timed-out episode's steps
+    run.state.env_steps, run.state.episode_seconds = 1000, 0.05
+    max_steps = run.parts.task.max_steps
+    assert run.selection_reserve_s() == pytest.approx(200 * 0.05 / 1000 * max_steps)
     run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
                              {"successes": 10, "episodes": 50, "seconds": 1.5}]  # 0.02 s an episode
     assert run.selection_reserve_s() == pytest.approx(200 * 0.02)  # the last weights only
