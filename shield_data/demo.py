@@ -140,7 +140,7 @@ def run_demo(cfg: DemoConfig) -> int:
            f"{cfg.offline_steps} offline updates, then online for up to {cfg.online_minutes} min", t0)
     run_root = out / "run"
     base = preset_train_config(cfg, dataset=ds_root, repo_id=repo_id, out=run_root)
-    with ProgressRenderer() as show:  # per seed: episodes, recent success, level, elapsed, budget left
+    with ProgressRenderer() as show:  # per seed: episodes, level and final-level success, elapsed, budget left
         run, summaries = train_population(base, seeds, progress=show)
     summary = json.loads((run / "config.json").read_text())["summary"]  # the selected run's own
     for s, summ in summaries.items():

@@ -74,6 +74,9 @@ class TrainProgress:
         episode: online episodes done so far (0 in the offline phase).
         learner_steps: gradient updates done so far.
         recent_success: success rate of the rolling window at the final curriculum level.
+        final_episodes: episodes in that window (0 until the final level is reached).
+        level_success: success rate at the current curriculum level, in its rolling promotion window.
+        level_episodes: episodes in that window (it restarts at each promotion).
         curriculum_level: the task curriculum's level.
         elapsed_s: wall seconds since the run started.
         budget_left_s: wall seconds left of the online budget (None in the offline phase).
@@ -89,6 +92,9 @@ class TrainProgress:
     elapsed_s: float = 0.0
     budget_left_s: float | None = None
     replay: int = 0
+    final_episodes: int = 0
+    level_success: float = 0.0
+    level_episodes: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

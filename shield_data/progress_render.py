@@ -32,12 +32,14 @@ def train_stage(seed: int) -> str:
 
 
 def describe_train(ev: TrainProgress) -> str:
-    """A training progress event as text (its episode count is the stage's count): recent success, curriculum
-    level, updates, elapsed time and the time budget left."""
+    """A training progress event as text (its episode count is the stage's count): the current curriculum
+    level's rolling success beside the final level's stopping window, updates, elapsed time and the time
+    budget left."""
     if ev.phase != "online":
         return f"offline, {ev.learner_steps} updates, {_clock(ev.elapsed_s)} elapsed"
     left = "" if ev.budget_left_s is None else f", {_clock(ev.budget_left_s)} left"
-    return (f"recent success {ev.recent_success:.2f}, level {ev.curriculum_level}, {ev.learner_steps} updates, "
+    return (f"level {ev.curriculum_level} success {ev.level_success:.2f} ({ev.level_episodes} ep), "
+            f"final-level success {ev.recent_success:.2f} ({ev.final_episodes} ep), {ev.learner_steps} updates, "
             f"{_clock(ev.elapsed_s)} elapsed{left}")
 
 

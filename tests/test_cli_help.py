@@ -280,13 +280,15 @@ def test_tracked_emits_every_item() -> None:
 
 
 def _train(seed: int, ep: int, t: float) -> TrainProgress:
-    return TrainProgress(seed=seed, phase="online", episode=ep, learner_steps=100 * ep, recent_success=0.5,
-                         curriculum_level=2, elapsed_s=t, budget_left_s=660 - t, replay=1000)
+    return TrainProgress(seed=seed, phase="online", episode=ep, learner_steps=100 * ep, recent_success=0.0,
+                         curriculum_level=2, elapsed_s=t, budget_left_s=660 - t, replay=1000, final_episodes=0,
+                         level_success=0.4, level_episodes=25)
 
 
 def test_training_progress_in_a_log_file_per_seed() -> None:
-    """What ``make demo > log`` shows while two seeds train: each seed's episodes, recent success, level,
-    elapsed time and budget left, live (not only at the end)."""
+    """What ``make demo > log`` shows while two seeds train: each seed's episodes, the current level's rolling
+    success beside the final level's window (0 there until the last level), elapsed time and budget left,
+    live (not only at the end)."""
     show, out, clock = _plain()
     show(TrainProgress(seed=0, phase="offline", episode=0, learner_steps=500, elapsed_s=3.0))
     show(Note("seed 1: curriculum: level 1"))
@@ -302,10 +304,10 @@ def test_training_progress_in_a_log_file_per_seed() -> None:
     for s in (0, 1):
         mine = [ln for ln in live if ln.startswith(f"train seed {s}: ")]
         assert 8 <= len(mine) <= 15, mine  # a line per ~5 s over 60 s
-    assert "train seed 0: 30 ep (1.00 ep/s): recent success 0.50, level 2, 3000 updates, 0:30 elapsed, 10:30 left" \
-        in live
-    pattern = (r"train seed 1: \d+ ep \([\d.]+ ep/s\): recent success 0\.50, level 2, \d+00 updates, "
-               r"0:\d\d elapsed, 10:\d\d left")
+    assert ("train seed 0: 30 ep (1.00 ep/s): level 2 success 0.40 (25 ep), final-level success 0.00 (0 ep), "
+            "3000 updates, 0:30 elapsed, 10:30 left") in live
+    pattern = (r"train seed 1: \d+ ep \([\d.]+ ep/s\): level 2 success 0\.40 \(25 ep\), final-level success "
+               r"0\.00 \(0 ep\), \d+00 updates, 0:\d\d elapsed, 10:\d\d left")
     assert any(re.fullmatch(pattern, ln) for ln in live)
     assert text.splitlines()[-1].startswith("train seed 0: 60 ep in 1:00") and "stopped (time)" in text
 
@@ -331,7 +333,7 @@ def test_on_a_terminal_each_stage_is_a_bar() -> None:
     show.close()
     text = out.getvalue()
     assert "eval spiral" in text and "4/4" in text and "ep/s" in text
-    assert "train seed 3" in text and "recent success 0.50, level 2" in text and "10:48 left" in text
+    assert "train seed 3" in text and "level 2 success 0.40 (25 ep)" in text and "10:48 left" in text
 
 
 # ------------------------------------------------------------------------------------------------- smoke

@@ -73,6 +73,10 @@ class _Promoter:
             return True
         return False
 
+    def window(self) -> tuple[int, int]:
+        """(successes, episodes) in the window since the last promotion."""
+        return sum(self.recent), len(self.recent)
+
 
 class PerturbationCurriculum:
     """The task curriculum: geometric levels of the reset perturbation bound.
@@ -177,6 +181,10 @@ class Curriculum:
     @property
     def final(self) -> bool:
         return self.task.final and self.action.final
+
+    def level_window(self) -> tuple[int, int]:
+        """(successes, episodes) at the task curriculum's current level, in its rolling promotion window."""
+        return self.task._promoter.window()
 
     def options(self) -> dict[str, Any]:
         return {**self.task.options(), **self.action.options()}

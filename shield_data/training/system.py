@@ -238,11 +238,13 @@ class Run:
         return sum(self.recent) / len(self.recent) if self.recent else 0.0
 
     def tick(self, phase: str, episode: int) -> None:
+        won, n = self.parts.curriculum.level_window()
         self.runlog.event(TrainProgress(seed=self.cfg.seed, phase=phase, episode=episode,
                                         learner_steps=self.parts.learner.steps, recent_success=self.rate,
                                         curriculum_level=self.parts.curriculum.level, elapsed_s=self.elapsed,
                                         budget_left_s=self.budget_left if phase == "online" else None,
-                                        replay=len(self.parts.replay)))
+                                        replay=len(self.parts.replay), final_episodes=len(self.recent),
+                                        level_success=won / n if n else 0.0, level_episodes=n))
 
     def control(self, stop: bool = False) -> dict[str, Any]:
         """The control block published with the weights."""

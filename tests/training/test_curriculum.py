@@ -76,6 +76,21 @@ def test_promotes_only_on_a_full_window_at_the_rate() -> None:
     assert cur.options()["epsilon"] == pytest.approx(EPS)
 
 
+def test_level_window_counts_the_current_level_only() -> None:
+    """The progress line's per-level success: the rolling window since the last promotion, not the final
+    level's (which reads 0 at every earlier level)."""
+    cur = Curriculum(PerturbationCurriculum(EPS, CurriculumConfig(window=4, promote_at=0.75, start_fraction=0.25,
+                                                                  levels=3)), ActionCurriculum(1.0))
+    assert cur.level_window() == (0, 0)
+    for ok in (True, False, True):
+        cur.update(ok)
+    assert cur.level == 0 and cur.level_window() == (2, 3)
+    cur.update(True)  # 3 of 4 promotes, and the new level's window starts empty
+    assert cur.level == 1 and cur.level_window() == (0, 0)
+    cur.update(False)
+    assert cur.level_window() == (0, 1)
+
+
 def test_disabled_curriculum_starts_at_the_target() -> None:
     cur = PerturbationCurriculum(EPS, CurriculumConfig(start_fraction=1.0))
     assert cur.final and cur.options() == {"epsilon": pytest.approx(EPS)}

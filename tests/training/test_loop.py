@@ -24,6 +24,9 @@ def test_progress_log_of_a_run(train_run) -> None:
     assert all(t.seed == 0 for t in ticks) and ticks[-1].learner_steps == s["learner_steps"]
     assert ticks[0].budget_left_s is None and all(0 <= t.budget_left_s <= 8 * 60 for t in ticks[1:])
     assert ticks[-1].replay == s["replay_size"] and ticks[1].elapsed_s <= ticks[2].elapsed_s
+    # below the last level the final window stays empty, while the current level's window counts each episode
+    assert all(t.curriculum_level == 0 for t in ticks[1:])
+    assert [(t.level_episodes, t.final_episodes, t.recent_success) for t in ticks[1:]] == [(1, 0, 0.0), (2, 0, 0.0)]
     assert events[-1] == TrainFinished(seed=0, stop_reason=StopReason.EPISODES, online_episodes=2,
                                        selected_success=s["selected_success"])
     assert s["stop"] == StopReason.EPISODES.value and s["stop_reason"] == "online_episodes reached"
