@@ -98,6 +98,10 @@ class PerturbationCurriculum:
     def final(self) -> bool:
         return self.level == len(self.fractions) - 1
 
+    def window(self) -> tuple[int, int]:
+        """(successes, episodes) at the current level since its promotion, in the rolling window."""
+        return self._promoter.window()
+
     def options(self) -> dict[str, Any]:
         f = self.fractions[self.level]
         out: dict[str, Any] = {"epsilon": tuple(t * f for t in self.target)}
@@ -184,7 +188,7 @@ class Curriculum:
 
     def level_window(self) -> tuple[int, int]:
         """(successes, episodes) at the task curriculum's current level, in its rolling promotion window."""
-        return self.task._promoter.window()
+        return self.task.window()
 
     def options(self) -> dict[str, Any]:
         return {**self.task.options(), **self.action.options()}
