@@ -94,21 +94,3 @@ OBS_IMAGES = "observation.images"  # + "." + camera name: video (or lossless ima
 
 SHIELD_EPISODES_FILE = "meta/shield_episodes.jsonl"
 """Per-episode sidecar in a dataset: source log, its hash, success, counts of steps per action source."""
-
-# ------------------------------------------------------------------------------------------- modalities
-MODALITIES: dict[str, tuple[str, ...]] = {
-    "pose": ("pose", "velocity"),
-    "pose-ft": ("pose", "velocity", "wrench"),
-}
-"""Observation specs: which state components a policy sees. Modality is a choice of keys, not a code path."""
-
-
-def state_indices(modality: str) -> list[int]:
-    """Indices into ``observation.state`` for a modality name."""
-    if modality not in MODALITIES:
-        raise ValueError(f"unknown modality {modality!r}; known: {sorted(MODALITIES)}")
-    idx: list[int] = []
-    for part in MODALITIES[modality]:
-        s = STATE_SLICES[part]
-        idx.extend(range(s.start, s.stop))
-    return idx

@@ -18,6 +18,7 @@ from shield_data.datasets.format import (
 )
 from shield_data.errors import DatasetError
 from shield_data.files import write_atomic
+from shield_data.sim_collect.observation import MODALITIES
 
 __all__ = ["PROVENANCE_FILE", "card_fields", "card_template", "render_card", "write_card"]
 
@@ -39,8 +40,7 @@ def card_fields(root: pathlib.Path, repo_id: str | None = None) -> dict:
     tasks = sorted(set(ds.meta.tasks.index) if hasattr(ds.meta.tasks, "index") else [])
     sources = sorted({row.get("source", "sim") for row in side}) or ["unknown"]
     names = list(ds.meta.features[schema.OBS_STATE].get("names") or [])
-    mods = [m for m, parts in schema.MODALITIES.items()
-            if all(n in names for p in parts for n in schema.STATE_NAMES[schema.STATE_SLICES[p]])]
+    mods = [m for m, spec in MODALITIES.items() if not spec.image and all(n in names for n in spec.state_names())]
     prov = read_provenance(root)
     how = []
     for c in prov.get("collect", []):

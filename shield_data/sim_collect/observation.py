@@ -2,8 +2,9 @@
 
 The env's full state row is ``schema.STATE_NAMES`` (relative pose, reset-frame twist, wrench) followed by
 the TCP-frame twist (:data:`TCP_VEL_NAMES`), which the ``vision-ft`` modality uses instead of any pose.
-Non-image modalities observe a flat float32 Box (``pose`` and ``pose-ft`` exactly as ``schema.MODALITIES``);
-image modalities observe a Dict ``{"state": Box float32, "image": Box uint8 (H, W, 3)}``.
+Non-image modalities observe a flat float32 Box of their ``observation.state`` components; image modalities
+observe a Dict ``{"state": Box float32, "image": Box uint8 (H, W, 3)}``. :data:`MODALITIES` is the one
+registry of the specs (the dataset card, the feature maps and training read it here).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class ObservationSpec:
     image: bool = False
 
     def indices(self) -> list[int]:
-        """Indices into the extended state row (equal to ``schema.state_indices`` for pose / pose-ft)."""
+        """Indices into the extended state row (for ``pose`` / ``pose-ft``, into ``observation.state``)."""
         idx: list[int] = []
         for p in self.parts:
             s = _PARTS[p]
@@ -61,6 +62,7 @@ modality, TCP-frame velocity + F/T + camera with no pose at all."""
 
 
 def get_modality(name: str) -> ObservationSpec:
+    """The spec of modality ``name``; a ``ConfigError`` naming the known ones otherwise."""
     try:
         return MODALITIES[name]
     except KeyError:

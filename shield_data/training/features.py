@@ -91,7 +91,7 @@ class Featurizer:
             self.names = EXT_STATE_NAMES + [f"vae_{i}" for i in range(vae.latent)]
         else:
             self.latent = 0
-            self.indices = schema.state_indices(modality)
+            self.indices = spec.indices()
             self.scale = [schema.STATE_SCALE[i] for i in self.indices]
             self.dim = len(schema.STATE_NAMES)
             self.names = list(schema.STATE_NAMES)

@@ -23,8 +23,9 @@ MOVE = np.array([0.4, -0.3, -0.6, 0.5], np.float32)
 
 def test_modalities() -> None:
     assert list(MODALITIES) == ["pose", "pose-ft", "pose-ft-vision", "vision-ft"]
-    for name in ("pose", "pose-ft"):  # the flat modalities are exactly the schema's
-        assert MODALITIES[name].indices() == schema.state_indices(name) and not MODALITIES[name].image
+    assert MODALITIES["pose"].state_names() == schema.POSE_NAMES + schema.VEL_NAMES
+    assert MODALITIES["pose-ft"].indices() == list(range(len(schema.STATE_NAMES)))
+    assert not MODALITIES["pose"].image and not MODALITIES["pose-ft"].image
     assert MODALITIES["pose-ft-vision"].image and MODALITIES["vision-ft"].image
     assert not any(n.startswith("rel_") for n in MODALITIES["vision-ft"].state_names())
 

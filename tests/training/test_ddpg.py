@@ -13,6 +13,7 @@ from shield_data import schema
 from shield_data.errors import ConfigError, PolicyError
 from shield_data.logs import list_episode_logs, read_episode
 from shield_data.schema import ActionSource
+from shield_data.sim_collect.observation import get_modality
 from shield_data.training.ddpg import DDPGConfig, DDPGLearner, load_actor
 from shield_data.training.loop import TrainConfig, train
 from shield_data.training.replay import UniformReplay
@@ -125,7 +126,7 @@ def test_empty_episode_is_ignored() -> None:
 
 # ------------------------------------------------------------------------------------------ learner
 def small_learner(seed: int = 0) -> DDPGLearner:
-    idx = schema.state_indices("pose-ft")
+    idx = get_modality("pose-ft").indices()
     return DDPGLearner(
         DDPGConfig(hidden=(64, 64), batch_size=64),
         len(schema.ACTION_NAMES_XYZRZ),
@@ -179,7 +180,7 @@ def test_learner_is_seeded(demo_replay) -> None:
 def test_save_and_load_actor_round_trip(demo_replay, tmp_path) -> None:
     learner = small_learner()
     learner.run(demo_replay, 3)
-    idx = schema.state_indices("pose-ft")
+    idx = get_modality("pose-ft").indices()
     learner.save(
         tmp_path / "run",
         {

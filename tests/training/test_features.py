@@ -13,7 +13,7 @@ from shield_data import schema
 from shield_data.errors import ConfigError, PolicyError
 from shield_data.sim_collect.collector import run_episode
 from shield_data.sim_collect.env import InsertionEnv
-from shield_data.sim_collect.observation import CAMERA_NAME
+from shield_data.sim_collect.observation import CAMERA_NAME, get_modality
 from shield_data.sim_collect.policies import make_scripted_policy
 from shield_data.training.actor_policy import ActorPolicy, policy_modality, resolve_policy
 from shield_data.training.features import Featurizer
@@ -40,7 +40,7 @@ def test_non_image_rows_are_the_state(vision_episode) -> None:
     f = Featurizer("pose-ft")
     states = vision_episode.state()
     np.testing.assert_array_equal(f.rows(states), states)
-    assert f.indices == schema.state_indices("pose-ft") and f.dim == 18 and f.latent == 0
+    assert f.indices == get_modality("pose-ft").indices() and f.dim == 18 and f.latent == 0
     with pytest.raises(ConfigError, match="observes no image"):
         Featurizer("pose-ft", BetaVAE(4))
 
