@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import dataclasses
+import enum
 import functools
 import importlib
+import io
 import json
 import pathlib
+import re
 import sys
 import types
 import typing
@@ -17,7 +21,7 @@ from typing import Annotated, Any, Literal
 import tyro
 
 from shield_data.demo import DemoConfig
-from shield_data.errors import ConfigError, ShieldDataError
+from shield_data.errors import ConfigError, ShieldDataError, one_line
 from shield_data.executors import ExecutorKind, check_executor_fields
 from shield_data.progress_render import ProgressRenderer
 
@@ -566,7 +570,8 @@ def cmd_reproduce(cfg: Any) -> int:
 
 # ------------------------------------------------------------------------------------------------- parser
 class _UsageError(Exception):
-    """A value the parser cannot read (not a ValueError, so tyro lets it through to :func:`main`)."""
+    """A command line the parser refuses, as the one line :func:`parse_args` prints before exiting 2 (not a
+    ValueError, so tyro lets it through): ``--epsilon`` raises it, :func:`_refusal` makes tyro's failures one."""
 
 
 class _Rejected(Exception):
@@ -649,6 +654,176 @@ def _config_rule(info: tyro.constructors.StructTypeInfo) -> Any:
     return dataclasses.replace(spec, instantiate=instantiate)
 
 
+# A parse failure is one line naming the option, the value and what it takes (``--fps: 'abc' is not a
+# float``): tyro's parse-error hook hands :func:`_refusal` the failure as data (which argument, which value,
+# the choices), and every option's reader says in words what it expected (:func:`_worded_rule`).
+_NOUNS: dict[Any, str] = {int: "int", float: "float", str: "string", pathlib.Path: "path"}
+
+
+def _expected(typ: Any, plural: bool = False) -> str | None:
+    """What a value of ``typ`` is, in words (``a float``, ``one of: video, image``, ``a list of ints``);
+    None for a type it has no words for."""
+    origin, args = typing.get_origin(typ), typing.get_args(typ)
+    if typ in _NOUNS:
+        return _NOUNS[typ] + "s" if plural else ("an " if _NOUNS[typ][0] in "aeiou" else "a ") + _NOUNS[typ]
+    if typ is type(None):
+        return "None"
+    if typ is bool:
+        return "True or False"
+    if origin is Literal:
+        return "one of: " + ", ".join(str(a) for a in args)
+    if isinstance(typ, type) and issubclass(typ, enum.Enum):
+        return "one of: " + ", ".join(m.name for m in typ)
+    if origin in (typing.Union, types.UnionType):
+        parts = [_expected(a, plural) for a in args]
+        return None if None in parts else " or ".join(parts)  # type: ignore[arg-type]
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis and not plural:
+        inner = _expected(args[0], plural=True)
+        return inner and f"a list of {inner}"
+    if origin is tuple and args and len(set(args)) == 1 and not plural:
+        inner = _expected(args[0], plural=True)
+        return inner and f"{len(args)} {inner}"
+    return None
+
+
+def _choices(typ: Any) -> list[str]:
+    """The values a Literal / enum type (or a union of them, None included) takes, in declaration order."""
+    origin, args = typing.get_origin(typ), typing.get_args(typ)
+    if origin is Literal:
+        return [str(a) for a in args]
+    if isinstance(typ, type) and issubclass(typ, enum.Enum):
+        return [m.name for m in typ]
+    if typ is type(None):
+        return ["None"]
+    return [c for a in args for c in _choices(a)] if origin in (typing.Union, types.UnionType) else []
+
+
+_IN_PRIMITIVE_RULE = contextvars.ContextVar("shield_data_cli_primitive_rule", default=False)
+
+
+@_REGISTRY.primitive_rule
+def _worded_rule(info: tyro.constructors.PrimitiveTypeInfo) -> Any:
+    """Every option's value is read by tyro's own rule (or :func:`_epsilon_rule`); one it cannot read is
+    refused as ``'abc' is not a float`` (the value as typed, what the type takes) instead of Python's words."""
+    if _IN_PRIMITIVE_RULE.get():
+        return None
+    token = _IN_PRIMITIVE_RULE.set(True)
+    try:
+        spec = tyro.constructors.ConstructorRegistry.get_primitive_spec(info)
+    finally:
+        _IN_PRIMITIVE_RULE.reset(token)
+    if not isinstance(spec, tyro.constructors.PrimitiveConstructorSpec):
+        return None  # not a primitive: tyro's other rules decide, as before
+    read, expected = spec.instance_from_str, _expected(info.type)
+
+    def instance_from_str(args: list[str]) -> Any:
+        try:
+            return read(args)
+        except (ValueError, TypeError) as exc:
+            why = expected or f"{spec.metavar} ({one_line(exc)})"  # no words for the type: its metavar, why
+            raise ValueError(f"{' '.join(map(str, args))!r} is not {why}") from None
+
+    return dataclasses.replace(spec, instance_from_str=instance_from_str)
+
+
+def _arg_name(arg: Any) -> str:
+    """An argument as the user writes it: its flag(s), or a positional's metavar (``LOG_DIR|BAG``)."""
+    return str(arg.lowered.metavar) if arg.is_positional() else "/".join(arg.lowered.name_or_flags)
+
+
+def _unreadable_given(event: Any) -> str | None:
+    """With required arguments missing, a value that was given but cannot be read either (reported first,
+    as a parser that reads each value as it comes would): tyro reads values once every required one is there."""
+    seen: set[int] = set()
+    parsers = [ctx.local_root_parser for ctx in event.missing_arguments]
+    while parsers:
+        parser = parsers.pop()
+        if id(parser) in seen:
+            continue
+        seen.add(id(parser))
+        parsers.extend(parser.child_from_prefix.values())
+        for arg in parser.args:
+            raw, read = event.partial_output.get(arg.get_output_key()), arg.lowered.instance_from_str
+            if read is None or not isinstance(raw, (list, str)):
+                continue
+            try:
+                read([raw] if isinstance(raw, str) else raw)
+            except (ValueError, TypeError) as exc:
+                return f"{_arg_name(arg)}: {one_line(exc)}"
+    return None
+
+
+def _plain(element: Any) -> str:
+    if hasattr(element, "as_str_no_ansi"):
+        return element.as_str_no_ansi()
+    text = element if isinstance(element, str) else " ".join(element.render(1 << 12))
+    return re.sub(r"\x1b\[[0-9;]*m", "", text)
+
+
+def _refusal(event: Any) -> str:
+    """tyro's parse failure ``event`` (a ``tyro._errors.ParseErrorEvent``) as one line."""
+    errors = tyro._errors
+    if isinstance(event, errors.InvalidChoice):  # the choices as declared (tyro's order of a union's is a set's)
+        declared = _choices(event.argument.field.type_stripped)
+        choices = sorted(event.choices, key=lambda c: declared.index(c) if c in declared else len(declared))
+        return f"{_arg_name(event.argument)}: {event.value!r} is not one of: {', '.join(choices)}"
+    if isinstance(event, errors.InstantiationFailure):
+        return (f"{_arg_name(event.argument)}: " if event.argument is not None else "") + one_line(event.message)
+    if isinstance(event, errors.BadValue):
+        name = _arg_name(event.argument)
+        if event.offending_value is not None:
+            return f"{name}: takes no value, got {event.offending_value!r}"
+        field = event.argument.field
+        expected = _expected(field.type_stripped) or str(event.argument.lowered.metavar)
+        return f"{name}: no value given (expected {expected})"
+    if isinstance(event, errors.MissingArgs):
+        bad = _unreadable_given(event)
+        if bad is not None:
+            return bad
+        line = "missing " + ", ".join(_arg_name(ctx.arg) for ctx in event.missing_arguments) + " (required)"
+        if event.unrecognized_tokens:
+            line += f"; unrecognized arguments: {' '.join(event.unrecognized_tokens)}"
+        return line
+    if isinstance(event, errors.UnrecognizedArgs):
+        if event.prog == "shield-data" and not event.tokens[0].startswith("-"):
+            return f"unknown command {event.tokens[0]!r}; expected one of: {', '.join(VERBS)}"
+        return f"unrecognized arguments: {' '.join(event.tokens)} (see {event.prog} --help)"
+    if isinstance(event, errors.MissingSubcommand):
+        return f"missing command; expected one of: {', '.join(VERBS)}"
+    try:  # a kind of failure this CLI does not produce (mutually exclusive groups, ...): tyro's own words
+        title, contents = errors._render(event)
+    except Exception:
+        return f"cannot parse the command line ({type(event).__name__}; see {event.prog} --help)"
+    return one_line("; ".join([title, *(_plain(c) for c in contents)]))
+
+
+def _raise_refusal(event: Any) -> None:
+    raise _UsageError(_refusal(event))
+
+
+@contextlib.contextmanager
+def _parse_errors_on_one_line() -> Any:
+    """tyro's parse failures, inside the block, raise :class:`_UsageError` with their one line. A tyro without
+    the hook (it is private) prints a box; that box, caught and flattened, is the line instead."""
+    hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)
+    if hook is not None:
+        with hook(_raise_refusal):
+            yield
+        return
+    box, refused = io.StringIO(), False
+    try:
+        with contextlib.redirect_stderr(box):
+            yield
+    except SystemExit as exc:
+        refused = exc.code not in (0, None)
+        if refused:
+            raise _UsageError(one_line(re.sub(r"[│╭╮╰╯─]+", " ", box.getvalue()))) from None
+        raise
+    finally:
+        if not refused:  # warnings printed while parsing
+            sys.stderr.write(box.getvalue())
+
+
 @dataclasses.dataclass(frozen=True)
 class Verb:
     """A verb: where its config class comes from (loaded on use) and the function that runs it."""
@@ -702,19 +877,25 @@ def parse_args(argv: Sequence[str]) -> tuple[str, Any]:
     """``argv`` (without the program name) -> (verb, its config); ``--help`` and usage errors exit (status 0/2).
 
     Only the named verb's config is loaded, so parsing ``check`` does not import torch. A config field's
-    ``__post_init__`` error is raised (a ShieldDataError); a value the parser cannot read raises SystemExit(2)."""
+    ``__post_init__`` error is raised (a ShieldDataError); a command line the parser refuses (a value it cannot
+    read, a bad choice, an unknown or missing option) is one line on stderr, ``shield-data VERB: error:
+    --fps: 'abc' is not a float or None``, and SystemExit(2)."""
     args = list(argv)
     verb = args[0] if args and args[0] in VERBS else None
-    if verb is None:  # --help, no verb, an unknown verb: tyro's top level reports it
-        cfg = tyro.extras.subcommand_cli_from_dict(
-            {v: _entry(spec.config()) for v, spec in VERBS.items()}, prog="shield-data",
-            description=__doc__, args=args, registry=_REGISTRY)
-        verb = next(v for v, spec in VERBS.items() if isinstance(cfg, spec.config()))
-        return verb, cfg
-    cls = VERBS[verb].config()
-    about = (cls.__doc__ or "").strip().splitlines()[0].replace("``", "")
-    return verb, tyro.cli(_entry(cls), prog=f"shield-data {verb}", description=about, args=args[1:],
-                          registry=_REGISTRY)
+    try:
+        with _parse_errors_on_one_line():
+            if verb is None:  # --help, no verb, an unknown verb: tyro's top level reports it
+                cfg = tyro.extras.subcommand_cli_from_dict(
+                    {v: _entry(spec.config()) for v, spec in VERBS.items()}, prog="shield-data",
+                    description=__doc__, args=args, registry=_REGISTRY)
+                return next(v for v, spec in VERBS.items() if isinstance(cfg, spec.config())), cfg
+            cls = VERBS[verb].config()
+            about = (cls.__doc__ or "").strip().splitlines()[0].replace("``", "")
+            return verb, tyro.cli(_entry(cls), prog=f"shield-data {verb}", description=about, args=args[1:],
+                                  registry=_REGISTRY)
+    except _UsageError as exc:
+        print(f"shield-data{f' {verb}' if verb else ''}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def as_flag(error: ShieldDataError, config: type) -> ShieldDataError:
@@ -733,11 +914,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     verb = args[0] if args and args[0] in VERBS else "?"
     try:
-        verb, cfg = parse_args(args)
-    except _UsageError as exc:
-        print(f"usage: shield-data {verb} [-h] [OPTIONS]; see shield-data {verb} --help", file=sys.stderr)
-        print(f"shield-data {verb}: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+        verb, cfg = parse_args(args)  # a command line it refuses: one line, SystemExit(2)
     except _Rejected as exc:
         print(f"shield-data {verb}: error: {as_flag(exc.error, VERBS[verb].config())}", file=sys.stderr)
         return 2
