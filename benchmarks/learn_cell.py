@@ -112,8 +112,8 @@ def load_critic(run: pathlib.Path):
     """The run's saved critic (``critic.safetensors``) with the encoder its config describes."""
     from safetensors.torch import load_file
 
-    from shield_data.training.ddpg import DDPGConfig
-    from shield_data.training.networks import Critic, ObsEncoder
+    from shield_data.training.agents.ddpg import DDPGConfig
+    from shield_data.training.agents.networks import Critic, ObsEncoder
 
     cfg = json.loads((run / "config.json").read_text())
     d = DDPGConfig(**cfg["ddpg"])
@@ -198,7 +198,7 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
     from shield_data.sim_collect.collector import episode_seed, run_episode
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.acting.policy import resolve_policy
 
     cell = cell_name(robot, noise, yaw_deg)
     name = unit_name(args.task, cell, args.epsilon_mm, args.tag, seed)

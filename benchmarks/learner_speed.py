@@ -65,7 +65,7 @@ def collect_episodes(n: int, seed: int = 0) -> list:
     """``n`` scripted nist-usb episodes as ``EpisodeData`` (what the replay takes)."""
     from shield_data.sim_collect.collector import episode_seed, run_episode
     from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.training.episodes import from_episode
+    from shield_data.training.data.episodes import from_episode
 
     env = _env()
     pol = make_scripted_policy("scripted", env.spec_task)
@@ -77,10 +77,10 @@ def build_learner(episodes: list, seed: int = 0, hidden: tuple[int, ...] | None 
     """(featurizer, replay, learner) with the default configs (``hidden``: other hidden layer sizes), the
     replay holding ``episodes``."""
     from shield_data import schema
-    from shield_data.training.ddpg import DDPGConfig, DDPGLearner
-    from shield_data.training.episodes import add_episodes
-    from shield_data.training.features import Featurizer
-    from shield_data.training.replay import UniformReplay
+    from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner
+    from shield_data.training.data.episodes import add_episodes
+    from shield_data.training.data.features import Featurizer
+    from shield_data.training.data.replay import UniformReplay
 
     cfg = DDPGConfig() if hidden is None else DDPGConfig(hidden=hidden)
     feat = Featurizer(MODALITY)
@@ -96,7 +96,7 @@ class BareDDPG:
     """The plain loop, CleanRL's ``ddpg_continuous_action.py`` shape, on the learner's own module classes."""
 
     def __init__(self, learner, replay, seed: int = 0) -> None:
-        from shield_data.training.networks import Actor, Critic, ObsEncoder
+        from shield_data.training.agents.networks import Actor, Critic, ObsEncoder
 
         cfg = learner.cfg
         self.cfg = cfg
@@ -174,7 +174,7 @@ def bench_hidden(episodes: list, steps: int, repeats: int) -> dict[str, float | 
     """Learner updates/s with the demo preset's hidden sizes ÷ with the learner's default ones, interleaved
     (the same replay, batch and optimiser)."""
     from shield_data.demo import DemoConfig
-    from shield_data.training.ddpg import DDPGConfig
+    from shield_data.training.agents.ddpg import DDPGConfig
 
     sizes = {"default": DDPGConfig().hidden, "demo": tuple(DemoConfig().hidden)}
     learners = {k: build_learner(episodes, hidden=h) for k, h in sizes.items()}
@@ -225,10 +225,10 @@ def _actor_pass(actor, seeds: list[int], out_dir: pathlib.Path) -> tuple[int, fl
 def bench_actor(episodes: list, n_episodes: int, repeats: int) -> dict[str, float]:
     from shield_data import schema
     from shield_data.sim_collect.collector import episode_seed
-    from shield_data.training.actor import EpisodeActor
-    from shield_data.training.ddpg import DDPGConfig
-    from shield_data.training.features import Featurizer
-    from shield_data.training.networks import Actor, ObsEncoder
+    from shield_data.training.acting.actor import EpisodeActor
+    from shield_data.training.agents.ddpg import DDPGConfig
+    from shield_data.training.agents.networks import Actor, ObsEncoder
+    from shield_data.training.data.features import Featurizer
 
     feat = Featurizer(MODALITY)
     torch.manual_seed(0)
@@ -290,9 +290,9 @@ def time_to_target(seed: int, online_minutes: float, modes: tuple[str, ...] = ("
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.acting.policy import resolve_policy
     from shield_data.training.evaluate import evaluate_policy, wilson_interval
-    from shield_data.training.loop import train
+    from shield_data.training.train import train
 
     dc = DemoConfig(seed=seed)
     if keep is not None:

@@ -27,7 +27,7 @@ from shield_data.progress_render import ProgressRenderer
 
 if typing.TYPE_CHECKING:
     from shield_data.training.evaluate import EvalConfig
-    from shield_data.training.loop import TrainConfig
+    from shield_data.training.train import TrainConfig
     from shield_data.training.report import ReportConfig
 
 Align = Literal["hold", "nearest", "average"]
@@ -221,9 +221,9 @@ class ImportBagConfig:
 
 @functools.cache
 def pretrain_vae_config() -> type:
-    """``PretrainVAEConfig`` with its hyper-parameters flattened from ``training.vae.VAEConfig`` (loaded on use,
+    """``PretrainVAEConfig`` with its hyper-parameters flattened from ``training.data.vae.VAEConfig`` (loaded on use,
     so the other verbs do not import torch to parse their options)."""
-    from shield_data.training.vae import VAEConfig
+    from shield_data.training.data.vae import VAEConfig
 
     @dataclasses.dataclass
     class PretrainVAEConfig:
@@ -262,7 +262,7 @@ def _episode_setup(cfg: CollectConfig | EvalConfig, *, modality: str | None = No
     """The ``EpisodeSetup`` worker processes build the env and policy from: the config's own fields."""
     from shield_data.sim_collect.collector import EpisodeSetup
     from shield_data.sim_collect.policies import SCRIPTED_POLICIES
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.acting.policy import resolve_policy
 
     return EpisodeSetup(task=cfg.task, policy=cfg.policy, epsilon=None if cfg.epsilon is None else tuple(cfg.epsilon),
                         modality=modality, robot=cfg.robot, condition=cfg.condition, camera=camera,
@@ -275,7 +275,7 @@ def cmd_collect(cfg: CollectConfig) -> int:
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.actor_policy import policy_modality, resolve_policy
+    from shield_data.training.acting.policy import policy_modality, resolve_policy
 
     executor = make_executor(cfg.executor, workers=cfg.workers, ray_address=cfg.ray_address)
     task = get_task(cfg.task)
@@ -337,7 +337,7 @@ def cmd_convert(cfg: ConvertConfig) -> int:
 
 
 def cmd_train(cfg: TrainConfig) -> int:
-    from shield_data.training.loop import train
+    from shield_data.training.train import train
 
     with ProgressRenderer() as show:  # train refuses an existing --out before it reads the dataset
         summary = train(cfg, progress=show)
@@ -350,7 +350,7 @@ def cmd_eval(cfg: EvalConfig) -> int:
     from shield_data.executors import make_executor
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.tasks import get_task
-    from shield_data.training.actor_policy import policy_modality, resolve_policy
+    from shield_data.training.acting.policy import policy_modality, resolve_policy
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
 
     _refuse_existing("--out", cfg.out)
@@ -489,7 +489,7 @@ def cmd_card(cfg: CardConfig) -> int:
 
 def cmd_build(cfg: BuildConfig) -> int:
     from shield_data.converters.recipe import build, load_recipe
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.acting.policy import resolve_policy
 
     recipe = load_recipe(cfg.recipe)
     _refuse_existing("--recipe", recipe.root, "the recipe's dataset root exists already, not overwriting")
@@ -520,7 +520,7 @@ def cmd_import_bag(cfg: ImportBagConfig) -> int:
 
 
 def cmd_pretrain_vae(cfg: Any) -> int:
-    from shield_data.training.vae import dataset_frames, save_vae, train_vae
+    from shield_data.training.data.vae import dataset_frames, save_vae, train_vae
 
     _refuse_existing("--out", cfg.out)
     frames = dataset_frames(cfg.dataset, cfg.camera, max_frames=cfg.max_frames)
@@ -839,7 +839,7 @@ def _from(module: str, name: str) -> Callable[[], type]:
 VERBS: dict[str, Verb] = {
     "collect": Verb(lambda: CollectConfig, cmd_collect),
     "convert": Verb(lambda: ConvertConfig, cmd_convert),
-    "train": Verb(_from("shield_data.training.loop", "TrainConfig"), cmd_train),
+    "train": Verb(_from("shield_data.training.train", "TrainConfig"), cmd_train),
     "eval": Verb(_from("shield_data.training.evaluate", "EvalConfig"), cmd_eval),
     "view": Verb(lambda: ViewConfig, cmd_view),
     "demo": Verb(lambda: DemoConfig, cmd_demo),

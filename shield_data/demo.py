@@ -15,7 +15,7 @@ from shield_data.progress_render import ProgressRenderer
 
 if TYPE_CHECKING:
     from shield_data.sim_collect.tasks import TaskSpec
-    from shield_data.training.loop import TrainConfig
+    from shield_data.training.train import TrainConfig
 
 
 @dataclasses.dataclass
@@ -82,8 +82,8 @@ def preset_train_config(cfg: DemoConfig, *, dataset: pathlib.Path, repo_id: str,
                         **overrides: object) -> TrainConfig:
     """The preset's ``TrainConfig`` (learner, budget, validation) on ``dataset``; ``overrides`` for the
     benchmarks that vary one field (``sync``, ``online_minutes``)."""
-    from shield_data.training.ddpg import DDPGConfig
-    from shield_data.training.loop import TrainConfig
+    from shield_data.training.agents.ddpg import DDPGConfig
+    from shield_data.training.train import TrainConfig
 
     kw: dict[str, object] = dict(dataset=dataset, repo_id=repo_id, out=out, task="nist-usb", modality="pose-ft", seed=cfg.seed,
               offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
@@ -104,7 +104,7 @@ def run_demo(cfg: DemoConfig) -> int:
     from shield_data.sim_collect.collector import collect
     from shield_data.sim_collect.env import InsertionEnv
     from shield_data.sim_collect.policies import make_scripted_policy
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.acting.policy import resolve_policy
     from shield_data.training.evaluate import evaluate_policy, results_table, write_results
     from shield_data.training.population import train_population
     from shield_data.viz import record_episode

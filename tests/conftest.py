@@ -107,7 +107,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory, scripted_logs: Logs) -> Da
 @pytest.fixture(scope="session")
 def train_run(tmp_path_factory: pytest.TempPathFactory, dataset: Dataset) -> Run:
     """DDPGfD on ``dataset`` with a tiny budget: 20 offline updates, 2 online episodes (read-only)."""
-    from shield_data.training.loop import TrainConfig, train
+    from shield_data.training.train import TrainConfig, train
 
     out = tmp_path_factory.mktemp("train") / "run"
     summary = train(

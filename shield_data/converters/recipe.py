@@ -34,7 +34,7 @@ from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, make_scr
 from shield_data.sim_collect.tasks import TaskSpec
 
 PolicyResolver = Callable[[str, TaskSpec], tuple[Policy, str]]
-"""``(policy spec, task) -> (policy, policy id)``, e.g. ``training.actor_policy.resolve_policy``."""
+"""``(policy spec, task) -> (policy, policy id)``, e.g. ``training.acting.policy.resolve_policy``."""
 
 CONDITIONS = ("perturbation",)
 

@@ -67,7 +67,7 @@ class EpisodeSetup:
         camera: the env's ``camera`` argument.
         sensor_noise: the env's ``sensor_noise`` argument.
         policy_loader: loads a policy that is not scripted, ``(spec, task) -> (policy, policy id)`` (e.g.
-            ``training.actor_policy.resolve_policy``); a module-level function, sent by reference.
+            ``training.acting.policy.resolve_policy``); a module-level function, sent by reference.
     """
 
     task: str

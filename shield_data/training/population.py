@@ -20,8 +20,8 @@ import time
 from shield_data.errors import ShieldDataError
 from shield_data.executors import watch_parent
 from shield_data.progress import Note, ProgressSink, StopReason, emit, from_dict
-from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
-from shield_data.training.transport import LineTail
+from shield_data.training.system.transport import LineTail
+from shield_data.training.train import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
 
 ORPHANED = signal.SIGUSR1
 """What a seed's parent watch sends to its own process. Not SIGINT: a run started in the background by a

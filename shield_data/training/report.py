@@ -131,7 +131,7 @@ def _env_steps(online: list[dict[str, Any]]) -> np.ndarray:
 def run_window(train: dict[str, Any]) -> int:
     """The rolling-success window of a run from its config.json ``train`` section; ``TrainConfig.window``'s
     default where the section has none (a run written before it was recorded)."""
-    from shield_data.training.loop import TrainConfig
+    from shield_data.training.train import TrainConfig
 
     return int(train.get("window") or 0) or int(TrainConfig.__dataclass_fields__["window"].default)
 
@@ -374,7 +374,7 @@ def report(cfg: ReportConfig) -> dict[str, Any]:
         ConfigError: ``cfg.out`` exists and is not an empty directory (checked before anything is read).
         ReportError: the run's training log is missing, empty or malformed, or its config is not JSON.
     """
-    from shield_data.training.loop import TRAIN_LOG
+    from shield_data.training.train import TRAIN_LOG
 
     assert cfg.out is not None  # __post_init__ fills it
     _check_out(cfg.out)

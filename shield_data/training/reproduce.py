@@ -591,7 +591,7 @@ def time_to_target(run: pathlib.Path, target: float | None = None) -> dict[str, 
     episode, ``env_steps`` (cumulative online env steps), ``cpu_s`` and ``wall_s``: the run's wall seconds
     from its start, offline phase included, summed over its processes (a resumed run's ``wall_s`` starts
     at 0 again: the time between a kill and the resume is not counted)."""
-    from shield_data.training.loop import TRAIN_LOG
+    from shield_data.training.train import TRAIN_LOG
     from shield_data.training.report import TARGET_SUCCESS, read_run_config, read_train_log, run_window
 
     target = TARGET_SUCCESS if target is None else target

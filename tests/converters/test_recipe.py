@@ -97,7 +97,7 @@ def test_recipe_policies_resolve_through_the_given_resolver(tmp_path):
         build(recipe)
     assert not (tmp_path / "ds").exists() and not (tmp_path / "ds.logs").exists()  # refused before any run
     from shield_data.errors import PolicyError
-    from shield_data.training.actor_policy import resolve_policy
+    from shield_data.training.acting.policy import resolve_policy
 
     with pytest.raises(PolicyError, match="runs/best"):  # the CLI's resolver: run directories too
         build(recipe, resolve_policy=resolve_policy)

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from shield_data.errors import ConfigError, DatasetError
-from shield_data.training.loop import TrainConfig, train
+from shield_data.training.train import TrainConfig, train
 
 
 def _cfg(dataset, out: pathlib.Path, root: pathlib.Path | None = None) -> TrainConfig:

@@ -9,7 +9,7 @@ import pytest
 
 from shield_data.errors import ConfigError, PolicyError, ShieldDataError
 from shield_data.logs import list_episode_logs, read_episode
-from shield_data.training.actor_policy import ActorPolicy, resolve_policy
+from shield_data.training.acting.policy import ActorPolicy, resolve_policy
 from shield_data.training.evaluate import (
     EvalConfig,
     evaluate_policy,

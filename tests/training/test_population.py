@@ -9,8 +9,8 @@ import sys
 
 SCRIPT = '''
 import multiprocessing, pathlib, sys, time
-from shield_data.training.curriculum import CurriculumConfig
-from shield_data.training.loop import TrainConfig
+from shield_data.training.acting.curriculum import CurriculumConfig
+from shield_data.training.train import TrainConfig
 from shield_data.training import population
 
 if __name__ == "__main__":
@@ -67,9 +67,9 @@ def test_reached_target_is_the_typed_stop() -> None:
 
 def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dataset) -> None:
     from shield_data.progress import Note, StopReason, TrainFinished, TrainProgress
-    from shield_data.training.curriculum import CurriculumConfig
-    from shield_data.training.loop import TrainConfig
+    from shield_data.training.acting.curriculum import CurriculumConfig
     from shield_data.training.population import train_population
+    from shield_data.training.train import TrainConfig
 
     got: list = []
     base = TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "runs", offline_steps=2,
@@ -88,8 +88,8 @@ def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dat
 
 ORPHAN_SCRIPT = '''
 import pathlib, sys
-from shield_data.training.curriculum import CurriculumConfig
-from shield_data.training.loop import TrainConfig
+from shield_data.training.acting.curriculum import CurriculumConfig
+from shield_data.training.train import TrainConfig
 from shield_data.training.population import train_population
 
 if __name__ == "__main__":
@@ -106,7 +106,7 @@ def test_seeds_stop_resumably_when_the_population_is_killed(tmp_path, dataset) -
     import signal
     import time
 
-    from shield_data.training.loop import PROGRESS_LOG, TRAIN_LOG
+    from shield_data.training.train import PROGRESS_LOG, TRAIN_LOG
 
     script, out = tmp_path / "population.py", tmp_path / "runs"
     script.write_text(ORPHAN_SCRIPT)

@@ -12,7 +12,6 @@ from PIL import Image
 
 from shield_data.cli import main
 from shield_data.errors import ConfigError
-from shield_data.training.loop import TRAIN_LOG
 from shield_data.training.report import (
     INCOMPLETE,
     PLOTS,
@@ -22,6 +21,7 @@ from shield_data.training.report import (
     report,
     summary_text,
 )
+from shield_data.training.train import TRAIN_LOG
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -1,0 +1,79 @@
+"""A trained (or training) actor network as a sim Policy, and resolution of ``--policy`` specs."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch
+
+from shield_data.errors import ConfigError, PolicyError
+from shield_data.schema import ActionSource
+from shield_data.sim_collect.policies import Policy, make_scripted_policy
+from shield_data.sim_collect.tasks import TaskSpec
+from shield_data.training.data.features import Featurizer
+
+
+class ActorPolicy:
+    """Deterministic actor on the featurizer's row of ``info["state"]`` (+ ``info["image"]`` for image
+    modalities); its encoder picks the modality's parts.
+
+    ``modality`` is the observation spec the env must run with (so image modalities render the camera).
+    """
+
+    def __init__(self, actor: torch.nn.Module, featurizer: Featurizer | None = None, name: str = "agent",
+                 noise: float = 0.0) -> None:
+        self.actor, self.name, self.noise = actor, name, noise
+        self.featurizer = featurizer
+        self.modality = None if featurizer is None else featurizer.modality
+        self._rng: np.random.Generator | None = None
+        self._reset_pose: list[float] | None = None
+
+    def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
+        self._rng = rng
+        self._reset_pose = info.get("reset_pose")  # a base-frame featurizer's: run_episode passes it
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
+        state = np.asarray(info["state"], np.float32)
+        if self.featurizer is not None:
+            if self.featurizer.image and info.get("image") is None:
+                raise PolicyError(self.name, f"modality {self.modality} needs the wrist camera (info['image'])")
+            state = self.featurizer.row(state, info.get("image"), reset_pose=self._reset_pose)
+        a = self.actor(torch.from_numpy(state)).numpy()
+        if self.noise > 0 and self._rng is not None:
+            a = np.clip(a + self._rng.normal(0.0, self.noise, a.shape), -1.0, 1.0).astype(np.float32)
+        return a, ActionSource.AGENT
+
+
+def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
+    """``scripted`` | ``spiral`` | a training run directory -> (policy, policy id for logs)."""
+    if spec in ("scripted", "spiral"):
+        return make_scripted_policy(spec, task), spec
+    path = pathlib.Path(spec)
+    if not path.exists():
+        raise PolicyError(spec, "is neither 'scripted', 'spiral' nor an existing run directory")
+    from shield_data.training.agents.registry import load_actor, run_algo
+
+    actor, cfg = load_actor(path)  # by the run's recorded algo: DDPG's actor or SAC's mean action
+    algo = run_algo(path)
+    if cfg.get("task") and cfg["task"] != task.name:
+        raise PolicyError(spec, f"was trained on task {cfg['task']!r}, not {task.name!r}")
+    torch.set_num_threads(1)
+    modality = cfg.get("modality") or "pose-ft"
+    vae = None
+    if cfg.get("vae"):
+        from shield_data.training.data.vae import load_vae
+
+        vae = load_vae(path / cfg["vae"])
+    try:
+        featurizer = Featurizer(modality, vae, frame=cfg.get("obs_frame", "reset"), origin=cfg.get("obs_origin"))
+    except ConfigError as exc:
+        raise PolicyError(spec, f"run config does not match its files: {exc}") from exc
+    return ActorPolicy(actor, featurizer, name=f"{algo}:{path.name}"), f"{algo}:{path.resolve()}"
+
+
+def policy_modality(policy: Policy) -> str | None:
+    """The modality a policy needs its env to run with (None: any; scripted policies read ``info``)."""
+    return getattr(policy, "modality", None)

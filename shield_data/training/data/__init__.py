@@ -1,0 +1,1 @@
+"""What the learners learn from: the replay, the one road into it, demonstrations, observation rows, the VAE."""
