@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from shield_data.training.curriculum import CurriculumConfig
-from shield_data.training.ddpg import DDPGConfig
-from shield_data.training.loop import TrainConfig, train
+from shield_data.training.acting.curriculum import CurriculumConfig
+from shield_data.training.agents.ddpg import DDPGConfig
+from shield_data.training.train import TrainConfig, train
 
 BUDGET_S = 20.0
 
