@@ -7,6 +7,7 @@ returns a ``CheckReport`` whose ``errors`` make ``shield-data check`` exit non-z
 from __future__ import annotations
 
 import dataclasses
+import json
 import pathlib
 
 import numpy as np
@@ -138,6 +139,62 @@ def check_episode(ep: Episode, where: str, report: CheckReport, *, action_limit:
         report.add("error", where, "sim fault", "episode flagged sim_fault; it must not be used as data")
 
 
+def _topic_stamps(path: pathlib.Path) -> tuple[dict[str, list[int]], bool, bool]:
+    """Each topic's message stamps (log times) in file order, whether the file ends in a footer, and whether
+    its end metadata says the collector aborted. Read record by record, up to the first broken one (a cut
+    record, or a chunk that fails its CRC)."""
+    from mcap.records import Channel, Footer, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    stamps: dict[str, list[int]] = {}
+    complete = aborted = False
+    try:
+        with open(path, "rb") as fh:
+            size = fh.seek(0, 2)
+            fh.seek(0)
+            for record in StreamReader(fh, record_size_limit=max(size, 1), validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message) and record.channel_id in topics:
+                    stamps.setdefault(topics[record.channel_id], []).append(record.log_time)
+                elif isinstance(record, Metadata) and record.name == schema.METADATA_END:
+                    aborted = record.metadata.get("aborted") == json.dumps(True)
+                elif isinstance(record, Footer):
+                    complete = True
+    except Exception:  # noqa: BLE001, S110 -- a cut or damaged record ends what is readable (read_episode
+        pass  # says why)
+    return stamps, complete, aborted
+
+
+def check_step_gaps(path: pathlib.Path, report: CheckReport) -> None:
+    """Control steps without a message on a per-step topic of the log at ``path``.
+
+    With T steps, state (and camera) topics carry t_0..t_T, step topics t_0..t_{T-1} and label topics
+    t_1..t_T (docs/log-format.md); the control clock is every stamp one of them carries. A log that ends
+    early (no footer, or aborted) may lack the end of its last step, so there only a gap before a topic's
+    last message counts.
+    """
+    from shield_data.logs.messages import topic_camera
+
+    stamps, complete, aborted = _topic_stamps(path)
+    offsets = {t: (0, 0) for t in schema.STATE_TOPICS} | {t: (0, 1) for t in schema.STEP_TOPICS} | {
+        t: (1, 0) for t in schema.LABEL_TOPICS}
+    offsets |= {t: (0, 0) for t in stamps if topic_camera(t) is not None}
+    ours = {t: np.asarray(v, dtype=np.int64) for t, v in stamps.items() if t in offsets and v}
+    if not ours:
+        return
+    clock = np.unique(np.concatenate(list(ours.values())))
+    for topic, have in ours.items():
+        head, tail = offsets[topic]
+        missing = np.setdiff1d(clock[head:len(clock) - tail], have)
+        if not complete or aborted:
+            missing = missing[missing < have.max()]
+        if len(missing):
+            report.add("error", path, "step gap", f"topic {topic}: {len(missing)} control steps without a "
+                                                  f"message, first at stamp {int(missing[0])} ns")
+
+
 def check_logs(paths: list[pathlib.Path], target: str) -> CheckReport:
     from shield_data.errors import LogError
     from shield_data.logs import read_episode
@@ -148,7 +205,9 @@ def check_logs(paths: list[pathlib.Path], target: str) -> CheckReport:
             ep = read_episode(p, allow_incomplete=True)
         except LogError as exc:
             report.add("error", p, "readable", str(exc).replace(f"{p}: ", ""))
+            check_step_gaps(p, report)
             continue
+        check_step_gaps(p, report)
         missing = [k for k in ("task", "control_hz", "action_names") if k not in ep.meta]
         if missing:
             report.add("warning", p, "metadata", f"episode metadata lacks {missing}")

@@ -22,8 +22,10 @@ TIMESTAMP_TOLERANCE_S = 1e-4
 """How far a frame's ``timestamp`` may be from ``frame_index / fps`` (LeRobot's own ``tolerance_s``)."""
 INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index")
 
-_ARROW = {"float32": pa.float32(), "float64": pa.float64(), "int64": pa.int64(), "int32": pa.int32(),
-          "int16": pa.int16(), "int8": pa.int8(), "uint8": pa.uint8(), "bool": pa.bool_(), "string": pa.string()}
+PARQUET_MAGIC = b"PAR1"
+"""The bytes a parquet file starts with (pyarrow checks those it ends with)."""
+MAX_FEATURE_DIMS = 5
+"""LeRobot stores a feature of shape (1,) as a scalar, of 1 to 5 dimensions as nested lists (Array2D..5D)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,14 +84,22 @@ def _read_parquet_dir(directory: pathlib.Path, out: _Problems, what: str, *, roo
     if not files:
         out.stop(directory, what, f"no parquet files under {directory.name}/")
     tables = []
+    bad = 0
     for f in files:
-        try:
-            tables.append(pq.read_table(f))
-            if files_rows is not None and root is not None:
-                files_rows[f.relative_to(root).as_posix()] = (sum(t.num_rows for t in tables[:-1]),
-                                                              tables[-1].num_rows)
-        except (pa.ArrowException, OSError) as exc:
-            out.stop(f, what, f"unreadable parquet file: {one_line(exc, 200)}")
+        why = _parquet_head(f)
+        if why is None:
+            try:
+                tables.append(pq.read_table(f))
+            except (pa.ArrowException, OSError) as exc:
+                why = one_line(exc, 200)
+        if why is not None:
+            out.error(f, what, f"unreadable parquet file: {why}", blocking=True)
+            bad += 1
+        elif files_rows is not None and root is not None:
+            first = sum(t.num_rows for t in tables[:-1])
+            files_rows[f.relative_to(root).as_posix()] = (first, tables[-1].num_rows)
+    if bad:
+        raise _Found
     try:
         return pa.concat_tables(tables) if len(tables) > 1 else tables[0]
     except pa.ArrowException as exc:
@@ -97,16 +107,82 @@ def _read_parquet_dir(directory: pathlib.Path, out: _Problems, what: str, *, roo
         raise  # unreachable
 
 
-def _value_type(t: pa.DataType) -> tuple[pa.DataType, int | None]:
-    """(element type, fixed width or None for variable lists / 1 for scalars)."""
-    if pa.types.is_fixed_size_list(t):
-        return t.value_type, t.list_size
-    if pa.types.is_list(t) or pa.types.is_large_list(t):
-        return t.value_type, None
-    return t, 1
+def _parquet_head(path: pathlib.Path) -> str | None:
+    """Why ``path`` does not start like a parquet file (pyarrow reads only the footer, so a file with a
+    broken head passes it, and stricter readers refuse it), or None."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(PARQUET_MAGIC))
+    except OSError as exc:
+        return f"cannot open: {one_line(exc, 200)}"
+    if head != PARQUET_MAGIC:
+        return f"starts with {head!r}, not the parquet magic bytes {PARQUET_MAGIC!r}"
+    return None
 
 
-def _check_features(info: dict, table: pa.Table, data_dir: pathlib.Path, out: _Problems) -> None:
+def _list_levels(t: pa.DataType) -> tuple[pa.DataType, list[int | None]]:
+    """(element type, the size of each list level: None where it is variable; [] for a scalar column)."""
+    sizes: list[int | None] = []
+    while pa.types.is_fixed_size_list(t) or pa.types.is_list(t) or pa.types.is_large_list(t):
+        sizes.append(t.list_size if pa.types.is_fixed_size_list(t) else None)
+        t = t.value_type
+    return t, sizes
+
+
+def _check_stored(key: str, ft: dict, col: pa.ChunkedArray, where: pathlib.Path, out: _Problems) -> None:
+    """One feature's declared ``dtype`` and ``shape`` held against its stored column, the way LeRobot's
+    ``get_hf_features_from_features`` maps them: shape (1,) a scalar, (n, ...) nested lists of those sizes."""
+    import datasets
+
+    dtype, shape = ft["dtype"], tuple(ft["shape"])
+    try:
+        want = datasets.Value(dtype).pa_type  # what LeRobot builds the feature from
+    except (ValueError, KeyError, TypeError):
+        out.error(where, "features", f"{key!r} has dtype {dtype!r} in info.json, not a dtype LeRobot can "
+                                     f"store (the column is {col.type})", blocking=True)
+        return
+    if len(shape) > MAX_FEATURE_DIMS:
+        out.error(where, "features", f"{key!r} has shape {shape} in info.json: LeRobot stores at most "
+                                     f"{MAX_FEATURE_DIMS} dimensions", blocking=True)
+        return
+    elem, sizes = _list_levels(col.type)
+    if elem != want:
+        out.error(where, "features", f"{key!r} is {elem} in the data, {dtype} in info.json", blocking=True)
+    dims = [] if shape == (1,) else list(shape)
+    if len(sizes) != len(dims):
+        stored = "scalars" if not sizes else f"{len(sizes)}-level lists ({col.type})"
+        out.error(where, "features", f"{key!r} has shape {shape} in info.json "
+                                     f"({'a scalar' if not dims else f'{len(dims)}-level lists'} per row), "
+                                     f"the data stores {stored}", blocking=True)
+        return
+    arr = col.combine_chunks()
+    if arr.null_count:
+        rows = np.flatnonzero(pc.is_null(arr).to_numpy(zero_copy_only=False))
+        out.error(where, "features", f"{key!r} is null in {arr.null_count} rows (first row {int(rows[0])})",
+                  blocking=True)
+        return
+    for level, (size, n) in enumerate(zip(sizes, dims)):
+        if size is not None and size != n:
+            what = "values per row" if len(dims) == 1 else f"values in dimension {level} of each row"
+            out.error(where, "features", f"{key!r} has {size} {what} in the data, info.json shape {shape}",
+                      blocking=True)
+            return
+        if size is None:
+            lengths = pc.list_value_length(arr).to_numpy(zero_copy_only=False)
+            wrong = np.flatnonzero(lengths != n)
+            if len(wrong):
+                k = int(wrong[0])
+                row = k // math.prod(dims[:level])
+                out.error(where, "features", f"{key!r} row {row} has {int(lengths[k])} values"
+                                             f"{f' in dimension {level}' if len(dims) > 1 else ''}, "
+                                             f"info.json shape {shape}", blocking=True)
+                return
+        arr = arr.flatten()
+
+
+def _check_features(info: dict, table: pa.Table, data_dir: pathlib.Path, where: pathlib.Path,
+                    out: _Problems) -> None:
+    """Each declared feature's column in the data (``where``: the data file, or ``data_dir`` for several)."""
     info_path = data_dir.parent / INFO_FILE
     feats = info["features"]
     for key, ft in feats.items():
@@ -114,37 +190,53 @@ def _check_features(info: dict, table: pa.Table, data_dir: pathlib.Path, out: _P
         if dtype == "video":
             continue
         if key not in table.column_names:
-            out.error(data_dir, "features", f"{key!r} is in info.json but not in the data", blocking=True)
+            out.error(where, "features", f"{key!r} is in info.json but not in the data", blocking=True)
             continue
         col_type = table.schema.field(key).type
         if dtype == "image":
             if not pa.types.is_struct(col_type):
-                out.error(data_dir, "features", f"{key!r} is an image feature but the column is {col_type}",
+                out.error(where, "features", f"{key!r} is an image feature but the column is {col_type}",
                           blocking=True)
             continue
-        want = _ARROW.get(dtype)
-        elem, width = _value_type(col_type)
-        size = math.prod(ft["shape"])
-        if want is not None and elem != want:
-            out.error(data_dir, "features", f"{key!r} is {elem} in the data, {dtype} in info.json", blocking=True)
-            continue
-        if width is None:
-            lengths = pc.list_value_length(table.column(key)).to_numpy(zero_copy_only=False)
-            bad = np.flatnonzero(lengths != size)
-            if len(bad):
-                out.error(data_dir, "features", f"{key!r} row {int(bad[0])} has {int(lengths[bad[0]])} values, "
-                                                f"info.json shape {tuple(ft['shape'])}", blocking=True)
-        elif width != size:
-            out.error(data_dir, "features", f"{key!r} has {width} values per row in the data, info.json shape "
-                                            f"{tuple(ft['shape'])}", blocking=True)
+        _check_stored(key, ft, table.column(key), where, out)
     extra = sorted(set(table.column_names) - set(feats))
     if extra:
         out.warning(info_path, "features", f"data columns {extra} are not in info.json")
     for key in INDEX_COLUMNS:
         if key not in table.column_names and key not in feats:
-            out.error(data_dir, "features", f"missing column {key!r}", blocking=True)
+            out.error(where, "features", f"missing column {key!r}", blocking=True)
     if any(p.blocking for p in out):
         raise _Found
+
+
+def _check_version(info: dict, info_path: pathlib.Path, out: _Problems) -> None:
+    """``codebase_version`` against the format the installed lerobot reads. Its own check
+    (``check_version_compatibility``) refuses older majors only: a newer major or minor loads as if it were
+    its own format, so here a different major is an error and a newer minor a warning."""
+    from importlib.metadata import version
+
+    import packaging.version
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+
+    v = info.get("codebase_version")
+    reads = f"lerobot {version('lerobot')} reads {CODEBASE_VERSION} datasets"
+    try:
+        got = packaging.version.Version(v) if isinstance(v, str) else None
+    except packaging.version.InvalidVersion:
+        got = None
+    if got is None:
+        out.error(info_path, "version", f"codebase_version={v!r}: not a version; {reads}", blocking=True)
+        return
+    ours = packaging.version.Version(CODEBASE_VERSION)
+    if got.major < ours.major:
+        out.error(info_path, "version", f"codebase_version={v!r}: an older format; {reads} and refuses this "
+                                        f"one (convert it with lerobot's convert_dataset scripts)")
+    elif got.major > ours.major:
+        out.error(info_path, "version", f"codebase_version={v!r}: a newer format; {reads} and would read "
+                                        f"this one as {CODEBASE_VERSION} without knowing its layout")
+    elif got > ours:
+        out.warning(info_path, "version", f"codebase_version={v!r} is newer than {CODEBASE_VERSION}: {reads} "
+                                          f"and cannot ensure it reads this one")
 
 
 def _flat(table: pa.Table, key: str) -> np.ndarray:
@@ -394,7 +486,23 @@ def _decoded_times(path: pathlib.Path, shape: tuple[int, ...]) -> list[float]:
         raise DatasetError(path, f"cannot open: {one_line(exc, 200)}") from None
 
 
-def _check_videos(root: pathlib.Path, info: dict, episodes: pa.Table, out: _Problems) -> None:
+def _video_head(path: pathlib.Path) -> str | None:
+    """Why an ``.mp4`` file does not start like one (an ISO BMFF file opens with its ``ftyp`` box), or None."""
+    if path.suffix.lower() != ".mp4":
+        return None
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError as exc:
+        return f"cannot open: {one_line(exc, 200)}"
+    if len(head) < 8 or head[4:8] != b"ftyp":
+        return f"starts with {head!r}, not an MP4 'ftyp' box"
+    return None
+
+
+def _check_videos(root: pathlib.Path, info: dict, episodes: pa.Table, out: _Problems, decode: bool) -> None:
+    """Every video file the episodes meta lists is there and opens as one; with ``decode`` each is decoded and
+    must hold every frame of its episodes."""
     videos = {k: ft for k, ft in info["features"].items() if ft["dtype"] == "video"}
     if not videos:
         return
@@ -423,6 +531,12 @@ def _check_videos(root: pathlib.Path, info: dict, episodes: pa.Table, out: _Prob
             if not path.is_file():
                 out.error(path, "video", f"{key}: missing video file of episodes {eps[:8]}")
                 continue
+            why = _video_head(path)
+            if why is not None:
+                out.error(path, "video", f"{key}: unreadable video file of episodes {eps[:8]}: {why}")
+                continue
+            if not decode:
+                continue
             try:
                 times = np.asarray(_decoded_times(path, tuple(ft["shape"])))
             except DatasetError as exc:
@@ -441,12 +555,14 @@ def _validate(root: pathlib.Path, out: _Problems, decode_videos: bool) -> None:
         info = read_info(root)
     except DatasetError as exc:
         out.stop(root / INFO_FILE, "info", str(exc).removeprefix(f"{root / INFO_FILE}: "))
+    _check_version(info, root / INFO_FILE, out)
     data_dir = root / "data"
     data_files: dict[str, tuple[int, int]] = {}
     table = _read_parquet_dir(data_dir, out, "data", root=root, files_rows=data_files)
-    _check_features(info, table, data_dir, out)
+    where = root / next(iter(data_files)) if len(data_files) == 1 else data_dir
+    _check_features(info, table, data_dir, where, out)
     blocks = _check_indices(info, table, data_dir, out)
     episodes = _check_episodes_meta(root, info, blocks, table, data_files, out)
     _check_sidecar(root, blocks, out)
-    if decode_videos and episodes is not None:
-        _check_videos(root, info, episodes, out)
+    if episodes is not None:
+        _check_videos(root, info, episodes, out, decode_videos)

@@ -231,6 +231,18 @@ def test_missing_video_fails_check(camera_dataset, tmp_path) -> None:
     _assert_found(root, "missing video file")
 
 
+def test_video_with_broken_magic_fails_check(camera_dataset, tmp_path) -> None:
+    root = tmp_path / "hdmi"
+    shutil.copytree(camera_dataset, root)
+    data = (root / VIDEO).read_bytes()
+    assert data[4:8] == b"ftyp"
+    (root / VIDEO).write_bytes(data[:4] + b"XXXX" + data[8:])  # FFmpeg still decodes it; stricter readers do not
+    report = check_path(root)
+    assert [(f.where, f.check) for f in report.errors] == [(str(root / VIDEO), "video")]
+    assert "unreadable video file of episodes [0, 1]: starts with" in report.errors[0].message
+    assert "not an MP4 'ftyp' box" in report.errors[0].message
+
+
 # ------------------------------------------------------------------------------ loaders
 @pytest.mark.parametrize("fps, why", [(float("nan"), "fps=nan"), (1e12, "fps=1000000000000.0"), ("20", "fps='20'"),
                                       (0, "fps=0")])
