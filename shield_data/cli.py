@@ -554,7 +554,7 @@ def cmd_report(cfg: ReportConfig) -> int:
 def cmd_reproduce(cfg: Any) -> int:
     """``shield-data reproduce``: each cell's steps are this module's own verbs (``main``), run by the library."""
     from shield_data.progress import Note
-    from shield_data.training.reproduce import reproduce
+    from shield_data.experiments.runner import reproduce
 
     def notes(event: Any) -> None:
         if isinstance(event, Note):
@@ -850,7 +850,7 @@ VERBS: dict[str, Verb] = {
     "import-bag": Verb(lambda: ImportBagConfig, cmd_import_bag),
     "pretrain-vae": Verb(pretrain_vae_config, cmd_pretrain_vae),
     "report": Verb(report_config, cmd_report),
-    "reproduce": Verb(_from("shield_data.training.reproduce", "ReproduceConfig"), cmd_reproduce),
+    "reproduce": Verb(_from("shield_data.experiments.config", "ReproduceConfig"), cmd_reproduce),
 }
 
 

@@ -1,4 +1,4 @@
-"""The CLI derived from the configs: every documented command line parses, the README's verbs are --help's,
+"""The CLI derived from the configs: every documented command line parses, docs/cli.md's verbs are --help's,
 options have one default, nested configs are settable, outputs are refused first; the progress renderer."""
 
 from __future__ import annotations
@@ -98,14 +98,16 @@ def test_every_documented_command_line_parses(where, line, capsys) -> None:
             assert re.search(rf"{re.escape(flag)}\b", text), (flag, text)
 
 
-def test_readme_verbs_are_the_help_verbs(capsys) -> None:
-    readme = (REPO / "README.md").read_text()
-    section = readme.split("## The command line", 1)[1]
+def test_the_cli_pages_verbs_are_the_help_verbs(capsys) -> None:
+    """docs/cli.md's first block: every verb of --help, one line each."""
+    page = (REPO / "docs" / "cli.md").read_text()
+    section = page.split("## Every verb", 1)[1]
     block = _code_blocks(section)[0]
-    documented = {ln.split()[1] for ln in block.splitlines() if ln.startswith("shield-data ")}
+    documented = [ln.split()[1] for ln in block.splitlines() if ln.startswith("shield-data ")]
     usage = _help(capsys).splitlines()[0]
     listed = set(re.search(r"\{([^}]*)\}", usage).group(1).split(","))
-    assert usage.startswith("usage: shield-data") and documented == listed == set(VERBS)
+    assert usage.startswith("usage: shield-data") and set(documented) == listed == set(VERBS)
+    assert len(documented) == len(set(documented))
 
 
 def test_readme_flags_as_written(tmp_path) -> None:

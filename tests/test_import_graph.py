@@ -17,6 +17,7 @@ Layers, bottom up (a unit is a top-level module or subpackage of ``shield_data``
     sim_collect                                                                     foundation, logs
     datasets                                                                        the above
     converters check training                                                       the above and each other
+    experiments                                                                     the above
     viz demo cli progress_render                                                    anything
 
 ``shield_data/__init__.py`` itself may import the foundation and ``sim_collect`` (the GL default and the
@@ -41,11 +42,12 @@ LAYERS: dict[str, int] = {
     "sim_collect": 2,
     "datasets": 3,
     **dict.fromkeys(("converters", "check", "training"), 4),
-    **dict.fromkeys(("viz", "demo", "cli", "progress_render"), 5),
+    "experiments": 5,
+    **dict.fromkeys(("viz", "demo", "cli", "progress_render"), 6),
 }
 """Rank of each unit: a unit imports units of lower rank, and of its own rank only where the rank is shared
 by design (the foundation, the stage of converters/check/training, the top)."""
-SHARED_RANKS = {0, 4, 5}
+SHARED_RANKS = {0, 4, 6}
 ROOT = "__init__"
 """The unit of ``shield_data/__init__.py``."""
 ROOT_MAY_IMPORT = {*FOUNDATION, "sim_collect"}

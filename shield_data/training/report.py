@@ -136,6 +136,70 @@ def run_window(train: dict[str, Any]) -> int:
     return int(train.get("window") or 0) or int(TrainConfig.__dataclass_fields__["window"].default)
 
 
+def _window_fill(online: list[dict[str, Any]], train: dict[str, Any]) -> np.ndarray:
+    """Per online row, the episodes in the run's rolling window: the logged ``window_n``, else (a log written
+    before it was logged) the final-level episodes so far. The loop's window counts only episodes at the
+    final curriculum level; it is full once that many of them have run (a partial window's rate says little:
+    one success reads 1.0)."""
+    level = _col(online, "curriculum_level")
+    levels = (train.get("curriculum") or {}).get("levels") if isinstance(train.get("curriculum"), dict) else None
+    final_level = (int(levels) - 1) if levels else (float(np.nanmax(level)) if online and
+                                                     not np.all(np.isnan(level)) else None)
+    at_final = np.cumsum(level == final_level) if final_level is not None else np.zeros(len(online))
+    logged = _col(online, "window_n")
+    return np.where(np.isnan(logged), at_final, logged)
+
+
+def _run_wall(rows: list[dict[str, Any]]) -> tuple[list[float], list[int]]:
+    """Per row, the run's wall seconds since it started and the processes it has run in so far: a resumed
+    process's clock starts at 0 again, so the seconds add up over processes (the time between a kill and the
+    resume is not counted)."""
+    offset = last = 0.0
+    processes = 1
+    walls, procs = [], []
+    for r in rows:
+        wall = r.get("wall_s")
+        if isinstance(wall, (int, float)):
+            if wall < last:  # the clock of a resumed process
+                offset += last
+                processes += 1
+            last = float(wall)
+        walls.append(offset + last)
+        procs.append(processes)
+    return walls, procs
+
+
+def time_to_target(rows: list[dict[str, Any]], train: dict[str, Any],
+                   target: float | None = None) -> dict[str, Any] | None:
+    """When a run's rolling success first reached ``target`` (default :data:`TARGET_SUCCESS`) over a full
+    window of episodes at the final curriculum level, from its log rows and its config.json ``train``
+    section; None: it did not (within its budget).
+
+    Returns the episode, ``env_steps`` (cumulative online env steps), ``cpu_s`` and ``wall_s``: the run's
+    wall seconds from its start, offline phase included, summed over its processes (``processes``)."""
+    target = TARGET_SUCCESS if target is None else target
+    window = run_window(train)
+    at = [i for i, r in enumerate(rows) if r["phase"] == "online"]
+    online = [rows[i] for i in at]
+    fill, rolling, env = _window_fill(online, train), _col(online, "recent_success"), _env_steps(online)
+    walls, procs = _run_wall(rows)
+    for j, i in enumerate(at):
+        if fill[j] >= window and rolling[j] >= target:
+            r = rows[i]
+            return {"target": target, "window": window, "episode": r.get("episode", j), "env_steps": int(env[j]),
+                    "cpu_s": r.get("cpu_s"), "wall_s": walls[i], "processes": procs[i]}
+    return None
+
+
+def read_time_to_target(run_dir: pathlib.Path, target: float | None = None) -> dict[str, Any] | None:
+    """:func:`time_to_target` of a run directory (its ``train_log.jsonl`` and ``config.json``)."""
+    from shield_data.training.train import TRAIN_LOG
+
+    run_dir = pathlib.Path(run_dir)
+    rows, _ = read_train_log(run_dir / TRAIN_LOG)
+    return time_to_target(rows, read_run_config(run_dir / "config.json").get("train") or {}, target)
+
+
 def _rate(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
@@ -151,24 +215,15 @@ def summarize(run_dir: pathlib.Path, rows: list[dict[str, Any]], config: dict[st
     for r in rows:
         phases[r["phase"]] = phases.get(r["phase"], 0) + 1
     env = _env_steps(online)
-    wall = _col(online, "wall_s")
     level = _col(online, "curriculum_level")
     rolling = _col(online, "recent_success")
-    # The loop's rolling window counts only episodes at the final curriculum level; a window is full once
-    # that many of them have run (a partial window's rate says little: one success reads 1.0).
     window = run_window(train)
     levels = (train.get("curriculum") or {}).get("levels") if isinstance(train.get("curriculum"), dict) else None
-    final_level = (int(levels) - 1) if levels else (float(np.nanmax(level)) if online and
-                                                     not np.all(np.isnan(level)) else None)
-    at_final = np.cumsum(level == final_level) if final_level is not None else np.zeros(len(online))
-    full = at_final >= window
-    ok = full & ~np.isnan(rolling)
+    fill = _window_fill(online, train)
+    ok = (fill >= window) & ~np.isnan(rolling)
     best = float(np.max(rolling[ok])) if ok.any() else None
-    hit = np.flatnonzero(ok & (rolling >= TARGET_SUCCESS))
-    first = None
-    if hit.size:
-        k = int(hit[0])
-        first = {"episode": online[k].get("episode", k), "wall_s": float(wall[k]), "env_steps": int(env[k])}
+    hit = time_to_target(rows, train)
+    first = None if hit is None else {k: hit[k] for k in ("episode", "wall_s", "env_steps")}
     last = online[-1] if online else {}
     replay: dict[str, int] | None = None
     if isinstance(last.get("replay_sources"), dict):
@@ -188,7 +243,7 @@ def summarize(run_dir: pathlib.Path, rows: list[dict[str, Any]], config: dict[st
         "wall_s": max((float(r["wall_s"]) for r in rows if isinstance(r.get("wall_s"), (int, float))),
                       default=None),
         "window": window,
-        "window_fill": int(min(at_final[-1], window)) if online else 0,
+        "window_fill": int(min(fill[-1], window)) if online else 0,
         "final_rolling_success": None if not online or math.isnan(rolling[-1]) else float(rolling[-1]),
         "best_rolling_success": best,
         "first_target": first,
