@@ -26,8 +26,8 @@ from shield_data.executors import ExecutorKind, check_executor_fields
 from shield_data.progress_render import ProgressRenderer
 
 if typing.TYPE_CHECKING:
+    from shield_data.training.config import TrainConfig
     from shield_data.training.evaluate import EvalConfig
-    from shield_data.training.train import TrainConfig
     from shield_data.training.report import ReportConfig
 
 Align = Literal["hold", "nearest", "average"]
@@ -472,7 +472,8 @@ def cmd_check(cfg: CheckConfig) -> int:
 
 def cmd_card(cfg: CardConfig) -> int:
     from shield_data.converters.card import render_card, write_card
-    from shield_data.training.model_card import is_run_dir, render_model_card, write_model_card
+    from shield_data.training.model_card import render_model_card, write_model_card
+    from shield_data.training.run_dir import is_run_dir
 
     if is_run_dir(cfg.dataset):  # a training run: its model card
         if cfg.stdout:
@@ -553,8 +554,8 @@ def cmd_report(cfg: ReportConfig) -> int:
 # ---------------------------------------------------------------------------------------------- reproduce
 def cmd_reproduce(cfg: Any) -> int:
     """``shield-data reproduce``: each cell's steps are this module's own verbs (``main``), run by the library."""
-    from shield_data.progress import Note
     from shield_data.experiments.runner import reproduce
+    from shield_data.progress import Note
 
     def notes(event: Any) -> None:
         if isinstance(event, Note):
@@ -839,7 +840,7 @@ def _from(module: str, name: str) -> Callable[[], type]:
 VERBS: dict[str, Verb] = {
     "collect": Verb(lambda: CollectConfig, cmd_collect),
     "convert": Verb(lambda: ConvertConfig, cmd_convert),
-    "train": Verb(_from("shield_data.training.train", "TrainConfig"), cmd_train),
+    "train": Verb(_from("shield_data.training.config", "TrainConfig"), cmd_train),
     "eval": Verb(_from("shield_data.training.evaluate", "EvalConfig"), cmd_eval),
     "view": Verb(lambda: ViewConfig, cmd_view),
     "demo": Verb(lambda: DemoConfig, cmd_demo),
@@ -898,12 +899,25 @@ def parse_args(argv: Sequence[str]) -> tuple[str, Any]:
         raise SystemExit(2) from None
 
 
+def _option_names(config: type) -> set[str]:
+    """The names of ``config``'s options: its fields, and a flat group's (``arg(name="")``) fields beside it."""
+    hints = typing.get_type_hints(config, include_extras=True)
+    names = set()
+    for f in dataclasses.fields(config):
+        names.add(f.name)
+        hint = hints.get(f.name)
+        if typing.get_origin(hint) is Annotated and any(getattr(m, "name", None) == "" for m in hint.__metadata__):
+            inner = typing.get_args(hint)[0]
+            names |= {g.name for g in dataclasses.fields(inner)} if dataclasses.is_dataclass(inner) else set()
+    return names
+
+
 def as_flag(error: ShieldDataError, config: type) -> ShieldDataError:
     """``error`` with its field named as the command-line flag (``ddpg.hidden`` -> ``--ddpg.hidden``,
-    ``online_episodes`` -> ``--online-episodes``) where the field is one of ``config``'s; else unchanged."""
+    ``online_episodes`` -> ``--online-episodes``) where the field is one of ``config``'s options; else unchanged."""
     if not isinstance(error, ConfigError) or error.field.startswith("-") or not dataclasses.is_dataclass(config):
         return error
-    if error.field.split(".")[0] not in {f.name for f in dataclasses.fields(config)}:
+    if error.field.split(".")[0] not in _option_names(config):
         return error
     flag = "--" + error.field.replace("_", "-")
     return ConfigError(flag, error.value, str(error).removeprefix(f"{error.field}={error.value!r}: "))

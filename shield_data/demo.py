@@ -15,7 +15,7 @@ from shield_data.progress_render import ProgressRenderer
 
 if TYPE_CHECKING:
     from shield_data.sim_collect.tasks import TaskSpec
-    from shield_data.training.train import TrainConfig
+    from shield_data.training.config import TrainConfig
 
 
 @dataclasses.dataclass
@@ -83,7 +83,7 @@ def preset_train_config(cfg: DemoConfig, *, dataset: pathlib.Path, repo_id: str,
     """The preset's ``TrainConfig`` (learner, budget, validation) on ``dataset``; ``overrides`` for the
     benchmarks that vary one field (``sync``, ``online_minutes``)."""
     from shield_data.training.agents.ddpg import DDPGConfig
-    from shield_data.training.train import TrainConfig
+    from shield_data.training.config import TrainConfig
 
     kw: dict[str, object] = dict(dataset=dataset, repo_id=repo_id, out=out, task="nist-usb", modality="pose-ft", seed=cfg.seed,
               offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
@@ -91,7 +91,7 @@ def preset_train_config(cfg: DemoConfig, *, dataset: pathlib.Path, repo_id: str,
               validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target,
               validation_rounds=cfg.validation_rounds, online_episodes=cfg.online_episodes,
               ddpg=DDPGConfig(hidden=tuple(cfg.hidden)))
-    return TrainConfig(**{**kw, **overrides})
+    return TrainConfig.from_flat({**kw, **overrides})
 
 
 def _stage(name: str, t0: float) -> None:

@@ -107,21 +107,15 @@ def dataset(tmp_path_factory: pytest.TempPathFactory, scripted_logs: Logs) -> Da
 @pytest.fixture(scope="session")
 def train_run(tmp_path_factory: pytest.TempPathFactory, dataset: Dataset) -> Run:
     """DDPGfD on ``dataset`` with a tiny budget: 20 offline updates, 2 online episodes (read-only)."""
-    from shield_data.training.train import TrainConfig, train
+    from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+    from shield_data.training.train import train
 
     out = tmp_path_factory.mktemp("train") / "run"
     summary = train(
-        TrainConfig(
-            dataset=dataset.root,
-            repo_id=dataset.repo_id,
-            out=out,
-            offline_steps=20,
-            online_episodes=2,
-            window=2,
-            seed=0,
-            sync=True,
-            validation_episodes=0,
-        )
+        TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=out, seed=0,
+                    budget=BudgetConfig(offline_steps=20, online_episodes=2),
+                    validation=ValidationConfig(window=2, validation_episodes=0),
+                    system=SystemConfig(sync=True))
     )
     return Run(dir=out, summary=summary, dataset=dataset)
 

@@ -141,8 +141,8 @@ def test_nested_and_formerly_unreachable_fields_are_settable() -> None:
 
 
 def test_defaults_are_the_dataclasses() -> None:
+    from shield_data.training.config import TrainConfig
     from shield_data.training.evaluate import EvalConfig
-    from shield_data.training.train import TrainConfig
 
     assert parse_args(["demo"])[1] == DemoConfig()
     assert parse_args(["eval", "--policy", "spiral"])[1] == EvalConfig(policy="spiral")

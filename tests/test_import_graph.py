@@ -22,6 +22,16 @@ Layers, bottom up (a unit is a top-level module or subpackage of ``shield_data``
 
 ``shield_data/__init__.py`` itself may import the foundation and ``sim_collect`` (the GL default and the
 gymnasium registration), nothing else.
+
+Inside ``training`` its own units (a module or subpackage of it) are ranked the same way, bottom up::
+
+    run_dir                                          the run directory's names (light)
+    data                                             replay, the road into it, demos, features, VAE
+    agents                                           the learners, their networks and files
+    acting                                           the policy, the actor, its corrector, the curricula
+    config                                           TrainConfig
+    system                                           the run, the loops, their processes
+    train population evaluate report model_card      the entry points and readers of a run: each other too
 """
 
 from __future__ import annotations
@@ -51,6 +61,17 @@ SHARED_RANKS = {0, 4, 6}
 ROOT = "__init__"
 """The unit of ``shield_data/__init__.py``."""
 ROOT_MAY_IMPORT = {*FOUNDATION, "sim_collect"}
+TRAINING_LAYERS: dict[str, int] = {
+    "run_dir": 0,
+    "data": 1,
+    "agents": 2,
+    "acting": 3,
+    "config": 4,
+    "system": 5,
+    **dict.fromkeys(("train", "population", "evaluate", "report", "model_card"), 6),
+}
+"""Rank of each unit inside ``shield_data.training`` (see the module doc); the top one is shared."""
+TRAINING_SHARED_RANKS = {6}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,6 +270,37 @@ def layering_violations(edges: list[Edge]) -> list[str]:
     return sorted(set(out))
 
 
+def training_unit_of(module: str) -> str | None:
+    """The unit inside ``shield_data.training`` a module belongs to (None: outside it, or its ``__init__``)."""
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 and parts[1] == "training" else None
+
+
+def training_key(module: str) -> str:
+    """``training.UNIT`` for a module inside ``training``, the module itself elsewhere (for ``cycles``)."""
+    u = training_unit_of(module)
+    return module if u is None else f"training.{u}"
+
+
+def training_layering_violations(edges: list[Edge]) -> list[str]:
+    """Every import between units of ``training`` that goes up or sideways outside the shared top rank, and
+    every unit of it without a rank."""
+    out = []
+    for e in edges:
+        a, b = training_unit_of(e.src), training_unit_of(e.dst)
+        if a is None or b is None or a == b:
+            continue
+        for u in (a, b):
+            if u not in TRAINING_LAYERS:
+                out.append(f"training unit {u!r} has no layer (add it to TRAINING_LAYERS in "
+                           f"tests/test_import_graph.py): {e}")
+        if a in TRAINING_LAYERS and b in TRAINING_LAYERS:
+            ra, rb = TRAINING_LAYERS[a], TRAINING_LAYERS[b]
+            if rb > ra or (rb == ra and ra not in TRAINING_SHARED_RANKS):
+                out.append(f"training.{a} (layer {ra}) must not import training.{b} (layer {rb}): {e}")
+    return sorted(set(out))
+
+
 # ------------------------------------------------------------------------------------- the real package
 @pytest.fixture(scope="module")
 def edges() -> list[Edge]:
@@ -280,6 +332,25 @@ def test_the_graph_sees_the_package() -> None:
     assert ("shield_data.sim_collect.registration", "shield_data.sim_collect.env") in pairs
     units = {unit_of(m) for m in modules} - {ROOT}
     assert units <= set(LAYERS), f"units without a layer: {sorted(units - set(LAYERS))}"
+
+
+def test_training_imports_go_only_downward(edges) -> None:
+    bad = training_layering_violations(edges)
+    assert not bad, "imports against training's layering:\n" + "\n".join(bad)
+
+
+def test_no_cycle_between_training_units(edges) -> None:
+    found = [c for c in cycles(edges, key=training_key) if "training." in c]
+    assert not found, "import cycles between training's units:\n" + "\n".join(found)
+
+
+def test_the_graph_sees_trainings_units() -> None:
+    modules, edges = import_edges(PACKAGE)
+    units = {u for m in modules if (u := training_unit_of(m)) is not None}
+    assert {"agents", "data", "acting", "system", "config", "run_dir"} <= units <= set(TRAINING_LAYERS), units
+    pairs = {(e.src, e.dst) for e in edges}
+    assert ("shield_data.training.system.run", "shield_data.training.config") in pairs
+    assert ("shield_data.training.agents.ddpg", "shield_data.training.data.replay") in pairs
 
 
 # --------------------------------------------------------------------------- the checker on a fake package
@@ -342,3 +413,28 @@ def test_checker_passes_a_clean_layered_package(tmp_path) -> None:
     })
     _, edges = import_edges(pkg)
     assert cycles(edges) == [] and cycles(edges, key=unit_of) == [] and layering_violations(edges) == []
+
+
+def test_checker_ranks_trainings_units(tmp_path) -> None:
+    pkg = _write(tmp_path, {
+        "__init__.py": "",
+        "training/__init__.py": "",
+        "training/run_dir.py": "",
+        "training/data/__init__.py": "",
+        "training/data/replay.py": "from shield_data.training import run_dir\n",
+        "training/agents/__init__.py": "",
+        "training/agents/ddpg.py": "from shield_data.training.data.replay import R\n"
+                                   "def f():\n    from shield_data.training.system import run\n",
+        "training/system/__init__.py": "",
+        "training/system/run.py": "from shield_data.training.agents import ddpg\n",
+        "training/train.py": "from shield_data.training.system.run import Run\nfrom shield_data.training import report\n",
+        "training/report.py": "from shield_data.training import train\n",
+        "training/extra.py": "from shield_data.training.data import replay\n",
+    })
+    _, edges = import_edges(pkg)
+    bad = "\n".join(training_layering_violations(edges))
+    assert "training.agents (layer 2) must not import training.system (layer 5)" in bad
+    assert "shield_data/training/agents/ddpg.py:3" in bad  # the function-local import, with its line
+    assert "training unit 'extra' has no layer" in bad
+    assert "training.train" not in bad.replace("training unit", "")  # the top rank imports sideways
+    assert "training.agents -> training.system -> training.agents" in "\n".join(cycles(edges, key=training_key))

@@ -11,11 +11,10 @@ import pathlib
 from typing import Any
 
 from shield_data.card_templates import card_template
-from shield_data.errors import PolicyError
 from shield_data.files import write_atomic
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
+from shield_data.training.run_dir import RunDir
 
-__all__ = ["is_run_dir", "model_card_fields", "render_model_card", "write_model_card"]
+__all__ = ["model_card_fields", "render_model_card", "write_model_card"]
 
 
 ALGORITHMS = {"ddpgfd": "DDPGfD", "sac": "SAC (LeRobot's)", "rlpd": "RLPD-style SAC (LeRobot's)"}
@@ -55,9 +54,7 @@ def model_card_fields(run: pathlib.Path, results: list[dict[str, Any]] | None = 
     from shield_data.sim_collect.tasks import get_task
 
     run = pathlib.Path(run)
-    if not is_run_dir(run):
-        raise PolicyError(run, NOT_A_RUN)
-    cfg = read_run_config(run)
+    cfg = RunDir(run).run_config()
     train = cfg.get("train", {})
     summ = cfg.get("summary") or {}
     names = cfg.get("obs_names") or cfg.get("state_names") or []

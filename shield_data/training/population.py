@@ -20,8 +20,10 @@ import time
 from shield_data.errors import ShieldDataError
 from shield_data.executors import watch_parent
 from shield_data.progress import Note, ProgressSink, StopReason, emit, from_dict
+from shield_data.training.config import TrainConfig
+from shield_data.training.run_dir import TRAIN_LOG, RunDir
 from shield_data.training.system.transport import LineTail
-from shield_data.training.train import PROGRESS_LOG, TRAIN_LOG, TrainConfig, train
+from shield_data.training.train import train
 
 ORPHANED = signal.SIGUSR1
 """What a seed's parent watch sends to its own process. Not SIGINT: a run started in the background by a
@@ -47,10 +49,9 @@ def _child(cfg: TrainConfig, parent: int | None = None) -> None:
 
 def _summary(run: pathlib.Path) -> dict | None:
     try:
-        cfg = json.loads((run / "config.json").read_text())
-    except (OSError, ValueError):
+        return RunDir(run).read_config().get("summary")
+    except ShieldDataError:  # not written yet, or torn
         return None
-    return cfg.get("summary")
 
 
 def reached_target(summary: dict | None) -> bool:
@@ -88,7 +89,7 @@ def train_population(base: TrainConfig, seeds: list[int], *, progress: ProgressS
         return cfg.out, {seeds[0]: train(cfg, progress=progress)}
     ctx = multiprocessing.get_context("spawn")
     runs = {s: base.out / f"seed_{s}" for s in seeds}
-    tails = {s: _EventTail(r / PROGRESS_LOG) for s, r in runs.items()}
+    tails = {s: _EventTail(RunDir(r).progress_log) for s, r in runs.items()}
     procs = {s: ctx.Process(target=_child, args=(dataclasses.replace(base, seed=s, out=runs[s]), os.getpid()),
                             daemon=True) for s in seeds}
 

@@ -131,9 +131,9 @@ def _env_steps(online: list[dict[str, Any]]) -> np.ndarray:
 def run_window(train: dict[str, Any]) -> int:
     """The rolling-success window of a run from its config.json ``train`` section; ``TrainConfig.window``'s
     default where the section has none (a run written before it was recorded)."""
-    from shield_data.training.train import TrainConfig
+    from shield_data.training.config import ValidationConfig
 
-    return int(train.get("window") or 0) or int(TrainConfig.__dataclass_fields__["window"].default)
+    return int(train.get("window") or 0) or int(ValidationConfig.__dataclass_fields__["window"].default)
 
 
 def _window_fill(online: list[dict[str, Any]], train: dict[str, Any]) -> np.ndarray:
@@ -193,7 +193,7 @@ def time_to_target(rows: list[dict[str, Any]], train: dict[str, Any],
 
 def read_time_to_target(run_dir: pathlib.Path, target: float | None = None) -> dict[str, Any] | None:
     """:func:`time_to_target` of a run directory (its ``train_log.jsonl`` and ``config.json``)."""
-    from shield_data.training.train import TRAIN_LOG
+    from shield_data.training.run_dir import TRAIN_LOG
 
     run_dir = pathlib.Path(run_dir)
     rows, _ = read_train_log(run_dir / TRAIN_LOG)
@@ -429,7 +429,7 @@ def report(cfg: ReportConfig) -> dict[str, Any]:
         ConfigError: ``cfg.out`` exists and is not an empty directory (checked before anything is read).
         ReportError: the run's training log is missing, empty or malformed, or its config is not JSON.
     """
-    from shield_data.training.train import TRAIN_LOG
+    from shield_data.training.run_dir import TRAIN_LOG
 
     assert cfg.out is not None  # __post_init__ fills it
     _check_out(cfg.out)

@@ -70,7 +70,7 @@ def test_presets() -> None:
 
 
 def test_eval_seeds_are_held_out() -> None:
-    from shield_data.training.system.run import TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET
+    from shield_data.training.system.seeds import TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET
 
     seeds = {s for c in matrix("full") for s in c.seeds}
     assert all(EVAL_SEED not in (s + TRAIN_SEED_OFFSET, s + VALIDATION_SEED_OFFSET) for s in seeds)
@@ -79,7 +79,7 @@ def test_eval_seeds_are_held_out() -> None:
 
 
 def test_headline_cell_and_new_fields_round_trip() -> None:
-    from shield_data.training.system.run import TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET
+    from shield_data.training.system.seeds import TRAIN_SEED_OFFSET, VALIDATION_SEED_OFFSET
 
     for preset in ("standard", "full"):
         cells = matrix(preset)

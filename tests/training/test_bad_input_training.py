@@ -10,12 +10,14 @@ import pyarrow.parquet as pq
 import pytest
 
 from shield_data.errors import ConfigError, DatasetError
-from shield_data.training.train import TrainConfig, train
+from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+from shield_data.training.train import train
 
 
 def _cfg(dataset, out: pathlib.Path, root: pathlib.Path | None = None) -> TrainConfig:
-    return TrainConfig(sync=True, validation_episodes=0, dataset=root or dataset.root, repo_id=dataset.repo_id, out=out, offline_steps=1,
-                       online_episodes=0)
+    return TrainConfig(dataset=root or dataset.root, repo_id=dataset.repo_id, out=out,
+                       system=SystemConfig(sync=True), validation=ValidationConfig(validation_episodes=0),
+                       budget=BudgetConfig(offline_steps=1, online_episodes=0))
 
 
 def _without_action(dataset, tmp_path: pathlib.Path, *, in_info: bool) -> pathlib.Path:

@@ -8,7 +8,8 @@ import pytest
 
 from shield_data.training.acting.curriculum import CurriculumConfig
 from shield_data.training.agents.ddpg import DDPGConfig
-from shield_data.training.train import TrainConfig, train
+from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+from shield_data.training.train import train
 
 BUDGET_S = 20.0
 
@@ -20,10 +21,11 @@ def test_a_run_ends_within_five_percent_of_its_cpu_budget(dataset, tmp_path, syn
     asynchronous one starts there with ``validate_at`` 0, so its actor processes run and it validates on
     every full window, right up to the budget."""
     curriculum = CurriculumConfig() if start_fraction is None else CurriculumConfig(start_fraction=start_fraction)
-    cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", seed=0, sync=sync,
-                      offline_steps=50, online_episodes=10_000, cpu_minutes=BUDGET_S / 60, validation_episodes=2,
-                      validate_at=0.0, window=2, ddpg=DDPGConfig(hidden=(16, 16), batch_size=16),
-                      curriculum=curriculum)
+    cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", seed=0,
+                      ddpg=DDPGConfig(hidden=(16, 16), batch_size=16), curriculum=curriculum,
+                      system=SystemConfig(sync=sync),
+                      budget=BudgetConfig(offline_steps=50, online_episodes=10_000, cpu_minutes=BUDGET_S / 60),
+                      validation=ValidationConfig(validation_episodes=2, validate_at=0.0, window=2))
     assert cfg.robot == "iiwa" and cfg.sensor_noise  # the realistic cell, as a new user gets it
     s = train(cfg)
     assert s["stop_reason"] == "cpu_minutes reached", s["stop_reason"]

@@ -8,7 +8,8 @@ import shutil
 import pytest
 
 from shield_data.errors import PolicyError
-from shield_data.training.model_card import is_run_dir, model_card_fields, render_model_card, write_model_card
+from shield_data.training.model_card import model_card_fields, render_model_card, write_model_card
+from shield_data.training.run_dir import is_run_dir
 
 
 def test_train_writes_a_model_card(train_run) -> None:

@@ -10,14 +10,14 @@ import sys
 SCRIPT = '''
 import multiprocessing, pathlib, sys, time
 from shield_data.training.acting.curriculum import CurriculumConfig
-from shield_data.training.train import TrainConfig
+from shield_data.training.config import TrainConfig
 from shield_data.training import population
 
 if __name__ == "__main__":
     out = pathlib.Path(sys.argv[1])
-    cfg = TrainConfig(sync=True, validation_episodes=0, dataset=pathlib.Path(sys.argv[2]), repo_id=sys.argv[3], out=out, offline_steps=2,
-                      online_episodes=10000, window=10000, online_minutes=5, log_online=False,
-                      curriculum=CurriculumConfig(start_fraction=1.0))
+    cfg = TrainConfig.from_flat(dict(sync=True, validation_episodes=0, dataset=pathlib.Path(sys.argv[2]), repo_id=sys.argv[3],
+                                     out=out, offline_steps=2, online_episodes=10000, window=10000, online_minutes=5,
+                                     log_online=False, curriculum=CurriculumConfig(start_fraction=1.0)))
     p = multiprocessing.get_context("spawn").Process(target=population._child, args=(cfg,), daemon=True)
     p.start()
     t0 = time.time()
@@ -68,13 +68,15 @@ def test_reached_target_is_the_typed_stop() -> None:
 def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dataset) -> None:
     from shield_data.progress import Note, StopReason, TrainFinished, TrainProgress
     from shield_data.training.acting.curriculum import CurriculumConfig
+    from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
     from shield_data.training.population import train_population
-    from shield_data.training.train import TrainConfig
 
     got: list = []
-    base = TrainConfig(sync=True, validation_episodes=0, dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "runs", offline_steps=2,
-                       online_episodes=3, window=1, target_success=0.0, log_online=False,
-                       curriculum=CurriculumConfig(start_fraction=1.0))
+    base = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "runs",
+                       log_online=False, curriculum=CurriculumConfig(start_fraction=1.0),
+                       system=SystemConfig(sync=True),
+                       validation=ValidationConfig(validation_episodes=0, window=1, target_success=0.0),
+                       budget=BudgetConfig(offline_steps=2, online_episodes=3))
     run, summaries = train_population(base, [5, 6], progress=got.append, poll_s=0.2)
     seed = next(s for s in (5, 6) if run == base.out / f"seed_{s}")
     assert summaries[seed]["seed"] == seed and summaries[seed]["stop"] == StopReason.TARGET.value
@@ -89,13 +91,14 @@ def test_population_forwards_typed_events_and_picks_by_stop_reason(tmp_path, dat
 ORPHAN_SCRIPT = '''
 import pathlib, sys
 from shield_data.training.acting.curriculum import CurriculumConfig
-from shield_data.training.train import TrainConfig
+from shield_data.training.config import TrainConfig
 from shield_data.training.population import train_population
 
 if __name__ == "__main__":
-    cfg = TrainConfig(sync=True, validation_episodes=0, dataset=pathlib.Path(sys.argv[2]), repo_id=sys.argv[3],
-                      out=pathlib.Path(sys.argv[1]), offline_steps=2, online_episodes=10000, window=10000,
-                      online_minutes=5, log_online=False, curriculum=CurriculumConfig(start_fraction=1.0))
+    cfg = TrainConfig.from_flat(dict(sync=True, validation_episodes=0, dataset=pathlib.Path(sys.argv[2]),
+                                     repo_id=sys.argv[3], out=pathlib.Path(sys.argv[1]), offline_steps=2,
+                                     online_episodes=10000, window=10000, online_minutes=5, log_online=False,
+                                     curriculum=CurriculumConfig(start_fraction=1.0)))
     train_population(cfg, [5, 6], poll_s=0.2)
 '''
 
@@ -106,7 +109,7 @@ def test_seeds_stop_resumably_when_the_population_is_killed(tmp_path, dataset) -
     import signal
     import time
 
-    from shield_data.training.train import PROGRESS_LOG, TRAIN_LOG
+    from shield_data.training.run_dir import PROGRESS_LOG, TRAIN_LOG
 
     script, out = tmp_path / "population.py", tmp_path / "runs"
     script.write_text(ORPHAN_SCRIPT)

@@ -21,7 +21,7 @@ from shield_data.training.report import (
     report,
     summary_text,
 )
-from shield_data.training.train import TRAIN_LOG
+from shield_data.training.run_dir import TRAIN_LOG
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

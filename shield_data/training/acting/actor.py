@@ -1,9 +1,10 @@
 """The actor part: rolls out an actor network in sim, with an optional corrector, logging each episode.
 
-The same ``EpisodeActor`` runs inside the synchronous loop (sharing the learner's network) and inside each
-actor process of the asynchronous system (loading the weights the learner publishes). A corrector
-(``none`` | ``scripted`` | ``teleop``) wraps the network's policy; the steps it takes over are labelled
-``ActionSource.CORRECTION`` in the MCAP log, so they reach the dataset and the replay as such. Usage::
+The same ``EpisodeActor`` runs inside the synchronous loop (sharing the learner's network), inside each
+actor process of the asynchronous system and in the validations (loading the weights the learner
+publishes). A corrector (``corrector.make_corrector``) wraps the network's policy; the steps it takes over
+are labelled ``ActionSource.CORRECTION`` in the MCAP log, so they reach the dataset and the replay as such.
+Usage::
 
     actor = EpisodeActor(env, network, featurizer, corrector=make_corrector("scripted", task))
     result = actor.run(index=0, seed=123, out_path=path, options={"epsilon": ...}, takeovers_left=10)
@@ -11,54 +12,19 @@ actor process of the asynchronous system (loading the weights the learner publis
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import pathlib
 import time
-from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import torch
 
-from shield_data.errors import ConfigError
 from shield_data.sim_collect.collector import EpisodeResult, episode_log_name, run_episode
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.policies import Policy
+from shield_data.training.acting.corrector import Wrap
 from shield_data.training.acting.policy import ActorPolicy
 from shield_data.training.data.features import Featurizer
-
-CorrectorKind = Literal["none", "scripted", "teleop"]
-CORRECTORS: tuple[str, ...] = ("none", "scripted", "teleop")
-
-Wrap = Callable[[Policy, int | None], Policy]
-"""A corrector factory: (the agent's policy, takeovers allowed in this episode or None) -> the policy run."""
-
-
-def make_corrector(kind: str, task: Any, *, teleop_device: Any = None) -> Wrap | None:
-    """The corrector of ``--corrector KIND`` for a TaskSpec: None for ``none``; ``scripted`` is the task's
-    scripted corrector (``sim_collect.corrector``); ``teleop`` wraps a ``teleop.TeleopDevice`` (the
-    keyboard device on the MuJoCo viewer when none is given)."""
-    if kind == "none":
-        return None
-    if kind == "scripted":
-        from shield_data.sim_collect.corrector import make_corrector as scripted
-
-        return lambda policy, left: scripted(policy, task, max_takeovers=left)
-    if kind == "teleop":
-        from shield_data.sim_collect.teleop import KeyboardDevice, TeleopPolicy
-
-        device = teleop_device or KeyboardDevice(control_hz=task.control_hz)
-        return lambda policy, left: TeleopPolicy(device, policy)
-    raise ConfigError("corrector", kind, f"unknown corrector; known: {', '.join(CORRECTORS)}")
-
-
-def open_teleop(actor: EpisodeActor, stack: contextlib.ExitStack) -> None:
-    """For ``--corrector teleop``: open the MuJoCo passive viewer on the actor's env (needs a display) and
-    let its keyboard device correct the agent; the viewer stays open until ``stack`` closes."""
-    from shield_data.sim_collect.teleop import TeleopPolicy, keyboard_teleop
-
-    device = stack.enter_context(keyboard_teleop(actor.env)).device
-    actor.corrector = lambda policy, left: TeleopPolicy(device, policy)
 
 
 @dataclasses.dataclass
@@ -69,7 +35,8 @@ class ActorResult:
     takeovers: int
     correction_steps: int
     seconds: float = 0.0
-    """wall seconds the episode took in its actor (what the CPU budget prices a validation episode by)"""
+    """CPU seconds the episode took in its actor process (what the CPU budget prices a validation episode by:
+    wall seconds would charge it for whatever else the machine runs)"""
 
     def report_row(self, *, level: int, options: dict[str, Any], version: int, learner_steps: int,
                    actor: int) -> dict[str, Any]:
@@ -104,7 +71,7 @@ class EpisodeActor:
             policy = self.corrector(self.policy, takeovers_left)
         was_training = self.network.training
         self.network.eval()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             r = run_episode(self.env, policy, seed=seed, index=index, out_path=out_path,
                             policy_id=self.policy_id, keep=True, options=options, extra_meta=meta)
@@ -112,22 +79,5 @@ class EpisodeActor:
             self.network.train(was_training)
         steps = int(getattr(policy, "corrected_steps", getattr(policy, "engaged_steps", 0)))
         takeovers = int(getattr(policy, "takeovers", 1 if steps else 0))  # a teleop episode: one engagement
-        return ActorResult(r, takeovers, steps, time.perf_counter() - t0)
+        return ActorResult(r, takeovers, steps, time.process_time() - t0)
 
-
-def correction_shares(budget: int, actors: int) -> list[int]:
-    """The run's correction budget split among its actors: each actor counts its own takeovers exactly,
-    so the run never exceeds the budget however far an actor runs ahead of the learner's books."""
-    return [budget // actors + (1 if i < budget % actors else 0) for i in range(actors)]
-
-
-def takeovers_allowed(control: dict[str, Any], actor_id: int, taken: int) -> int | None:
-    """Takeovers an actor may make in its next episode (at most one), or None (no budget: no corrector).
-
-    ``taken`` is the actor's own count of its takeovers, which may be ahead of the learner's
-    (``control["takeovers_counted"]``): its episodes not yet received are subtracted too."""
-    left = control.get("corrections_left")
-    if left is None:
-        return None
-    counted = control["takeovers_counted"][actor_id]
-    return min(1, max(0, left[actor_id] - max(0, taken - counted)))

@@ -15,7 +15,7 @@ from safetensors.torch import load_file, save_file
 
 from shield_data.errors import PolicyError, one_line
 from shield_data.files import atomic_path, write_atomic
-from shield_data.training.run_dir import NOT_A_RUN, is_run_dir, read_run_config
+from shield_data.training.run_dir import RunDir
 
 __all__ = ["load_optimizer", "load_run_actor", "load_weights", "optimizer_tensors", "prefixed", "read_learner_state", "save_learner_state", "save_run"]
 
@@ -74,15 +74,13 @@ def load_run_actor(run_dir: pathlib.Path, build: Callable[[dict[str, Any]], torc
                    ) -> tuple[torch.nn.Module, dict[str, Any]]:
     """A run directory's acting network, made by ``build(config)`` and loaded from ``actor.safetensors``
     (eval mode), and its config; a ``PolicyError`` naming what is missing or wrong."""
-    run_dir = pathlib.Path(run_dir)
-    if not is_run_dir(run_dir):
-        raise PolicyError(run_dir, NOT_A_RUN)
-    cfg = read_run_config(run_dir)
+    run = RunDir(run_dir)
+    cfg = run.run_config()
     try:
         actor = build(cfg)
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PolicyError(run_dir, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
-    load_weights(actor, run_dir / "actor.safetensors", run_dir)
+        raise PolicyError(run.root, f"cannot build the actor from config.json: {type(exc).__name__}: {exc}") from exc
+    load_weights(actor, run.actor, run.root)
     actor.eval()
     return actor, cfg
 
@@ -91,10 +89,10 @@ def save_run(run_dir: pathlib.Path, weights: dict[str, dict[str, torch.Tensor]],
              config: dict[str, Any]) -> None:
     """``NAME.safetensors`` for each state dict of ``weights`` (tagged with the learner step) and
     ``config.json``, in ``run_dir``."""
-    run_dir = pathlib.Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run = RunDir(run_dir)
+    run.root.mkdir(parents=True, exist_ok=True)
     for name, sd in weights.items():
-        with atomic_path(run_dir / f"{name}.safetensors") as tmp:
+        with atomic_path(run.root / f"{name}.safetensors") as tmp:
             save_file({k: v.detach().clone().contiguous() for k, v in sd.items()}, str(tmp),
                       metadata={"format": "pt", "learner_steps": str(steps)})
-    write_atomic(run_dir / "config.json", json.dumps(config, indent=1))
+    write_atomic(run.config, json.dumps(config, indent=1))

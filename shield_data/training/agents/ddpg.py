@@ -1,7 +1,7 @@
 """DDPG learner with 1-step + n-step TD targets, Polyak-averaged target networks and L2 regularisation.
 
 The learner knows nothing of demonstrations, environments or curricula: DDPGfD is this learner plus a
-replay that holds demonstrations as the agent's own data (see ``training.loop``). Usage::
+replay that holds demonstrations as the agent's own data (see ``training.system``). Usage::
 
     learner = DDPGLearner(config, action_dim, indices, scale, seed=0)
     learner.run(replay, num_steps=1000)
@@ -16,20 +16,12 @@ import pathlib
 
 import numpy as np
 import torch
-from safetensors.torch import save
 from torch import nn
 
 from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
-from shield_data.training.agents.checkpoint import (
-    load_optimizer,
-    load_run_actor,
-    optimizer_tensors,
-    prefixed,
-    read_learner_state,
-    save_learner_state,
-    save_run,
-)
+from shield_data.training.agents import checkpoint
+from shield_data.training.agents.learner import LearnerBase
 from shield_data.training.agents.networks import Actor, Critic, ObsEncoder
 from shield_data.training.data.replay import Replay
 
@@ -98,7 +90,7 @@ class DDPGConfig:
             raise ConfigError("ddpg.grad_clip", self.grad_clip, "must be > 0 (or None: off)")
 
 
-class DDPGLearner:
+class DDPGLearner(LearnerBase):
     """Owns actor, critic, their targets, optimisers and the minibatch generator.
 
     ``step(batch)`` does one gradient update; ``run(replay, n)`` samples and steps n times; ``state_dict`` /
@@ -181,10 +173,6 @@ class DDPGLearner:
             replay.update(batch, self._last_td)
         return self.last_metrics
 
-    @torch.no_grad()
-    def act(self, state: np.ndarray) -> np.ndarray:
-        return self.actor(torch.from_numpy(np.asarray(state, np.float32))).numpy()
-
     # ------------------------------------------------------------------------------------------ state
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         """Every tensor of the learner's state (flat names) and the JSON rest (step count, generators,
@@ -195,38 +183,25 @@ class DDPGLearner:
                 tensors[f"{name}/{k}"] = v.detach().clone().contiguous()
         meta: dict = {"steps": self.steps, "rng": self.rng.bit_generator.state}
         for name in ("actor_opt", "critic_opt"):
-            opt_tensors, meta[name] = optimizer_tensors(getattr(self, name), name)
+            opt_tensors, meta[name] = checkpoint.optimizer_tensors(getattr(self, name), name)
             tensors.update(opt_tensors)
         tensors["torch_rng"] = torch.get_rng_state()
         return tensors, meta
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         for name in ("actor", "critic", "actor_t", "critic_t"):
-            getattr(self, name).load_state_dict(prefixed(tensors, f"{name}/"))
+            getattr(self, name).load_state_dict(checkpoint.prefixed(tensors, f"{name}/"))
         for name in ("actor_opt", "critic_opt"):
-            load_optimizer(getattr(self, name), tensors, name, meta[name])
+            checkpoint.load_optimizer(getattr(self, name), tensors, name, meta[name])
         torch.set_rng_state(tensors["torch_rng"])
         self.steps = int(meta["steps"])
         self.rng.bit_generator.state = meta["rng"]
-
-    def save_state(self, path: pathlib.Path) -> None:
-        """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
-        temp name and renamed, so a crash keeps the previous one."""
-        save_learner_state(path, *self.state_dict())
-
-    def restore_state(self, path: pathlib.Path) -> None:
-        self.load_state_dict(*read_learner_state(path))
-
-    def actor_bytes(self) -> bytes:
-        """The actor's weights as safetensors bytes (what the learner publishes to actors)."""
-        return save({k: v.detach().contiguous() for k, v in self.actor.state_dict().items()},
-                    metadata={"learner_steps": str(self.steps)})
 
     # ------------------------------------------------------------------------------------ checkpoints
     def save(self, run_dir: pathlib.Path, extra: dict | None = None) -> None:
         """safetensors weights + JSON config; written to temp names and renamed, so a crash keeps the last."""
         cfg = {"ddpg": dataclasses.asdict(self.cfg), "learner_steps": self.steps, **(extra or {})}
-        save_run(run_dir, {"actor": self.actor.state_dict(), "critic": self.critic.state_dict()}, self.steps, cfg)
+        checkpoint.save_run(run_dir, {"actor": self.actor.state_dict(), "critic": self.critic.state_dict()}, self.steps, cfg)
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:
@@ -236,4 +211,4 @@ def load_actor(run_dir: pathlib.Path) -> tuple[Actor, dict]:
         hidden = DDPGConfig(**cfg["ddpg"]).hidden
         return Actor(ObsEncoder(cfg["obs_indices"], cfg["obs_scale"]), len(cfg["action_names"]), hidden)
 
-    return load_run_actor(run_dir, build)
+    return checkpoint.load_run_actor(run_dir, build)

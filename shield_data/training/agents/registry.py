@@ -8,63 +8,54 @@ run's recorded algo here, so each loads the weights its learner published.
 
 from __future__ import annotations
 
-import json
 import pathlib
-from typing import Any
+from collections.abc import Sequence
 
 from torch import nn
 
 from shield_data.errors import PolicyError
+from shield_data.training.agents import ddpg, sac
+from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner
+from shield_data.training.agents.learner import Learner
+from shield_data.training.agents.networks import Actor, ObsEncoder
+from shield_data.training.agents.sac import SACConfig, SACLearner, mean_actor
+from shield_data.training.run_dir import RunDir
 
 ALGOS = {"ddpgfd": "ddpg", "sac": "sac", "rlpd": "rlpd"}
 """Each ``--algo`` and the ``TrainConfig`` field of its learner config."""
+LearnerConfig = DDPGConfig | SACConfig
+"""A learner's hyper-parameters (``sac.RLPDConfig`` is a ``SACConfig``)."""
 
 
-def learner_config(cfg: Any) -> Any:
-    """The learner config of ``cfg`` (a ``loop.TrainConfig``) for its ``algo``."""
-    return getattr(cfg, ALGOS[getattr(cfg, "algo", "ddpgfd")])
+def make_learner(config: LearnerConfig, action_dim: int, indices: list[int], scale: list[float], *,
+                 seed: int) -> Learner:
+    """The learner of ``config``: ``DDPGLearner`` or ``SACLearner``, seeded with ``seed``."""
+    if isinstance(config, DDPGConfig):
+        return DDPGLearner(config, action_dim, indices, scale, seed=seed)
+    return SACLearner(config, action_dim, indices, scale, seed=seed)
 
 
-def make_learner(cfg: Any, action_dim: int, indices: list[int], scale: list[float]) -> Any:
-    """The learner part of ``cfg``: ``DDPGLearner`` or ``SACLearner``, seeded with ``cfg.seed``."""
-    lc = learner_config(cfg)
-    if getattr(cfg, "algo", "ddpgfd") == "ddpgfd":
-        from shield_data.training.agents.ddpg import DDPGLearner
-
-        return DDPGLearner(lc, action_dim, indices, scale, seed=cfg.seed)
-    from shield_data.training.agents.sac import SACLearner
-
-    return SACLearner(lc, action_dim, indices, scale, seed=cfg.seed)
-
-
-def actor_network(spec: dict[str, Any]) -> nn.Module:
-    """A fresh acting network of an actor spec (``system.build_parts``), for published weights."""
-    algo = spec.get("algo", "ddpgfd")
+def actor_network(algo: str, indices: list[int], scale: list[float], action_dim: int, hidden: Sequence[int],
+                  latent_dim: int | None) -> nn.Module:
+    """A fresh acting network of ``algo``'s learner, for published weights."""
     if algo == "ddpgfd":
-        from shield_data.training.agents.networks import Actor, ObsEncoder
-
-        return Actor(ObsEncoder(spec["obs_indices"], spec["obs_scale"]), spec["action_dim"], tuple(spec["hidden"]))
-    from shield_data.training.agents.sac import mean_actor
-
-    return mean_actor(spec["obs_indices"], spec["obs_scale"], spec["action_dim"], spec["hidden"], spec["latent_dim"])
+        return Actor(ObsEncoder(indices, scale), action_dim, tuple(hidden))
+    assert latent_dim is not None, "a SAC actor has a latent width"
+    return mean_actor(indices, scale, action_dim, hidden, latent_dim)
 
 
 def run_algo(run_dir: pathlib.Path) -> str:
     """The algo a run directory recorded (``ddpgfd`` for runs from before ``--algo``, and where the config
     cannot be read: the loader then names what is wrong)."""
     try:
-        return str(json.loads((pathlib.Path(run_dir) / "config.json").read_text()).get("algo", "ddpgfd"))
-    except (OSError, ValueError, AttributeError):
+        return str(RunDir(run_dir).read_config().get("algo", "ddpgfd"))
+    except PolicyError:
         return "ddpgfd"
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[nn.Module, dict]:
     """The trained acting network and the run config of a run directory, by its recorded algo."""
     algo = run_algo(run_dir)
-    if algo == "ddpgfd":
-        from shield_data.training.agents.ddpg import load_actor as load
-    elif algo in ALGOS:
-        from shield_data.training.agents.sac import load_actor as load
-    else:
+    if algo not in ALGOS:
         raise PolicyError(run_dir, f"was trained with algo {algo!r}; known: {', '.join(ALGOS)}")
-    return load(run_dir)
+    return (ddpg.load_actor if algo == "ddpgfd" else sac.load_actor)(run_dir)

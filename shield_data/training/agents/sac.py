@@ -1,9 +1,8 @@
 """SAC learner on LeRobot's own SAC (``lerobot.rl.algorithms.sac``, its HIL-SERL stack) and ``gaussian_actor``.
 
 LeRobot's ``SACAlgorithm`` owns the losses, the critic ensemble, its Polyak targets and the temperature; this
-part feeds it our replay's minibatches and keeps the DDPG learner's interface (``step``, ``run``,
-``save_state`` / ``restore_state``, ``save``, ``actor``, ``steps``, ``last_metrics``), so ``system.Run`` and
-both loops drive it unchanged. RLPD (Ball et al. 2023) is this learner with ``RLPDConfig`` (LayerNorm
+part feeds it our replay's minibatches behind the learner protocol (``learner.Learner``: ``run``, the
+weights, the state, ``save``), so ``system.Run`` and both loops drive it as they drive DDPG. RLPD (Ball et al. 2023) is this learner with ``RLPDConfig`` (LayerNorm
 critics, a 10-critic ensemble subsampled to 2) over ``replay.SymmetricReplay``. Usage::
 
     learner = SACLearner(SACConfig(), action_dim, indices, scale, seed=0)
@@ -31,15 +30,8 @@ import torch
 from torch import nn
 
 from shield_data.errors import ConfigError
-from shield_data.training.agents.checkpoint import (
-    load_optimizer,
-    load_run_actor,
-    optimizer_tensors,
-    prefixed,
-    read_learner_state,
-    save_learner_state,
-    save_run,
-)
+from shield_data.training.agents import checkpoint
+from shield_data.training.agents.learner import LearnerBase
 from shield_data.training.agents.networks import ObsEncoder
 from shield_data.training.data.replay import Replay
 
@@ -173,8 +165,8 @@ def mean_actor(indices: list[int], scale: list[float], action_dim: int, hidden: 
 
 
 # ------------------------------------------------------------------------------------------------ learner
-class SACLearner:
-    """LeRobot's ``SACAlgorithm`` behind the DDPG learner's interface; see the module doc.
+class SACLearner(LearnerBase):
+    """LeRobot's ``SACAlgorithm`` behind the learner protocol; see the module doc.
 
     ``step(batch)`` is one ``SACAlgorithm.update`` (``utd_ratio`` minibatches); ``state_dict`` carries the
     policy, critics, targets, log alpha, the three optimisers, the step count and both generators, so a
@@ -235,11 +227,6 @@ class SACLearner:
             self.step([replay.sample(self.rng, self.cfg.batch_size) for _ in range(self.cfg.utd_ratio)])
         return self.last_metrics
 
-    @torch.no_grad()
-    def act(self, state: np.ndarray) -> np.ndarray:
-        """The deterministic action ``tanh(mean)``."""
-        return self.actor(torch.from_numpy(np.asarray(state, np.float32))).numpy()
-
     # ------------------------------------------------------------------------------------------ state
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         """Every tensor of the learner's state (flat names) and the JSON rest (step count, generator,
@@ -248,29 +235,21 @@ class SACLearner:
         tensors.update({f"algo/{k}": v for k, v in self.algo.state_dict().items()})
         meta: dict = {"steps": self.steps, "rng": self.rng.bit_generator.state}
         for name in self.OPTIMIZERS:
-            opt_tensors, meta[f"opt_{name}"] = optimizer_tensors(self.optimizers[name], f"opt_{name}")
+            opt_tensors, meta[f"opt_{name}"] = checkpoint.optimizer_tensors(self.optimizers[name], f"opt_{name}")
             tensors.update(opt_tensors)
         tensors["torch_rng"] = torch.get_rng_state()
         # copies: the shared encoder appears under several names, and safetensors refuses shared storage
         return {k: v.detach().clone().contiguous() for k, v in tensors.items()}, meta
 
     def load_state_dict(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-        self.policy.load_state_dict(prefixed(tensors, "policy/"))
-        self.algo.load_state_dict(prefixed(tensors, "algo/"))
+        self.policy.load_state_dict(checkpoint.prefixed(tensors, "policy/"))
+        self.algo.load_state_dict(checkpoint.prefixed(tensors, "algo/"))
         for name in self.OPTIMIZERS:
-            load_optimizer(self.optimizers[name], tensors, f"opt_{name}", meta[f"opt_{name}"])
+            checkpoint.load_optimizer(self.optimizers[name], tensors, f"opt_{name}", meta[f"opt_{name}"])
         torch.set_rng_state(tensors["torch_rng"])
         self.steps = int(meta["steps"])
         self.algo.optimization_step = self.steps
         self.rng.bit_generator.state = meta["rng"]
-
-    def save_state(self, path: pathlib.Path) -> None:
-        """The full learner state as ``path`` (safetensors; the JSON rest in its metadata), written to a
-        temp name and renamed, so a crash keeps the previous one."""
-        save_learner_state(path, *self.state_dict())
-
-    def restore_state(self, path: pathlib.Path) -> None:
-        self.load_state_dict(*read_learner_state(path))
 
     # ------------------------------------------------------------------------------------ checkpoints
     def save(self, run_dir: pathlib.Path, extra: dict | None = None) -> None:
@@ -280,7 +259,7 @@ class SACLearner:
         critic = {k: v for k, v in self.algo.state_dict().items() if k.startswith("critic_ensemble.")}
         cfg = {**(extra or {}), "algo": self.cfg.NAME, self.cfg.NAME: dataclasses.asdict(self.cfg),
                "learner_steps": self.steps}
-        save_run(run_dir, {"actor": self.actor.state_dict(), "critic": critic}, self.steps, cfg)
+        checkpoint.save_run(run_dir, {"actor": self.actor.state_dict(), "critic": critic}, self.steps, cfg)
 
 
 def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:
@@ -291,7 +270,7 @@ def load_actor(run_dir: pathlib.Path) -> tuple[GaussianMeanActor, dict]:
         sac = {"sac": SACConfig, "rlpd": RLPDConfig}[algo](**cfg[algo])
         return mean_actor(cfg["obs_indices"], cfg["obs_scale"], len(cfg["action_names"]), sac.hidden, sac.latent_dim)
 
-    return load_run_actor(run_dir, build)
+    return checkpoint.load_run_actor(run_dir, build)
 
 
 def _drop_layer_norms(module: nn.Module) -> None:

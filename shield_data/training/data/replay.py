@@ -1,19 +1,37 @@
 """A uniform replay buffer that never evicts, with 1-step and n-step targets precomputed per episode.
 
 Demonstrations, corrections and the agent's own episodes all enter through ``add_episode`` (fed by
-``training.episodes.add_episodes``, the one road from a dataset or a rollout): the SHIELD variant treats
+``data.episodes.add_episodes``, the one road from a dataset or a rollout): the SHIELD variant treats
 demonstrations as the agent's own data (no separate demo buffer, no priorities). Each transition's next
 state (1-step and n-step) is taken from the episode's T+1 state rows here, and nowhere else.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Protocol
 
 import numpy as np
 import torch
 
 from shield_data.schema import ActionSource
+
+
+@dataclasses.dataclass
+class ReplayConfig:
+    """The replay part.
+
+    Attributes:
+        prioritized: TD-error prioritised replay instead of the uniform never-evicting buffer (the paper
+            found it no better; off by default).
+        alpha: priority exponent of the prioritised replay.
+        beta: importance-weight exponent of the prioritised replay.
+    """
+
+    prioritized: bool = False
+    alpha: float = 0.6
+    beta: float = 0.4
+
 
 _FIELDS = ("obs", "action", "reward", "next_obs", "discount1", "nobs", "nreturn", "ndiscount", "source")
 

@@ -3,8 +3,8 @@
 A launcher starts actor ``ID`` of a run directory and hands back a handle with the part of the
 ``subprocess.Popen`` interface the learner uses (``poll``, ``kill``, ``terminate``, ``wait``, ``returncode``,
 ``pid``); every call on it returns at once or within a bounded time, so the learner never blocks on an actor.
-Liveness stays the heartbeat files under ``live/`` (``system.AsyncLoop.check_actors``). Either way the actor is
-``actor_process.run_actor(RUN_DIR, ID)``, and weights, episodes and reports move through files under the run
+Liveness stays the heartbeat files under ``live/`` (:func:`gone`, which ``AsyncLoop.check_actors`` asks). Either
+way the actor is ``actor_process.run_actor(RUN_DIR, ID)``, and weights, episodes and reports move through files under the run
 directory exactly as with subprocesses: nothing but the run directory's path and the actor id is sent to an
 actor (no pickle of a network, a config or a dataset).
 
@@ -24,9 +24,14 @@ import pathlib
 import subprocess
 import sys
 import time
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from shield_data.executors import import_ray
+from shield_data.training.run_dir import RunDir
+from shield_data.training.system.transport import Heartbeat
+
+if TYPE_CHECKING:
+    from shield_data.training.config import TrainConfig
 
 RAY_MAX_RESTARTS = 1000
 """Ray restarts of one actor before a fresh actor replaces it (the learner's own restarts are not capped)."""
@@ -66,7 +71,7 @@ class SubprocessLauncher:
 
     def start(self, actor_id: int) -> subprocess.Popen:
         out = self.run_dir
-        log = open(out / "actors" / f"actor_{actor_id}.log", "ab")
+        log = open(RunDir(out).actor_log(actor_id), "ab")
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         try:
             return subprocess.Popen([sys.executable, "-m", "shield_data.training.system.actor_process", str(out),
@@ -102,7 +107,7 @@ class RayActorBody:
         The worker's parent is Ray's, not the learner, so the parent check of a subprocess actor is off."""
         from shield_data.training.system.actor_process import run_actor
 
-        log = pathlib.Path(self.run_dir) / "actors" / f"actor_{self.actor_id}.log"
+        log = RunDir(self.run_dir).actor_log(self.actor_id)
         with open(log, "a", buffering=1) as fh, contextlib.redirect_stdout(fh), contextlib.redirect_stderr(fh):
             print(f"actor {self.actor_id}: Ray worker pid {os.getpid()}")
             return run_actor(pathlib.Path(self.run_dir), self.actor_id, watch_parent=False)
@@ -212,11 +217,45 @@ class RayLauncher:
             self.started = False
 
 
-def make_launcher(cfg: Any) -> Launcher:
+def make_launcher(cfg: TrainConfig) -> Launcher:
     """The launcher a ``TrainConfig`` asks for (``executor``: local | ray, ``ray_address``)."""
-    if getattr(cfg, "executor", "local") == "ray":
-        return RayLauncher(cfg.out, address=getattr(cfg, "ray_address", None), num_cpus=cfg.actors)
+    assert cfg.out is not None
+    if cfg.system.executor == "ray":
+        return RayLauncher(cfg.out, address=cfg.system.ray_address, num_cpus=cfg.system.actors)
     return SubprocessLauncher(cfg.out)
 
 
-__all__ = ["RayActorBody", "RayActorHandle", "RayLauncher", "SubprocessLauncher", "make_launcher"]
+# -------------------------------------------------------------------------------------------- liveness
+def gone(proc: ActorHandle, started: float, alive: pathlib.Path, deadline_s: float, startup_s: float) -> str:
+    """Why a started process must be restarted: it exited, or its heartbeat file ``alive`` is older than
+    ``deadline_s`` (it is killed then; before its first beat it has ``startup_s``, for its imports and its
+    sim); "" while it lives and beats. ``started``: its ``time.monotonic()`` at the start."""
+    if proc.poll() is not None:
+        why = f"exited with code {proc.returncode}"
+        if getattr(proc, "error", None):  # a Ray actor: what ended it
+            why += f" ({proc.error})"
+        return why
+    age, up = Heartbeat.age(alive), time.monotonic() - started
+    # no beat since it was spawned: still starting (imports, sim), given the longer startup_s
+    limit = max(deadline_s, startup_s) if age >= up else deadline_s
+    if up > limit and age > limit:
+        proc.kill()
+        proc.wait()
+        return f"stalled: no heartbeat for {age:.0f} s"
+    return ""
+
+
+def end_process(proc: ActorHandle | subprocess.Popen) -> None:
+    """End a process still running (a ``subprocess.Popen`` or a launcher's handle): SIGTERM, then SIGKILL
+    if it has not exited within 5 s."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+__all__ = ["RayActorBody", "RayActorHandle", "RayLauncher", "SubprocessLauncher", "end_process", "gone",
+           "make_launcher"]

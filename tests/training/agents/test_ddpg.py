@@ -15,8 +15,9 @@ from shield_data.logs import list_episode_logs, read_episode
 from shield_data.schema import ActionSource
 from shield_data.sim_collect.observation import get_modality
 from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner, load_actor
+from shield_data.training.config import BudgetConfig, TrainConfig
 from shield_data.training.data.replay import UniformReplay
-from shield_data.training.train import TrainConfig, train
+from shield_data.training.train import train
 
 GAMMA, N = 0.5, 3
 OBS_DIM, ACT_DIM = 3, 2
@@ -218,7 +219,7 @@ def test_train_config_validation(tmp_path) -> None:
     with pytest.raises(ConfigError, match="modality"):
         TrainConfig(dataset=tmp_path, out=tmp_path / "run", modality="vision")
     with pytest.raises(ConfigError, match="offline_steps"):
-        TrainConfig(dataset=tmp_path, out=tmp_path / "run", offline_steps=-1)
+        TrainConfig(dataset=tmp_path, out=tmp_path / "run", budget=BudgetConfig(offline_steps=-1))
     with pytest.raises(ConfigError, match="task"):
         TrainConfig(dataset=tmp_path, out=tmp_path / "run", task="nope")
 
@@ -263,12 +264,7 @@ def test_train_refuses_a_non_empty_out(dataset, tmp_path) -> None:
     (tmp_path / "run" / "keep.txt").write_text("x")
     with pytest.raises(ConfigError, match="exists already"):
         train(
-            TrainConfig(
-                dataset=dataset.root,
-                repo_id=dataset.repo_id,
-                out=tmp_path / "run",
-                offline_steps=1,
-                online_episodes=0,
-            )
+            TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run",
+                        budget=BudgetConfig(offline_steps=1, online_episodes=0))
         )
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["keep.txt"]

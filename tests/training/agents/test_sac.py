@@ -119,12 +119,16 @@ def test_config_rejects_bad_values_naming_the_field(field, value) -> None:
 def test_a_sync_sac_run_ships_a_mean_actor_that_eval_loads(dataset, tmp_path) -> None:
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.acting.policy import resolve_policy
-    from shield_data.training.train import ReplayConfig, TrainConfig, train
+    from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+    from shield_data.training.data.replay import ReplayConfig
+    from shield_data.training.train import train
 
     out = tmp_path / "run"
-    cfg = TrainConfig(algo="sac", sync=True, robot="floating", sensor_noise=False, dataset=dataset.root,
-                      repo_id=dataset.repo_id, out=out, offline_steps=4, online_episodes=1, validation_episodes=0,
-                      log_online=False, sac=SACConfig(**TINY, n_step=2))
+    cfg = TrainConfig(algo="sac", robot="floating", sensor_noise=False, dataset=dataset.root,
+                      repo_id=dataset.repo_id, out=out, log_online=False, sac=SACConfig(**TINY, n_step=2),
+                      system=SystemConfig(sync=True),
+                      budget=BudgetConfig(offline_steps=4, online_episodes=1),
+                      validation=ValidationConfig(validation_episodes=0))
     summary = train(cfg)
     assert summary["online_episodes"] == 1 and summary["learner_steps"] > 4
     recorded = json.loads((out / "config.json").read_text())

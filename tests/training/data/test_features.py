@@ -128,17 +128,20 @@ def test_vision_training_runs_and_its_run_evaluates(tmp_path, vision_dataset) ->
     from shield_data.logs import list_episode_logs, read_episode
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.agents.ddpg import DDPGConfig
+    from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
     from shield_data.training.data.vae import load_vae
     from shield_data.training.evaluate import evaluate_policy
-    from shield_data.training.train import TrainConfig, train
+    from shield_data.training.train import train
 
     root, vae_dir, frames = vision_dataset
     with pytest.raises(ConfigError, match="--vae"):
-        TrainConfig(sync=True, validation_episodes=0, dataset=root, out=tmp_path / "x", task="hdmi-moving")
+        TrainConfig(dataset=root, out=tmp_path / "x", task="hdmi-moving", system=SystemConfig(sync=True),
+                    validation=ValidationConfig(validation_episodes=0))
     out = tmp_path / "run"
-    summary = train(TrainConfig(sync=True, validation_episodes=0, dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
-                                offline_steps=5, online_episodes=1, window=1,
-                                ddpg=DDPGConfig(hidden=(16,), batch_size=8)))
+    summary = train(TrainConfig(dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
+                                ddpg=DDPGConfig(hidden=(16,), batch_size=8), system=SystemConfig(sync=True),
+                                validation=ValidationConfig(validation_episodes=0, window=1),
+                                budget=BudgetConfig(offline_steps=5, online_episodes=1)))
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["modality"] == "vision-ft" and cfg["vae"] == "vae" and len(cfg["obs_indices"]) == 12 + 4
     assert summary["replay_size"] == len(frames) + summary["replay_source_counts"]["agent"]
@@ -160,12 +163,15 @@ def test_a_run_missing_its_vae_is_a_policy_error(tmp_path, vision_dataset) -> No
 
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.agents.ddpg import DDPGConfig
-    from shield_data.training.train import TrainConfig, train
+    from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+    from shield_data.training.train import train
 
     root, vae_dir, _ = vision_dataset
     out = tmp_path / "run"
-    train(TrainConfig(sync=True, validation_episodes=0, dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
-                      offline_steps=1, online_episodes=0, ddpg=DDPGConfig(hidden=(8,), batch_size=4)))
+    train(TrainConfig(dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
+                      ddpg=DDPGConfig(hidden=(8,), batch_size=4), system=SystemConfig(sync=True),
+                      validation=ValidationConfig(validation_episodes=0),
+                      budget=BudgetConfig(offline_steps=1, online_episodes=0)))
     shutil.rmtree(out / "vae")
     with pytest.raises(PolicyError, match="VAE"):
         resolve_policy(str(out), get_task("hdmi-moving"))

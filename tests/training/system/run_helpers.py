@@ -10,8 +10,8 @@ from shield_data.errors import LogError
 from shield_data.logs import read_episode
 from shield_data.training.acting.curriculum import CurriculumConfig
 from shield_data.training.agents.ddpg import DDPGConfig
+from shield_data.training.config import TrainConfig
 from shield_data.training.system.transport import read_reports
-from shield_data.training.train import TrainConfig
 
 
 def small(dataset, out: pathlib.Path, **kw) -> dict:
@@ -28,7 +28,7 @@ def config(kw: dict) -> TrainConfig:
     kw = dict(kw)
     kw["ddpg"] = DDPGConfig(**kw["ddpg"])
     kw["curriculum"] = CurriculumConfig(**kw["curriculum"])
-    return TrainConfig(**kw)
+    return TrainConfig.from_flat(kw)
 
 
 def reports(run_dir: pathlib.Path) -> list[dict]:

@@ -214,13 +214,14 @@ def test_uniform_update_is_a_no_op() -> None:
 
 
 def test_make_replay_picks_by_config(tmp_path) -> None:
-    from shield_data.training.system.run import make_replay
-    from shield_data.training.train import ReplayConfig, TrainConfig
+    from shield_data.training.config import TrainConfig
+    from shield_data.training.data.replay import ReplayConfig
+    from shield_data.training.system.parts import make_replay
 
     base = dict(dataset=tmp_path / "ds", out=tmp_path / "run", ddpg=DDPGConfig(hidden=(16, 16), gamma=0.9, n_step=4))
-    uni = make_replay(TrainConfig(**base), OBS_DIM, ACT_DIM)
+    uni = make_replay(TrainConfig.from_flat(base), OBS_DIM, ACT_DIM)
     assert type(uni) is UniformReplay and (uni.gamma, uni.n_step) == (0.9, 4)
-    pri = make_replay(TrainConfig(**base, replay=ReplayConfig(prioritized=True, alpha=0.7, beta=0.3)),
+    pri = make_replay(TrainConfig.from_flat(dict(**base, replay=ReplayConfig(prioritized=True, alpha=0.7, beta=0.3))),
                       OBS_DIM, ACT_DIM)
     assert isinstance(pri, PrioritizedReplay) and (pri.alpha, pri.beta, pri.gamma, pri.n_step) == (0.7, 0.3, 0.9, 4)
 
@@ -237,7 +238,7 @@ def test_make_corrector_by_name(usb) -> None:
     from shield_data.sim_collect.corrector import Corrector
     from shield_data.sim_collect.policies import make_scripted_policy
     from shield_data.sim_collect.teleop import ScriptedDevice, TeleopPolicy
-    from shield_data.training.acting.actor import make_corrector
+    from shield_data.training.acting.corrector import make_corrector
 
     agent = make_scripted_policy("scripted", usb)
     assert make_corrector("none", usb) is None
@@ -268,7 +269,7 @@ def _actor(usb, corrector):
 
 
 def test_actor_with_the_scripted_corrector_labels_its_takeovers(usb, tmp_path) -> None:
-    from shield_data.training.acting.actor import make_corrector
+    from shield_data.training.acting.corrector import make_corrector
 
     actor = _actor(usb, make_corrector("scripted", usb))
     path = tmp_path / "episode_000000.mcap"
@@ -291,7 +292,7 @@ def test_actor_with_the_scripted_corrector_labels_its_takeovers(usb, tmp_path) -
 
 
 def test_the_correction_budget_is_split_among_the_actors() -> None:
-    from shield_data.training.acting.actor import correction_shares
+    from shield_data.training.acting.corrector import correction_shares
 
     assert correction_shares(20, 1) == [20]
     assert correction_shares(5, 2) == [3, 2]
@@ -300,7 +301,7 @@ def test_the_correction_budget_is_split_among_the_actors() -> None:
 
 
 def test_an_actor_ahead_of_the_learners_books_spends_only_its_own_share() -> None:
-    from shield_data.training.acting.actor import takeovers_allowed
+    from shield_data.training.acting.corrector import takeovers_allowed
 
     assert takeovers_allowed({"corrections_left": None}, 0, 0) is None  # no corrector
     ctl = {"corrections_left": [1, 3], "takeovers_counted": [0, 0]}
@@ -314,7 +315,7 @@ def test_an_actor_ahead_of_the_learners_books_spends_only_its_own_share() -> Non
 
 def test_actor_with_a_teleop_device_labels_the_engaged_steps(usb, tmp_path) -> None:
     from shield_data.sim_collect.teleop import ScriptedDevice
-    from shield_data.training.acting.actor import make_corrector
+    from shield_data.training.acting.corrector import make_corrector
 
     device = ScriptedDevice(lambda k: ((0.0, 0.0, 0.3, 0.0), 5 <= k < 15))
     actor = _actor(usb, make_corrector("teleop", usb, teleop_device=device))
@@ -323,3 +324,24 @@ def test_actor_with_a_teleop_device_labels_the_engaged_steps(usb, tmp_path) -> N
     assert out.takeovers == 1 and out.correction_steps == 10
     src = read_episode(path).source
     np.testing.assert_array_equal(np.flatnonzero(src == int(ActionSource.CORRECTION)), np.arange(5, 15))
+
+
+def test_an_episodes_seconds_are_its_cpu_time_not_the_wall_clock(usb, monkeypatch) -> None:
+    """The CPU budget prices validation episodes by these seconds: on a loaded machine wall time runs
+    2-3x ahead of CPU time, and a wall-priced reserve stopped runs at half their budget."""
+    import time
+
+    actor = _actor(usb, None)
+    slept = []
+    policy_act = actor.policy.act
+
+    def slow_act(obs, info):  # waits as a loaded machine makes it wait: wall time without CPU time
+        time.sleep(0.01)
+        slept.append(0.01)
+        return policy_act(obs, info)
+
+    monkeypatch.setattr(actor.policy, "act", slow_act)
+    t0 = time.perf_counter()
+    out = actor.run(index=0, seed=3, out_path=None, options={"epsilon": (0.0005, 0.0005, 0.0, 0.0)}, meta={})
+    wall = time.perf_counter() - t0
+    assert sum(slept) > 0.5 and out.seconds < wall - 0.8 * sum(slept), (out.seconds, wall, sum(slept))

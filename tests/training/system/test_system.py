@@ -24,7 +24,9 @@ from safetensors.torch import load_file
 from shield_data import schema
 from shield_data.logs import read_episode
 from shield_data.schema import ActionSource
-from shield_data.training.train import TRAIN_LOG, TrainConfig, train
+from shield_data.training.config import TrainConfig
+from shield_data.training.run_dir import TRAIN_LOG
+from shield_data.training.train import train
 
 ACTOR_MODULE = "shield_data.training.system.actor_process"
 WALL_KEYS = {"wall_s", "seconds", "cpu_s", "t"}
@@ -33,12 +35,13 @@ SCRIPT = """
 import json, pathlib, sys
 from shield_data.training.acting.curriculum import CurriculumConfig
 from shield_data.training.agents.ddpg import DDPGConfig
-from shield_data.training.train import TrainConfig, train
+from shield_data.training.config import TrainConfig
+from shield_data.training.train import train
 
 kw = json.loads(sys.argv[1])
 kw["ddpg"] = DDPGConfig(**kw.pop("ddpg"))
 kw["curriculum"] = CurriculumConfig(**kw.pop("curriculum"))
-summary = train(TrainConfig(**kw))
+summary = train(TrainConfig.from_flat(kw))
 print("SUMMARY " + json.dumps(summary), flush=True)
 """
 
@@ -350,8 +353,10 @@ def test_async_validation_runs_beside_the_learner(dataset, tmp_path) -> None:
     """The asynchronous loop hands a validation to the validator process: the learner keeps updating
     meanwhile, the pass ships the snapshot that was validated (not the learner's later weights), and the
     process's rounds are what the in-place validation gives for those weights on those seed blocks."""
+    from shield_data.training.run_dir import RunDir
+    from shield_data.training.system.actor_spec import ActorSpec, build_actor
     from shield_data.training.system.transport import WeightStore, read_reports
-    from shield_data.training.system.validator import run_round, validation_actor
+    from shield_data.training.system.validator import run_round
 
     out = tmp_path / "aside"
     # the episode cap only has to outlast the validator's start (imports, its sim): the verdict stops the run
@@ -372,8 +377,7 @@ def test_async_validation_runs_beside_the_learner(dataset, tmp_path) -> None:
     state = json.loads((out / "checkpoint" / "state.json").read_text())
     final = load_file(str(out / "checkpoint" / state["learner"]))
     assert any(not np.array_equal(final[f"actor/{k}"].numpy(), shipped[k].numpy()) for k in shipped)
-    spec = json.loads((out / "live" / "actor_spec.json").read_text())
-    actor = validation_actor(spec)
+    actor = build_actor(ActorSpec.read(RunDir(out).actor_spec).for_validation())
     actor.load_weights(shipped)
     req = meta["control"]
     for r in verdicts[0]["rounds"]:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import types
 
 from shield_data.sim_collect.collector import episode_seed
-from shield_data.training.system.validator import VALIDATION_SEED_OFFSET, run_round
+from shield_data.training.system.seeds import VALIDATION_SEED_OFFSET
+from shield_data.training.system.validator import run_round
 
 
 class ScriptedOutcomes:

@@ -1,0 +1,135 @@
+"""The run both loops share (``system.run``), its parts on their own: the rate limiter and the budgets
+(``budget``), the books (``books``), what a validation decides (``validation``); and a run without
+demonstrations, whose replay holds only its own steps."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from shield_data.training.acting.curriculum import CurriculumConfig
+from shield_data.training.config import TrainConfig
+from shield_data.training.run_dir import TRAIN_LOG
+from shield_data.training.train import train
+
+
+class _Quiet:
+    """A run log that keeps nothing."""
+
+    def event(self, event) -> None:
+        pass
+
+    def metrics(self, row, *, flush: bool = False) -> None:
+        pass
+
+
+def _no_demos(tmp_path, **kw) -> TrainConfig:
+    from shield_data.training.agents.ddpg import DDPGConfig
+
+    base = {"demos": False, "offline_steps": 0, "out": tmp_path / "run", "sync": True, "robot": "floating",
+            "sensor_noise": False, "validation_episodes": 0, "online_episodes": 2, "seed": 3,
+            "ddpg": DDPGConfig(hidden=(16, 16), batch_size=256), "curriculum": CurriculumConfig(start_fraction=1.0)}
+    return TrainConfig.from_flat({**base, **kw})
+
+
+def _demo_free_run(cfg: TrainConfig):
+    """The ``Run`` of ``cfg`` with an empty demonstration source, not started."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.data.demos import DemoSource
+    from shield_data.training.data.features import Featurizer
+    from shield_data.training.system.parts import build_parts
+    from shield_data.training.system.run import Run
+
+    parts = build_parts(cfg, DemoSource.empty(), Featurizer(cfg.modality), get_task(cfg.task))
+    return Run(cfg, parts, _Quiet(), {})
+
+
+def test_no_demos_learns_online_from_an_empty_replay(tmp_path) -> None:
+    """``--no-demos``: no dataset; the replay holds only the agent's own steps, and the learner's first update
+    waits for a batch of them (a 256 batch is more than one episode of at most 200 steps)."""
+    s = train(_no_demos(tmp_path))
+    rows = [json.loads(line) for line in (tmp_path / "run" / TRAIN_LOG).read_text().splitlines()]
+    online = [r for r in rows if r["phase"] == "online"]
+    assert [r["phase"] for r in rows if r["phase"] == "offline"] == []
+    assert online[0]["learner_steps"] == 0 and online[0]["replay"] == online[0]["steps"] < 256
+    assert online[1]["learner_steps"] == (online[1]["steps"] if online[1]["replay"] >= 256 else 0)
+    assert online[-1]["replay_sources"]["demo"] == 0 and s["replay_size"] == s["env_steps"] == online[-1]["replay"]
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert recorded["train"]["demos"] is False and recorded["demos"]["transitions"] == 0
+
+
+def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
+    """The rate limiter counts the rows the learner waits for: a lone actor may fill a whole batch before
+    the learner's first update, instead of waiting for it (a deadlock)."""
+    cfg = _no_demos(tmp_path, sync=False)
+    run = _demo_free_run(cfg)
+    task = run.parts.task
+    assert run.budget.learning_starts == 256 and run.learn(10) is None and run.parts.learner.steps == 0
+    assert run.control()["allowed_env_steps"] == 256 + task.max_steps
+
+
+@pytest.mark.parametrize("kw, started, at", [({}, None, 150), ({}, 120, 140), ({}, 100, 120),
+                                             ({"revalidate_after": 7}, None, 137), ({"revalidate_after": 7}, 120, 127)])
+def test_a_failed_validation_sets_when_the_next_one_may_start(tmp_path, kw, started, at) -> None:
+    """After a failed validation the next may start ``revalidate_after`` (default ``window // 5``) episodes
+    after it started: now where validating stopped the learner, at ``started`` where the validator process
+    ran it while the run went on; a pass ships the weights and stops the run either way."""
+    import torch
+
+    cfg = _no_demos(tmp_path, validation_episodes=200, target_success=0.995, window=100, **kw)
+    run = _demo_free_run(cfg)
+    run.state.episodes = 130
+    weights = {"w": torch.ones(2)}
+    run.judge([(198, 200)], weights, 129, 0.93, started=started)
+    assert run.stop is None and run.state.next_validation == at
+    assert run.state.best_validated == 198 / 200 and run.selection.shipped == {}
+    run.judge([(199, 200)], weights, 140, 0.95, started=started)
+    assert run.stop is not None and run.stop.value == "target" and run.selection.shipped["success"] == 199 / 200
+
+
+def test_only_episodes_at_the_current_levels_count_for_the_curricula_and_the_window(tmp_path) -> None:
+    """An asynchronous actor's episode that started before a promotion reached it (its report's level or
+    action scale is the old one) goes into the books but not into the promotion windows or the stopping
+    window."""
+    cfg = _no_demos(tmp_path, curriculum=CurriculumConfig(start_fraction=0.25, levels=2, window=2,
+                                                          action_scale_start=0.5))
+    run = _demo_free_run(cfg)
+    cur = run.parts.curriculum
+
+    def receive(i: int, level: int, scale: float) -> None:  # a faulted episode: no Episode enters the replay
+        run.books.receive(None, {"path": f"e{i}", "success": True, "steps": 5, "sim_fault": True, "level": level,
+                                 "options": {"epsilon": [0, 0, 0, 0], "action_scale": scale}})
+
+    receive(0, 0, 0.5)
+    receive(1, 0, 0.5)  # two successes at level 0: both curricula promote (to level 1 and scale 1.0)
+    assert (cur.level, cur.action.scale, cur.final) == (1, 1.0, True)
+    receive(2, 0, 0.5)  # started before the promotion reached the actor
+    receive(3, 1, 0.5)
+    assert run.state.episodes == 4 and run.state.env_steps == 20 and list(run.books.recent) == []
+    receive(4, 1, 1.0)
+    assert list(run.books.recent) == [True]
+
+
+def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path, monkeypatch) -> None:
+    """The online phase stops when the CPU used plus what ``select`` would spend validating its candidates
+    (at the run's measured seconds per validation episode) reaches ``cpu_minutes``."""
+    import torch
+
+    from shield_data.training.system.budget import Budget
+
+    cfg = _no_demos(tmp_path, validation_episodes=200, cpu_minutes=1.0)
+    run = _demo_free_run(cfg)
+    monkeypatch.setattr(Budget, "cpu_s", lambda self: 50.0)
+    assert run.selection.reserve_s() == 0.0 and not run.done()  # nothing measured yet: nothing kept back
+    # before any validation: the online episodes' seconds per env step, times a timed-out episode's steps
+    run.state.env_steps, run.state.episode_seconds = 1000, 0.05
+    max_steps = run.parts.task.max_steps
+    assert run.selection.reserve_s() == pytest.approx(200 * 0.05 / 1000 * max_steps)
+    run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
+                             {"successes": 10, "episodes": 50, "seconds": 1.5}]  # 0.02 s an episode
+    assert run.selection.reserve_s() == pytest.approx(200 * 0.02)  # the last weights only
+    assert not run.done()  # 50 + 4 <= 60
+    run.selection.best_state = run.selection.validated_state = {"w": torch.ones(2)}
+    assert run.selection.reserve_s() == pytest.approx(3 * 200 * 0.02)
+    assert run.done() and run.stop.value == "time" and run.stop_reason == "cpu_minutes reached"  # 50 + 12 > 60
