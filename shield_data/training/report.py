@@ -1,6 +1,6 @@
 """``shield-data report``: a training run's metrics as PNG plots (wall time and env steps) and a one-screen summary.
 
-Reads what ``training.loop.train`` leaves in a run directory: ``train_log.jsonl`` (one JSON object per offline
+Reads what ``training.train.train`` leaves in a run directory: ``train_log.jsonl`` (one JSON object per offline
 chunk, online episode and validation) and ``config.json`` (the run's config, with a ``summary`` once the run
 has finished). A killed run is reported too: its partial last log line is skipped and it has no summary.
 The newer trainer's optional columns (``env_steps``, ``action_scale``, ``corrections``, ``replay_sources``,
@@ -86,18 +86,11 @@ def read_train_log(path: pathlib.Path) -> tuple[list[dict[str, Any]], bool]:
     return rows, skipped
 
 
-def read_run_config(path: pathlib.Path) -> dict[str, Any]:
+def _run_config(run_dir: pathlib.Path) -> dict[str, Any]:
     """``config.json`` of a run ({} when absent: a run killed before its first checkpoint)."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        return {}
-    try:
-        cfg = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ReportError(path, f"not JSON ({exc.msg})", line=exc.lineno) from None
-    if not isinstance(cfg, dict):
-        raise ReportError(path, f"not a JSON object: {type(cfg).__name__}")
-    return cfg
+    from shield_data.training.run_dir import RunDir
+
+    return RunDir(run_dir).read_config(missing_ok=True, error=ReportError)
 
 
 def _col(rows: list[dict[str, Any]], key: str) -> np.ndarray:
@@ -197,7 +190,7 @@ def read_time_to_target(run_dir: pathlib.Path, target: float | None = None) -> d
 
     run_dir = pathlib.Path(run_dir)
     rows, _ = read_train_log(run_dir / TRAIN_LOG)
-    return time_to_target(rows, read_run_config(run_dir / "config.json").get("train") or {}, target)
+    return time_to_target(rows, _run_config(run_dir).get("train") or {}, target)
 
 
 def _rate(x: float | None) -> str:
@@ -434,7 +427,7 @@ def report(cfg: ReportConfig) -> dict[str, Any]:
     assert cfg.out is not None  # __post_init__ fills it
     _check_out(cfg.out)
     rows, skipped = read_train_log(cfg.run_dir / TRAIN_LOG)
-    config = read_run_config(cfg.run_dir / "config.json")
+    config = _run_config(cfg.run_dir)
     s = summarize(cfg.run_dir, rows, config, skipped)
     cfg.out.mkdir(parents=True, exist_ok=True)
     s["plots"] = []

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import json
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
-from shield_data.errors import ConfigError, PolicyError
+from shield_data.errors import ConfigError, PolicyError, ShieldDataError
 
 NOT_A_RUN = "not a training run directory (needs config.json and actor.safetensors)"
 TRAIN_LOG = "train_log.jsonl"
@@ -95,20 +96,28 @@ class RunDir:
         """Actor ``actor_id``'s heartbeat file."""
         return self.live / f"actor_{actor_id}.alive"
 
-    def read_config(self, *, flag: str | None = None) -> dict[str, Any]:
-        """``config.json`` as a dict. When it cannot be read or is not a JSON object: a ``PolicyError``
-        naming the file, or with ``flag`` (e.g. ``--resume``) a ``ConfigError`` of that flag."""
+    def read_config(self, *, flag: str | None = None, missing_ok: bool = False,
+                    error: Callable[[pathlib.Path, str], ShieldDataError] | None = None) -> dict[str, Any]:
+        """``config.json`` as a dict (``missing_ok``: {} where there is none yet, a run killed before its
+        first checkpoint). When it cannot be read or is not a JSON object: a ``PolicyError`` naming the file,
+        with ``flag`` (e.g. ``--resume``) a ``ConfigError`` of that flag, or ``error(path, why)``."""
+        if missing_ok and not self.config.exists():
+            return {}
         why = None
         try:
             cfg = json.loads(self.config.read_text())
         except (OSError, ValueError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
-            why = f"{self.config}: not readable as JSON ({exc})"
+            why = f"not readable as JSON ({exc})"
         else:
             if not isinstance(cfg, dict):
-                why = f"{self.config}: not a JSON object"
-        if why is not None:
-            raise PolicyError(self.root, why) if flag is None else ConfigError(flag, str(self.root), why)
-        return cfg
+                why = "not a JSON object"
+        if why is None:
+            return cfg
+        if error is not None:
+            raise error(self.config, why)
+        if flag is not None:
+            raise ConfigError(flag, str(self.root), f"{self.config}: {why}")
+        raise PolicyError(self.root, f"{self.config}: {why}")
 
     def run_config(self) -> dict[str, Any]:
         """The config of the training run here: a ``PolicyError`` unless the directory holds one."""
