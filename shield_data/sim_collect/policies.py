@@ -284,6 +284,10 @@ class SpiralSearch:
     """The vendors' baseline: approach along the normal to a force threshold, then regulate the normal force
     and the torque to 0 while searching on an Archimedean spiral in the board plane; stop on normal travel.
 
+    Its actions are labelled ``ActionSource.DEMO``: a spiral episode is a demonstration by a scripted
+    controller, as the scripted demonstrator's is, so the learner's demonstration-aware parts (behaviour
+    cloning, a demo share) see spiral demos as demos (they saw none while they were labelled the agent's).
+
     Frames: the observation's pose and the action are in the reset frame, whose x-y plane is the board plane
     (the board's normal is its z, in every condition: for ``rot45`` the reset frame is turned with the
     socket); the wrench is in the plug frame, turned back by the plug's relative yaw for the compliance."""
@@ -358,7 +362,7 @@ class SpiralSearch:
             if c.yaw_search_ff:
                 yaw_ff = c.yaw_search * w * math.cos(w * self.t_search / c.control_hz) / c.max_rot_speed
         a[3] = np.clip(-c.torque_gain * tz - c.yaw_spring * (s[5] - yaw_goal) + yaw_ff, -1.0, 1.0)
-        return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.AGENT
+        return np.clip(a, -1.0, 1.0).astype(np.float32), ActionSource.DEMO
 
 
 SCRIPTED_POLICIES = ("scripted", "spiral")

@@ -91,7 +91,7 @@ def test_sources_truncation_and_final_state(mixed) -> None:
     rt = load_replay("local/mixed", root)
     a, b = episode_rows(rt, 0), episode_rows(rt, 1)
     assert len(a) == spiral.num_steps and len(b) == held.num_steps == 20
-    expect = np.full(spiral.num_steps, int(ActionSource.AGENT))
+    expect = np.full(spiral.num_steps, int(ActionSource.DEMO))  # the spiral demonstrates
     expect[CORRECTED] = int(ActionSource.CORRECTION)
     np.testing.assert_array_equal(rt.source[a].numpy(), expect)
     np.testing.assert_array_equal(rt.source[b].numpy(), 0)

@@ -79,7 +79,7 @@ def test_demonstrator_is_the_one_that_reads_the_hole(make_env) -> None:
         ScriptedDemonstrator(DemonstratorConfig()).reset(np.random.default_rng(0), info)
 
 
-@pytest.mark.parametrize("name, source", [("scripted", ActionSource.DEMO), ("spiral", ActionSource.AGENT)])
+@pytest.mark.parametrize("name, source", [("scripted", ActionSource.DEMO), ("spiral", ActionSource.DEMO)])
 def test_actions_are_normalised_and_labelled(make_env, task, name, source) -> None:
     env, policy = make_env(), make_scripted_policy(name, task)
     obs, info = env.reset(seed=3)

@@ -48,6 +48,9 @@ class DDPGConfig:
         grad_clip: clip the critic's and the actor's gradient norm to this (None: off).
         bc_weight: weight of a behaviour-cloning loss on demonstration samples, Q-filtered (Nair et al.
             2018: only where the critic rates the demo action above the actor's); 0: off, as in SHIELD.
+        bc_filter: apply that Q filter. Off, every demonstration sample is cloned (as TD3+BC does): on the
+            realistic cell the critic over-rates the actions the demos never took, the filter then rejects
+            the demos, and the offline actor drives the plug sideways at full speed (issue 20).
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -64,6 +67,7 @@ class DDPGConfig:
     target_bounds: tuple[float, float] | None = (0.0, 1.0)
     grad_clip: float | None = None
     bc_weight: float = 0.0
+    bc_filter: bool = True
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -143,9 +147,9 @@ class DDPGLearner(LearnerBase):
         q_pi = self.critic(batch["obs"], pi)
         actor_loss = -q_pi.mean()
         metrics = {}
-        if cfg.bc_weight > 0:  # Q-filtered behaviour cloning on the demonstration samples
+        if cfg.bc_weight > 0:  # behaviour cloning on the demonstration samples, Q-filtered unless bc_filter is off
             demo = batch["source"] == int(ActionSource.DEMO)
-            better = (q.detach() > q_pi.detach()) & demo
+            better = ((q.detach() > q_pi.detach()) & demo) if cfg.bc_filter else demo
             bc = ((pi - batch["action"]) ** 2).sum(-1)
             bc_loss = (bc * better).sum() / demo.sum().clamp(min=1)
             actor_loss = actor_loss + cfg.bc_weight * bc_loss

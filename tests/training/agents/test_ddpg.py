@@ -126,10 +126,10 @@ def test_empty_episode_is_ignored() -> None:
 
 
 # ------------------------------------------------------------------------------------------ learner
-def small_learner(seed: int = 0) -> DDPGLearner:
+def small_learner(seed: int = 0, **cfg) -> DDPGLearner:
     idx = get_modality("pose-ft").indices()
     return DDPGLearner(
-        DDPGConfig(hidden=(64, 64), batch_size=64),
+        DDPGConfig(hidden=(64, 64), batch_size=64, **cfg),
         len(schema.ACTION_NAMES_XYZRZ),
         idx,
         [schema.STATE_SCALE[i] for i in idx],
@@ -166,6 +166,26 @@ def test_learner_reduces_critic_loss_on_a_fixed_batch(demo_replay) -> None:
     assert learner.steps == 50
     assert last["critic_loss"] < 0.7 * first["critic_loss"]
     assert all(np.isfinite(v) for v in last.values())
+
+
+@pytest.mark.parametrize("bc_filter", [True, False])
+def test_behaviour_cloning_on_the_demonstrations_with_and_without_the_q_filter(demo_replay, bc_filter) -> None:
+    """Unfiltered, the BC loss is the actor's squared error on every demonstration row of the batch; the Q
+    filter keeps only the rows where the critic rates the demo's action above the actor's, and agent rows
+    never count."""
+    torch.set_num_threads(1)
+    learner = small_learner(bc_weight=1.0, bc_filter=bc_filter)
+    batch = demo_replay.sample(np.random.default_rng(2), 64)
+    batch["source"][::2] = int(ActionSource.AGENT)  # half the rows the agent's own
+    demo = batch["source"] == int(ActionSource.DEMO)
+    with torch.no_grad():
+        err = ((learner.actor(batch["obs"]) - batch["action"]) ** 2).sum(-1)
+    every_demo = float((err * demo).sum() / demo.sum())
+    m = learner.step(batch)
+    if bc_filter:  # the filter compares Q after this step's critic update: a subset of the demo rows
+        assert 0 <= m["bc_loss"] < every_demo
+    else:
+        assert m["bc_loss"] == pytest.approx(every_demo, rel=1e-5)
 
 
 def test_learner_is_seeded(demo_replay) -> None:
