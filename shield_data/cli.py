@@ -26,6 +26,7 @@ from shield_data.executors import ExecutorKind, check_executor_fields
 from shield_data.progress_render import ProgressRenderer
 
 if typing.TYPE_CHECKING:
+    from shield_data.experiments.config import ReproduceConfig
     from shield_data.training.config import TrainConfig
     from shield_data.training.evaluate import EvalConfig
     from shield_data.training.report import ReportConfig
@@ -552,7 +553,7 @@ def cmd_report(cfg: ReportConfig) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- reproduce
-def cmd_reproduce(cfg: Any) -> int:
+def cmd_reproduce(cfg: ReproduceConfig) -> int:
     """``shield-data reproduce``: each cell's steps are this module's own verbs (``main``), run by the library."""
     from shield_data.experiments.runner import reproduce
     from shield_data.progress import Note
