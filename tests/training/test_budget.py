@@ -4,11 +4,15 @@ although its policy still fails and every validation episode runs to the time li
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
+from shield_data.progress import Note, from_dict
 from shield_data.training.acting.curriculum import CurriculumConfig
 from shield_data.training.agents.ddpg import DDPGConfig
 from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+from shield_data.training.run_dir import PROGRESS_LOG
 from shield_data.training.train import train
 
 BUDGET_S = 20.0
@@ -31,3 +35,7 @@ def test_a_run_ends_within_five_percent_of_its_cpu_budget(dataset, tmp_path, syn
     assert s["stop_reason"] == "cpu_minutes reached", s["stop_reason"]
     assert s["online_episodes"] >= 2 and s["validations"]
     assert 0.5 * BUDGET_S <= s["cpu_s"] <= 1.05 * BUDGET_S, s["cpu_s"]
+    notes = [e.text for e in map(from_dict, map(json.loads, (cfg.out / PROGRESS_LOG).read_text().splitlines()))
+             if isinstance(e, Note)]
+    said = [n for n in notes if n.startswith("cpu budget: online phase stopped at ")]  # the reserve, said
+    assert len(said) == 1 and f"of {BUDGET_S:.0f} CPU-s, keeping " in said[0], notes

@@ -102,6 +102,11 @@ class Run:
         """Whether the online phase should stop (and why, in ``self.stop``)."""
         if self.stop is None and (why := self.budget.exceeded(self.selection.reserve_s)) is not None:
             self.stop, self.stop_reason = why
+            budget = self.cfg.budget.cpu_minutes
+            if why[1] == "cpu_minutes reached" and budget:  # say what the validation's reserve cost
+                used, kept = self.budget.cpu_s(), self.selection.reserve_s()
+                self.runlog.event(Note(f"cpu budget: online phase stopped at {used:.0f} of {budget * 60:.0f} "
+                                       f"CPU-s, keeping {kept:.0f} for the final selection's validation"))
         return self.stop is not None
 
     def after_episode(self, row: dict[str, Any], metrics: dict[str, float]) -> Candidate | None:
