@@ -1,4 +1,4 @@
-"""The shape of ``shield_data/training`` (issue 21's rules): light packages with a one-line docstring, modules
+"""The shape of ``shield_data/training`` and ``shield_data/experiments`` (issue 21's rules): light packages with a one-line docstring, modules
 of at most 500 lines, classes of at most 15 methods, every config parameter typed, and no block of six or more
 lines written twice."""
 
@@ -9,8 +9,10 @@ import collections
 import pathlib
 import re
 
-TRAINING = pathlib.Path(__file__).resolve().parents[2] / "shield_data" / "training"
-MODULES = sorted(TRAINING.rglob("*.py"))
+PACKAGE = pathlib.Path(__file__).resolve().parents[2] / "shield_data"
+TRAINING = PACKAGE / "training"
+MODULES = sorted([*TRAINING.rglob("*.py"), *(PACKAGE / "experiments").rglob("*.py")])
+"""training/ and the experiments above it (the package-shape test holds training's subpackages only)."""
 
 
 def _tree(path: pathlib.Path) -> ast.Module:
@@ -29,7 +31,7 @@ def test_each_package_has_a_light_init_with_a_one_line_docstring() -> None:
 
 
 def test_no_module_is_over_500_lines() -> None:
-    long = {str(p.relative_to(TRAINING)): n for p in MODULES if (n := len(p.read_text().splitlines())) > 500}
+    long = {str(p.relative_to(PACKAGE)): n for p in MODULES if (n := len(p.read_text().splitlines())) > 500}
     assert not long, long
 
 
@@ -40,7 +42,7 @@ def test_no_class_has_more_than_15_methods() -> None:
             if isinstance(node, ast.ClassDef):
                 n = sum(isinstance(b, (ast.FunctionDef, ast.AsyncFunctionDef)) for b in node.body)
                 if n > 15:
-                    big[f"{p.relative_to(TRAINING)}:{node.name}"] = n
+                    big[f"{p.relative_to(PACKAGE)}:{node.name}"] = n
     assert not big, big
 
 
@@ -52,7 +54,7 @@ def test_every_config_parameter_is_typed() -> None:
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 for a in [*node.args.posonlyargs, *node.args.args, *node.args.kwonlyargs]:
                     if a.arg in ("cfg", "config") and (a.annotation is None or ast.unparse(a.annotation) == "Any"):
-                        loose.append(f"{p.relative_to(TRAINING)}:{node.lineno} {node.name}({a.arg})")
+                        loose.append(f"{p.relative_to(PACKAGE)}:{node.lineno} {node.name}({a.arg})")
     assert not loose, loose
 
 
