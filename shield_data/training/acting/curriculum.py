@@ -110,8 +110,12 @@ class PerturbationCurriculum:
         return out
 
     def update(self, success: bool) -> bool:
-        """Record an episode at the current level; returns True when this promoted to the next level."""
-        if self._promoter.ready(success) and not self.final:
+        """Record an episode at the current level; returns True when this promoted to the next level. At the
+        last level the window only rolls (nothing to promote to), so it reads as that level's recent success."""
+        if self.final:
+            self._promoter.recent.append(bool(success))
+            return False
+        if self._promoter.ready(success):
             self.level += 1
             return True
         return False

@@ -89,6 +89,11 @@ def test_level_window_counts_the_current_level_only() -> None:
     assert cur.level == 1 and cur.level_window() == (0, 0)
     cur.update(False)
     assert cur.level_window() == (0, 1)
+    for _ in range(8):  # to the last level, where the window only rolls: no promotion clears it
+        cur.update(True)
+    assert cur.level == 2 and cur.task.final and cur.level_window() == (4, 4)
+    cur.update(False)
+    assert cur.level_window() == (3, 4)
 
 
 def test_disabled_curriculum_starts_at_the_target() -> None:
