@@ -105,12 +105,13 @@ def _latest_protocol(d: dict[str, Any]) -> tuple[str, dict[str, Any]]:
 
 
 def learn_3mm_claims(d: dict[str, Any]) -> list[Claim]:
-    """``benchmarks/results/learn_3mm.json``: its latest protocol (each seed's last run) and the straight
+    """``benchmarks/results/learn_3mm.json``: its latest protocol (each seed's first run) and the straight
     plunge on the same resets."""
     name, p = _latest_protocol(d)
     seeds: dict[int, dict[str, Any]] = {}
-    for field in ("seeds", "seeds_first", "seeds_after"):  # a seed run again later: its later run counts
-        seeds.update({s["seed"]: s for s in p.get(field) or []})
+    for field in ("seeds", "seeds_first", "seeds_after"):  # a seed run again later: its first run counts
+        for s in p.get(field) or []:
+            seeds.setdefault(s["seed"], s)
     runs = [seeds[s] for s in sorted(seeds)]
     eps = d["epsilon"]
     where = f"±{1e3 * eps[0]:g} mm (x, y)"
@@ -118,7 +119,7 @@ def learn_3mm_claims(d: dict[str, Any]) -> list[Claim]:
     demos = str(d["demos"]).split(" (")[0]
     trained = _pooled(f"DDPGfD at {where}: {d['task']}, {d['modality']}, {robot}; {demos}; "
                       f"{d['cpu_minutes_budget']:g} CPU-min budget; protocol {name.split('_')[0]}, seeds "
-                      f"{_seeds(sorted(seeds))} (each seed's last run)", [(r["k"], r["n"]) for r in runs], "seed",
+                      f"{_seeds(sorted(seeds))} (each seed's first run)", [(r["k"], r["n"]) for r in runs], "seed",
                       time=_span([r["cpu_s"] for r in runs], "CPU-s of training"), hardware=d.get("box", "—"),
                       date=p.get("date", d.get("date", "—")))
     plunge = _pooled(f"a straight plunge (no search) on the same {where} resets",

@@ -46,17 +46,20 @@ def test_the_readmes_blocks_are_what_the_committed_json_renders() -> None:
 
 def test_the_claims_are_the_committed_runs() -> None:
     """The rows pick the runs they claim: the demo preset's runs as it is (one training seed, two validation
-    rounds) and learn_3mm's latest protocol, each seed's last run."""
+    rounds) and learn_3mm's latest protocol, each seed's first run (a rerun never replaces it)."""
     claims = {c.setting.split(":")[0]: c for c in read_claims(BENCH, REPO)}
     demo = read_json(BENCH / "demo_preset.json")["runs"]
     runs = [r for r in demo if r.get("train_seeds") == 1 and r.get("validation_rounds") == 2]
     assert (claims["`make demo`"].k, claims["`make demo`"].n) == (sum(r["k"] for r in runs), 200 * len(runs))
     assert len(runs) >= 8 and claims["`make demo`"].source == "benchmarks/results/demo_preset.json"
     h = read_json(BENCH / "learn_3mm.json")["later_protocols"]["H_rate_limited_learner"]
-    last = {s["seed"]: s["k"] for s in h["seeds_first"] + h["seeds_after"]}
+    first: dict[int, int] = {}
+    for s in h["seeds_first"] + h["seeds_after"]:
+        first.setdefault(s["seed"], s["k"])
     trained = claims["DDPGfD at ±3 mm (x, y)"]
-    assert sorted(last) == [0, 1, 2, 3, 4] and (trained.k, trained.n) == (sum(last.values()), 2500)
-    assert trained.note == f"worst seed {min(last.values())}/500" and trained.date == h["date"]
+    assert sorted(first) == [0, 1, 2, 3, 4] and (trained.k, trained.n) == (sum(first.values()), 2500)
+    assert first[1] == 495  # seed 1's first run, not its 500/500 rerun
+    assert trained.note == f"worst seed {min(first.values())}/500" and trained.date == h["date"]
 
 
 def test_the_readmes_python_names_exist() -> None:
