@@ -39,9 +39,8 @@ import sys
 from typing import Any
 
 import numpy as np
+from learn_3mm import EVAL_SEED, Plunge  # held-out seeds (EVAL_SEED + training seed) and the plunge, as there
 
-EVAL_SEED = 900_000
-"""Held-out evaluation seeds: eval's own stream (``EVAL_SEED + training seed``), as in learn_3mm."""
 PROTOCOLS = {
     "H": "--corrector scripted --validation-episodes 400 --target-success 0.995 --validation-rounds 2 "
          "--ddpg.hidden 128 128",
@@ -62,20 +61,6 @@ def cell_name(robot: str, noise: bool, yaw_deg: float) -> str:
 
 def unit_name(task: str, cell: str, eps_mm: float, tag: str, seed: int) -> str:
     return f"{task}_{cell}_eps{eps_mm:g}mm_{tag}_seed{seed}"
-
-
-class Plunge:
-    """Straight down at the reset x/y: what the geometry solves without a search."""
-
-    name = "plunge"
-
-    def reset(self, rng, info) -> None:
-        pass
-
-    def act(self, obs, info):
-        from shield_data.schema import ActionSource
-
-        return np.array([0.0, 0.0, -1.0, 0.0], np.float32), ActionSource.AGENT
 
 
 # --------------------------------------------------------------------------------------------- diagnosis
