@@ -46,6 +46,8 @@ class Budget:
         self._watched: list[ActorHandle] = []
         self._online0: tuple[float, int] | None = None
         """(CPU seconds, episodes) when this process's online phase started"""
+        self.save_s = 0.0
+        """CPU seconds the last checkpoint took to save (the final selection saves one and the shipped actor)"""
 
     # ---------------------------------------------------------------------------------- rate limiter
     @property
@@ -101,8 +103,20 @@ class Budget:
         """Count ``proc``'s CPU time toward the run's while it lives (a process of this machine)."""
         self._watched.append(proc)
 
+    def _live(self) -> list[ActorHandle]:
+        return [p for p in self._watched if p.pid is not None and p.poll() is None]
+
     def _live_cpu(self) -> float:
-        return sum(proc_cpu_seconds(p.pid) for p in self._watched if p.pid is not None and p.poll() is None)
+        return sum(proc_cpu_seconds(p.pid) for p in self._live())
+
+    def in_flight_s(self) -> float:
+        """CPU seconds a stop now still commits: each live watched process's current episode (an actor
+        finishes the one it runs before it reads the stop; the validator's is priced alike), at the online
+        episodes' mean in their actors, and the end's two saves (a checkpoint and the shipped actor) at what
+        the last checkpoint cost. 0 in the synchronous loop before its first checkpoint."""
+        st = self.state
+        per_episode = st.episode_seconds / st.episodes if st.episodes else 0.0
+        return len(self._live()) * per_episode + 2 * self.save_s
 
     def cpu_s(self) -> float:
         """CPU seconds of the run so far: this process, its finished children and its live watched
@@ -120,13 +134,14 @@ class Budget:
 
     def exceeded(self, reserve_s: Callable[[], float]) -> tuple[StopReason, str] | None:
         """Why the online phase must stop now, if it must: the episodes, the wall time, or the CPU time with
-        ``reserve_s()`` (the final selection's validation) and one more online episode (the budget is checked
-        between episodes) kept back."""
+        ``reserve_s()`` (the final selection's validation), one more online episode (the budget is checked
+        between episodes) and what a stop still commits (``in_flight_s``) kept back."""
         if self.state.episodes >= self.cfg.online_episodes:
             return StopReason.EPISODES, "online_episodes reached"
         if self.online_s > self.cfg.online_minutes * 60:
             return StopReason.TIME, "online_minutes reached"
         if (self.cfg.cpu_minutes is not None
-                and self.cpu_s() + self.episode_cpu_s() + reserve_s() > self.cfg.cpu_minutes * 60):
+                and self.cpu_s() + self.episode_cpu_s() + self.in_flight_s() + reserve_s()
+                > self.cfg.cpu_minutes * 60):
             return StopReason.TIME, "cpu_minutes reached"
         return None

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from typing import Any
 
 from safetensors import SafetensorError
@@ -39,6 +40,7 @@ class Checkpoints:
 
     def save(self, extra: dict[str, Any]) -> None:
         """Learner state + run state (+ the current actor and ``config.json`` with ``extra``)."""
+        t = time.process_time()
         ck = self.run.checkpoint
         ck.mkdir(parents=True, exist_ok=True)
         learner, st = self.parts.learner, self.state
@@ -57,6 +59,7 @@ class Checkpoints:
             if old.name != path.name:
                 old.unlink(missing_ok=True)
         learner.save(self.run.root, extra)
+        self.budget.save_s = time.process_time() - t
 
     def load(self) -> None:
         """The last checkpoint into the run state, the learner, the curricula, the window and the candidates."""

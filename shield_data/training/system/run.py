@@ -104,9 +104,10 @@ class Run:
             self.stop, self.stop_reason = why
             budget = self.cfg.budget.cpu_minutes
             if why[1] == "cpu_minutes reached" and budget:  # say what the validation's reserve cost
-                used, kept = self.budget.cpu_s(), self.selection.reserve_s()
+                used, kept, flight = self.budget.cpu_s(), self.selection.reserve_s(), self.budget.in_flight_s()
                 self.runlog.event(Note(f"cpu budget: online phase stopped at {used:.0f} of {budget * 60:.0f} "
-                                       f"CPU-s, keeping {kept:.0f} for the final selection's validation"))
+                                       f"CPU-s, keeping {kept:.0f} for the final selection's validation and "
+                                       f"{flight:.1f} for the episodes in flight and the final saves"))
         return self.stop is not None
 
     def after_episode(self, row: dict[str, Any], metrics: dict[str, float]) -> Candidate | None:

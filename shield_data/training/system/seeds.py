@@ -10,6 +10,9 @@ TRAIN_SEED_OFFSET = 1_000_003
 VALIDATION_SEED_OFFSET = 2_000_003
 """Episode j of validation block b (``validation_episodes`` n each): ``episode_seed(s + VALIDATION_SEED_OFFSET,
 b * n + j)``. Each validation takes the next block."""
+CALIBRATION_SEED_OFFSET = 3_000_003
+"""The one episode that prices a validation episode for the CPU budget: ``episode_seed(s + CALIBRATION_SEED_OFFSET,
+0)``, a stream of its own (it selects nothing)."""
 
 
 def online_seed(seed: int, index: int) -> int:
@@ -21,3 +24,8 @@ def validation_seed(seed: int, block: int, episodes: int, j: int) -> int:
     """The seed of episode ``j`` of validation block ``block`` (``episodes`` a block) of a run seeded ``seed``."""
     return episode_seed(seed + VALIDATION_SEED_OFFSET, block * episodes + j)
 
+
+
+def calibration_seed(seed: int) -> int:
+    """The seed of the episode that prices a run's validation episodes (``Selection.reserve_s``)."""
+    return episode_seed(seed + CALIBRATION_SEED_OFFSET, 0)

@@ -32,6 +32,8 @@ class RunState:
     cpu_s: float = 0.0
     episode_seconds: float = 0.0
     """the online episodes' own seconds in their actors (rows' ``seconds``), over ``env_steps``"""
+    validation_step_s: float | None = None
+    """CPU seconds per env step of a validation episode (no corrector, no log), from one calibration episode"""
 
     def load(self, data: dict[str, Any]) -> None:
         """Take every field from ``data`` (a checkpoint's), in place: the run's parts hold this instance."""

@@ -22,6 +22,7 @@ from shield_data.training.config import TrainConfig
 from shield_data.training.system.actor_spec import build_actor
 from shield_data.training.system.parts import Parts
 from shield_data.training.system.runlog import RunLog
+from shield_data.training.system.seeds import calibration_seed
 from shield_data.training.system.state import RunState
 from shield_data.training.system.validator import run_round
 
@@ -168,12 +169,29 @@ class Selection:
         assert best is not None
         self.ship(*best[1:])
 
+    def step_s(self) -> float:
+        """CPU seconds per env step of a validation episode, measured once per run on one episode of its own
+        seed (``calibration_seed``) with the current weights. An online episode's step costs about twice as
+        much (its MCAP log, the corrector), so pricing validations by it kept back twice what they took."""
+        st = self.state
+        if st.validation_step_s is None:
+            if self._validator is None:
+                self._validator = build_actor(self.parts.actor_spec.for_validation())
+            v = self._validator
+            v.load_weights({k: t.detach().clone() for k, t in self.parts.learner.weights().items()})
+            out = v.run(index=0, seed=calibration_seed(self.seed), out_path=None, options=self.final_options(),
+                        meta={"phase": "calibration"})
+            st.validation_step_s = out.seconds / max(1, out.result.steps)
+            self.runlog.event(Note(f"cpu budget: a validation step costs {st.validation_step_s * 1e3:.2f} ms CPU "
+                                   f"(one calibration episode of {out.result.steps} steps)"))
+        return st.validation_step_s
+
     def reserve_s(self) -> float:
         """CPU seconds the final selection would take if the run stopped now, which the CPU budget keeps for
         it: ``select``'s candidates, each validated on ``validation_episodes``, at the seconds per episode this
-        run's validations have taken so far; before the first one, at the online episodes' seconds per env
-        step times the task's ``max_steps`` (a validation of a policy that still fails runs to the time limit),
-        and 0 before any online episode."""
+        run's validations have taken so far; before the first one, at a validation episode's seconds per env
+        step (``step_s``) times the task's ``max_steps`` (a validation of a policy that still fails runs to the
+        time limit), and 0 before any online episode."""
         if self.shipped or self.cfg.validation_episodes == 0:
             return 0.0
         st = self.state
@@ -181,7 +199,7 @@ class Selection:
         if timed:
             per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
         elif st.env_steps > 0:
-            per_episode = st.episode_seconds / st.env_steps * self.parts.task.max_steps
+            per_episode = self.step_s() * self.parts.task.max_steps
         else:
             return 0.0
         candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)

@@ -122,9 +122,14 @@ def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path
     run = _demo_free_run(cfg)
     monkeypatch.setattr(Budget, "cpu_s", lambda self: 50.0)
     assert run.selection.reserve_s() == 0.0 and not run.done()  # nothing measured yet: nothing kept back
-    # before any validation: the online episodes' seconds per env step, times a timed-out episode's steps
+    # before any validation: a validation step's CPU seconds, measured once on a calibration episode, times a
+    # timed-out episode's steps (an online step, logged and corrected, would price it about twice as high)
     run.state.env_steps, run.state.episode_seconds = 1000, 0.05
     max_steps = run.parts.task.max_steps
+    reserve = run.selection.reserve_s()
+    step = run.state.validation_step_s
+    assert step is not None and 0 < step < 1 and reserve == pytest.approx(200 * step * max_steps)
+    run.state.validation_step_s = 0.05 / 1000  # measured once: a later call prices by the stored value
     assert run.selection.reserve_s() == pytest.approx(200 * 0.05 / 1000 * max_steps)
     run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
                              {"successes": 10, "episodes": 50, "seconds": 1.5}]  # 0.02 s an episode
@@ -133,3 +138,30 @@ def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path
     run.selection.best_state = run.selection.validated_state = {"w": torch.ones(2)}
     assert run.selection.reserve_s() == pytest.approx(3 * 200 * 0.02)
     assert run.done() and run.stop.value == "time" and run.stop_reason == "cpu_minutes reached"  # 50 + 12 > 60
+
+
+def test_the_cpu_budget_keeps_back_the_episodes_in_flight_and_the_final_saves(tmp_path) -> None:
+    """A stop still commits each live actor's current episode (at the online episodes' mean CPU seconds) and
+    the end's two saves (at what the last checkpoint cost, measured by the checkpoint itself)."""
+    import subprocess
+    import sys
+
+    cfg = _no_demos(tmp_path, validation_episodes=200, cpu_minutes=1.0)
+    run = _demo_free_run(cfg)
+    budget = run.budget
+    assert budget.in_flight_s() == 0.0
+    run.checkpoint()
+    assert budget.save_s > 0
+    run.state.episodes, run.state.episode_seconds = 10, 5.0  # 0.5 CPU-s an episode in its actor
+    procs = [subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"]) for _ in range(2)]
+    try:
+        for p in procs:
+            budget.watch(p)
+        assert budget.in_flight_s() == pytest.approx(2 * 0.5 + 2 * budget.save_s)
+        procs[0].kill()
+        procs[0].wait()
+        assert budget.in_flight_s() == pytest.approx(0.5 + 2 * budget.save_s)  # a finished process commits nothing
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
