@@ -45,7 +45,9 @@ PROTOCOLS = {
     "H": "--corrector scripted --validation-episodes 400 --target-success 0.995 --validation-rounds 2 "
          "--ddpg.hidden 128 128",
 }
-"""Named ``train`` option sets; H is issue 9's best protocol (``learn_3mm.py``)."""
+PROTOCOLS["HBC"] = PROTOCOLS["H"] + " --ddpg.bc-weight 10 --ddpg.no-bc-filter"
+"""Named ``train`` option sets; H is issue 9's best protocol (``learn_3mm.py``); HBC adds issue 20's remedy,
+unfiltered behaviour cloning of the demonstrations at weight 10."""
 LATERAL_TOL = 0.001
 """m: a timed-out plug this close to the hole (x/y) was over it (a jam or a yaw misalignment), else lost."""
 YAW_TOL = math.radians(1.0)
@@ -103,7 +105,7 @@ def load_critic(run: pathlib.Path):
     cfg = json.loads((run / "config.json").read_text())
     d = DDPGConfig(**cfg["ddpg"])
     critic = Critic(ObsEncoder(cfg["obs_indices"], cfg["obs_scale"]), len(cfg["action_names"]), d.hidden,
-                    layer_norm=d.critic_layer_norm)
+                    layer_norm=d.critic_layer_norm, ensemble=d.critics)
     critic.load_state_dict(load_file(str(run / "critic.safetensors")))
     return critic.eval(), d.gamma
 

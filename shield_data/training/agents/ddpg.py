@@ -51,6 +51,11 @@ class DDPGConfig:
         bc_filter: apply that Q filter. Off, every demonstration sample is cloned (as TD3+BC does): on the
             realistic cell the critic over-rates the actions the demos never took, the filter then rejects
             the demos, and the offline actor drives the plug sideways at full speed (issue 20).
+        bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
+            person's corrections into the demonstration share).
+        critics: heads of the critic ensemble. Above 1 each head learns its own TD loss, the target takes the
+            targets' minimum (clipped double-Q: TD3, RLPD and SERL's remedy for over-estimation) and the
+            actor ascends their mean.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -68,6 +73,8 @@ class DDPGConfig:
     grad_clip: float | None = None
     bc_weight: float = 0.0
     bc_filter: bool = True
+    bc_corrections: bool = False
+    critics: int = 1
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -76,7 +83,7 @@ class DDPGConfig:
         for f in ("gamma", "tau"):
             if not 0 < getattr(self, f) <= 1:
                 raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be in (0, 1]")
-        for f in ("n_step", "batch_size"):
+        for f in ("n_step", "batch_size", "critics"):
             if getattr(self, f) < 1:
                 raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be >= 1")
         for f in ("actor_lr", "critic_lr"):
@@ -107,7 +114,7 @@ class DDPGLearner(LearnerBase):
         torch.manual_seed(seed)
         self.actor = Actor(ObsEncoder(indices, scale), action_dim, config.hidden)
         self.critic = Critic(ObsEncoder(indices, scale), action_dim, config.hidden,
-                             layer_norm=config.critic_layer_norm)
+                             layer_norm=config.critic_layer_norm, ensemble=config.critics)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
@@ -126,14 +133,20 @@ class DDPGLearner(LearnerBase):
         cfg = self.cfg
         with torch.no_grad():  # one target pass over s' and s_{t+n} together
             both = torch.cat([batch["next_obs"], batch["nobs"]])
-            q_next = self.critic_t(both, self.actor_t(both))
+            a_next = self.actor_t(both)
+            q_next = self.critic_t(both, a_next) if cfg.critics == 1 else self.critic_t.all(both, a_next).amin(0)
             b = batch["obs"].shape[0]
             y1 = batch["reward"] + batch["discount1"] * q_next[:b]
             yn = batch["nreturn"] + batch["ndiscount"] * q_next[b:]
             if cfg.target_bounds is not None:
                 y1, yn = (y.clamp_(*cfg.target_bounds) for y in (y1, yn))
-        q = self.critic(batch["obs"], batch["action"])
-        td = (q - y1) ** 2 + cfg.n_step_weight * (q - yn) ** 2
+        if cfg.critics == 1:
+            q = self.critic(batch["obs"], batch["action"])
+            td = (q - y1) ** 2 + cfg.n_step_weight * (q - yn) ** 2
+        else:  # each head its own TD loss (their sum, so each head learns at the single critic's rate)
+            q_all = self.critic.all(batch["obs"], batch["action"])
+            td = ((q_all - y1) ** 2 + cfg.n_step_weight * (q_all - yn) ** 2).sum(0)
+            q = q_all.mean(0)
         weight = batch.get("weight")
         critic_loss = td.mean() if weight is None else (weight * td).mean()
         self.critic_opt.zero_grad(set_to_none=True)
@@ -149,6 +162,8 @@ class DDPGLearner(LearnerBase):
         metrics = {}
         if cfg.bc_weight > 0:  # behaviour cloning on the demonstration samples, Q-filtered unless bc_filter is off
             demo = batch["source"] == int(ActionSource.DEMO)
+            if cfg.bc_corrections:
+                demo = demo | (batch["source"] == int(ActionSource.CORRECTION))
             better = ((q.detach() > q_pi.detach()) & demo) if cfg.bc_filter else demo
             bc = ((pi - batch["action"]) ** 2).sum(-1)
             bc_loss = (bc * better).sum() / demo.sum().clamp(min=1)

@@ -50,13 +50,27 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q(state, action)."""
+    """Q(state, action); with ``ensemble`` > 1, that many independent heads on the one encoder (``all`` gives
+    each one's Q, ``forward`` their mean). The first head keeps the single critic's parameter names."""
 
     def __init__(self, encoder: ObsEncoder, action_dim: int, hidden: tuple[int, ...], *,
-                 layer_norm: bool = False) -> None:
+                 layer_norm: bool = False, ensemble: int = 1) -> None:
         super().__init__()
         self.encoder = encoder
-        self.net = mlp([encoder.dim + action_dim, *hidden, 1], layer_norm=layer_norm)
+        sizes = [encoder.dim + action_dim, *hidden, 1]
+        self.net = mlp(sizes, layer_norm=layer_norm)
+        self.more = nn.ModuleList(mlp(sizes, layer_norm=layer_norm) for _ in range(ensemble - 1))
+
+    @property
+    def ensemble(self) -> int:
+        return 1 + len(self.more)
+
+    def all(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Each head's Q: shape (ensemble, *batch)."""
+        x = torch.cat([self.encoder(state), action], dim=-1)
+        return torch.stack([head(x).squeeze(-1) for head in (self.net, *self.more)])
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.encoder(state), action], dim=-1)).squeeze(-1)
+        if not self.more:
+            return self.net(torch.cat([self.encoder(state), action], dim=-1)).squeeze(-1)
+        return self.all(state, action).mean(0)

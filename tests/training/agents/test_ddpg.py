@@ -188,6 +188,50 @@ def test_behaviour_cloning_on_the_demonstrations_with_and_without_the_q_filter(d
         assert m["bc_loss"] == pytest.approx(every_demo, rel=1e-5)
 
 
+def test_behaviour_cloning_of_the_corrections_is_an_option(demo_replay) -> None:
+    """Corrections are cloned beside the demonstrations only with ``bc_corrections`` (HIL-SERL's demo share)."""
+    torch.set_num_threads(1)
+    batch = demo_replay.sample(np.random.default_rng(2), 64)
+    batch["source"][:] = int(ActionSource.CORRECTION)
+    for on in (False, True):
+        learner = small_learner(bc_weight=1.0, bc_filter=False, bc_corrections=on)
+        with torch.no_grad():
+            err = float(((learner.actor(batch["obs"]) - batch["action"]) ** 2).sum(-1).mean())
+        m = learner.step({k: v.clone() for k, v in batch.items()})
+        assert m["bc_loss"] == (pytest.approx(err, rel=1e-5) if on else 0.0)
+
+
+def test_a_critic_ensemble_learns_each_head_on_the_clipped_double_q_target(demo_replay) -> None:
+    """Two heads: the TD target bootstraps from the smaller target head, each head has its own TD loss, Q is
+    their mean; one head keeps the single critic's parameter names (its files load as before)."""
+    torch.set_num_threads(1)
+    single = small_learner()
+    assert not any(k.startswith("more.") for k in single.critic.state_dict())
+    learner = small_learner(critics=2)
+    assert learner.critic.ensemble == 2 and learner.critic_t.ensemble == 2
+    with torch.no_grad():  # the targets' heads differ from the start: each is initialised on its own
+        for p in learner.critic_t.more.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    batch = demo_replay.sample(np.random.default_rng(4), 64)
+    cfg = learner.cfg
+    with torch.no_grad():
+        both = torch.cat([batch["next_obs"], batch["nobs"]])
+        heads = learner.critic_t.all(both, learner.actor_t(both))
+        assert heads.shape == (2, 128) and not torch.equal(heads[0], heads[1])
+        q_next, b = heads.amin(0), 64
+        y1 = (batch["reward"] + batch["discount1"] * q_next[:b]).clamp(*cfg.target_bounds)
+        yn = (batch["nreturn"] + batch["ndiscount"] * q_next[b:]).clamp(*cfg.target_bounds)
+        q_all = learner.critic.all(batch["obs"], batch["action"])
+        assert torch.allclose(learner.critic(batch["obs"], batch["action"]), q_all.mean(0))
+        want = float((((q_all - y1) ** 2 + cfg.n_step_weight * (q_all - yn) ** 2).sum(0)).mean())
+        with_max = float((((q_all - (batch["reward"] + batch["discount1"] * heads.amax(0)[:b]).clamp(0, 1)) ** 2
+                           + cfg.n_step_weight * (q_all - (batch["nreturn"] + batch["ndiscount"]
+                                                           * heads.amax(0)[b:]).clamp(0, 1)) ** 2).sum(0)).mean())
+    m = learner.step(batch)
+    assert m["critic_loss"] == pytest.approx(want, rel=1e-5) and want != pytest.approx(with_max, rel=1e-3)
+    assert m["q_mean"] == pytest.approx(float(q_all.mean()), rel=1e-5)
+
+
 def test_learner_is_seeded(demo_replay) -> None:
     torch.set_num_threads(1)
     out = []
