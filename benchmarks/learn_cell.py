@@ -120,11 +120,12 @@ def diagnose(env, policy, critic, gamma: float, seeds: list[tuple[int, int]]) ->
         meta = env.episode_meta()
         policy.reset(np.random.default_rng([seed, 1]), {**info, "reset_pose": meta["reset_pose"]})
         rows, acts, fmax = [], [], 0.0
+        stream = None if policy.featurizer is None else policy.featurizer.stream()  # the critic's rows
         while True:
             a, _ = policy.act(obs, info)
             row = np.asarray(info["state"], np.float32)
-            if policy.featurizer is not None:
-                row = policy.featurizer.row(row, info.get("image"), reset_pose=meta["reset_pose"])
+            if stream is not None:
+                row = stream.row(row, info.get("image"), reset_pose=meta["reset_pose"])
             rows.append(row)
             acts.append(np.asarray(a, np.float32))
             obs, r, term, trunc, info = env.step(a)

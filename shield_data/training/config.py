@@ -32,7 +32,7 @@ from shield_data.training.acting.curriculum import CurriculumConfig
 from shield_data.training.agents.ddpg import DDPGConfig
 from shield_data.training.agents.registry import ALGOS, LearnerConfig
 from shield_data.training.agents.sac import RLPDConfig, SACConfig
-from shield_data.training.data.features import FRAMES
+from shield_data.training.data.features import FRAMES, WrenchConditioning
 from shield_data.training.data.replay import ReplayConfig
 
 FLAT = tyro.conf.arg(name="")
@@ -190,6 +190,9 @@ class TrainConfig:
         obs_frame: the frame of the observed pose and twist: ``reset`` (the episode's reset pose, the paper's
             relative coordinates) or ``base`` (one fixed frame of the robot base, at the trained location's
             nominal pose: the relative-coordinates-off ablation; a dataset must log its reset poses).
+        wrench: how the wrist wrench reaches the networks (``features.WrenchConditioning``): tared at reset
+            (``--wrench.tare``), low-passed (``--wrench.ema``), with a short history (``--wrench.history``).
+            Off by default; the modality must observe the wrench.
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
@@ -225,6 +228,7 @@ class TrainConfig:
     feature_map: pathlib.Path | None = None
     demos: bool = True
     obs_frame: str = "reset"
+    wrench: WrenchConditioning = dataclasses.field(default_factory=WrenchConditioning)
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
@@ -305,6 +309,9 @@ class TrainConfig:
                                            "VAE_DIR from shield-data pretrain-vae")
         if not image and self.vae is not None:
             raise ConfigError("vae", str(self.vae), f"modality {self.modality} observes no image")
+        if self.wrench.on and not set(range(12, 18)) <= set(get_modality(self.modality).indices()):
+            raise ConfigError("wrench", dataclasses.asdict(self.wrench),
+                              f"modality {self.modality} observes no wrench to condition")
 
     def _check_system(self) -> None:
         """What the system's choices need of the rest: Ray installed, a viewer, the online logs."""
@@ -358,6 +365,7 @@ class TrainConfig:
         d["rlpd"] = RLPDConfig(**d.get("rlpd", {}))
         d["replay"] = ReplayConfig(**d.get("replay", {}))
         d["curriculum"] = CurriculumConfig(**d["curriculum"])
+        d["wrench"] = WrenchConditioning.from_json(d.get("wrench"))  # runs from before it had none
         if d.get("epsilon") is not None:
             d["epsilon"] = tuple(d["epsilon"])
         d["resume"] = None

@@ -69,7 +69,7 @@ def _run_record(cfg: TrainConfig, demos: DemoSource, featurizer: Featurizer) -> 
     return {"algo": cfg.algo, "task": None if demos.offline_only else cfg.task, "condition": cfg.condition,
             "modality": cfg.modality, "robot": cfg.robot, "obs_indices": featurizer.indices,
             "obs_scale": featurizer.scale, "obs_names": featurizer.names, "obs_frame": featurizer.frame,
-            "obs_origin": featurizer.origin, "vae": "vae" if cfg.vae is not None else None,
+            "obs_origin": featurizer.origin, "obs_wrench": dataclasses.asdict(featurizer.wrench), "vae": "vae" if cfg.vae is not None else None,
             "action_names": demos.action_names, "state_names": schema.STATE_NAMES, "demos": demos.describe(),
             "train": cfg.to_json()}
 
@@ -95,7 +95,7 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     # a resumed run reads its own copy of the encoder
     vae = None if cfg.vae is None else load_vae(run_dir.vae if resuming else cfg.vae)
     featurizer = Featurizer(cfg.modality, vae, frame=cfg.obs_frame,
-                            origin=obs_origin(cfg) if cfg.obs_frame == "base" else None)
+                            origin=obs_origin(cfg) if cfg.obs_frame == "base" else None, wrench=cfg.wrench)
     if cfg.demos:
         demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
                                 camera=cfg.camera if featurizer.image else None, modality=cfg.modality)

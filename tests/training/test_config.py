@@ -12,9 +12,10 @@ from shield_data.cli import parse_args
 from shield_data.errors import ConfigError
 from shield_data.training.agents.ddpg import DDPGConfig
 from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+from shield_data.training.data.features import WrenchConditioning
 
 RECORDED_KEYS = [
-    "dataset", "out", "algo", "repo_id", "resume", "feature_map", "demos", "obs_frame", "task", "modality",
+    "dataset", "out", "algo", "repo_id", "resume", "feature_map", "demos", "obs_frame", "wrench", "task", "modality",
     "condition", "robot", "vae", "camera", "epsilon", "seed", "sync", "actors", "executor", "ray_address",
     "publish_every", "heartbeat_deadline_s", "corrector", "correction_budget", "offline_steps", "online_episodes",
     "online_minutes", "cpu_minutes", "updates_per_step", "target_success", "window", "validation_episodes",
@@ -48,6 +49,7 @@ def test_flat_and_nested_construction_agree(tmp_path) -> None:
 
 def test_a_recorded_config_is_flat_and_round_trips(tmp_path) -> None:
     cfg = TrainConfig(dataset=tmp_path, out=tmp_path / "run", epsilon=(0.001, 0.002, 0.0, 0.1), algo="rlpd",
+                      wrench=WrenchConditioning(tare=True, history=2),
                       ddpg=DDPGConfig(hidden=(16, 8)), system=SystemConfig(sync=True), budget=BudgetConfig(cpu_minutes=2.0),
                       validation=ValidationConfig(validation_rounds=2, revalidate_after=3))
     recorded = json.loads(json.dumps(cfg.to_json()))

@@ -142,3 +142,24 @@ def test_a_base_frame_run_records_its_frame_for_eval(dataset, tmp_path) -> None:
     assert recorded["obs_frame"] == "base" and recorded["obs_origin"] == [*spec.wrist_pos(), spec.socket_yaw]
     policy, _ = resolve_policy(str(tmp_path / "run"), spec)
     assert (policy.featurizer.frame, policy.featurizer.origin) == ("base", recorded["obs_origin"])
+
+
+def test_a_conditioned_wrench_run_on_the_realistic_cell_records_it_for_eval_and_resume(dataset, tmp_path) -> None:
+    """``--wrench.tare --wrench.ema 0.5 --wrench.history 3`` on the CLI's cell (iiwa, sensor noise): the
+    networks see 30 inputs, the run keeps the conditioning, eval's actor conditions alike, and a resumed run
+    reads it back."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.acting.policy import resolve_policy
+    from shield_data.training.data.features import WrenchConditioning
+
+    wrench = WrenchConditioning(tare=True, ema=0.5, history=3)
+    cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", wrench=wrench,
+                      system=SystemConfig(sync=True), validation=ValidationConfig(validation_episodes=0),
+                      budget=BudgetConfig(offline_steps=2, online_episodes=1))
+    assert cfg.robot == "iiwa" and cfg.sensor_noise
+    train(cfg)
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert recorded["obs_wrench"] == {"tare": True, "ema": 0.5, "history": 3} and len(recorded["obs_indices"]) == 30
+    policy, _ = resolve_policy(str(tmp_path / "run"), get_task("nist-usb"))
+    assert policy.featurizer.wrench == wrench and policy.featurizer.dim == 30
+    assert TrainConfig.from_json({**recorded["train"], "out": str(tmp_path / "run")}).wrench == wrench

@@ -12,7 +12,7 @@ from shield_data.errors import ConfigError, PolicyError
 from shield_data.schema import ActionSource
 from shield_data.sim_collect.policies import Policy, make_scripted_policy
 from shield_data.sim_collect.tasks import TaskSpec
-from shield_data.training.data.features import Featurizer
+from shield_data.training.data.features import FeatureStream, Featurizer, WrenchConditioning
 
 
 class ActorPolicy:
@@ -29,10 +29,12 @@ class ActorPolicy:
         self.modality = None if featurizer is None else featurizer.modality
         self._rng: np.random.Generator | None = None
         self._reset_pose: list[float] | None = None
+        self._stream: FeatureStream | None = None
 
     def reset(self, rng: np.random.Generator, info: dict[str, Any]) -> None:
         self._rng = rng
         self._reset_pose = info.get("reset_pose")  # a base-frame featurizer's: run_episode passes it
+        self._stream = None if self.featurizer is None else self.featurizer.stream()  # a new episode's rows
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, ActionSource]:
@@ -40,7 +42,9 @@ class ActorPolicy:
         if self.featurizer is not None:
             if self.featurizer.image and info.get("image") is None:
                 raise PolicyError(self.name, f"modality {self.modality} needs the wrist camera (info['image'])")
-            state = self.featurizer.row(state, info.get("image"), reset_pose=self._reset_pose)
+            if self._stream is None:
+                self._stream = self.featurizer.stream()
+            state = self._stream.row(state, info.get("image"), reset_pose=self._reset_pose)
         a = self.actor(torch.from_numpy(state)).numpy()
         if self.noise > 0 and self._rng is not None:
             a = np.clip(a + self._rng.normal(0.0, self.noise, a.shape), -1.0, 1.0).astype(np.float32)
@@ -68,7 +72,8 @@ def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
 
         vae = load_vae(path / cfg["vae"])
     try:
-        featurizer = Featurizer(modality, vae, frame=cfg.get("obs_frame", "reset"), origin=cfg.get("obs_origin"))
+        featurizer = Featurizer(modality, vae, frame=cfg.get("obs_frame", "reset"), origin=cfg.get("obs_origin"),
+                                wrench=WrenchConditioning.from_json(cfg.get("obs_wrench")))
     except ConfigError as exc:
         raise PolicyError(spec, f"run config does not match its files: {exc}") from exc
     return ActorPolicy(actor, featurizer, name=f"{algo}:{path.name}"), f"{algo}:{path.resolve()}"

@@ -10,12 +10,20 @@ The pose part is in the frame of the episode's reset pose (the paper's relative 
 ``frame="base"`` is the relative-coordinates-off ablation: the pose and twist in one fixed frame of the
 robot base (:func:`base_frame_states`), the same for every episode and every board location.
 
+The wrist wrench can be conditioned as an integrator conditions an F/T signal (:class:`WrenchConditioning`):
+tared at reset, low-passed by an EMA, and a short history of it appended to the row. Each is causal, over one
+episode's rows in order, so ``Featurizer.rows`` of a logged episode and a :class:`FeatureStream` stepped
+through it online give the same rows.
+
 Rows are built from logged quantities only (the TCP-frame twist is derived from the relative pose and the
 reset-frame twist with :func:`observation.tcp_frame_twist`), so a dataset row and the row the actor sees in
 sim agree exactly.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import Any
 
 import numpy as np
 
@@ -53,6 +61,83 @@ def base_frame_states(states: np.ndarray, reset_pose: np.ndarray, origin: np.nda
     return out.astype(np.float32)
 
 
+WRENCH = slice(12, 18)
+"""The wrench's columns in ``observation.state`` (force N, torque Nm, sensor frame)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class WrenchConditioning:
+    """How the wrist wrench reaches the networks.
+
+    Args:
+        tare: subtract the episode's first wrench (at reset, before contact) from every later one: what an
+            integrator's tare removes, the sensor's per-episode bias and the plug's weight.
+        ema: weight of the past in an exponential moving average of the (tared) wrench, ``w_t = ema * w_{t-1}
+            + (1 - ema) * x_t`` from ``w_0 = x_0``, a time constant of ``-1 / ln(ema)`` control steps (0.5:
+            1.4 steps, 72 ms at 20 Hz); 0: off.
+        history: conditioned wrench frames in the row: the current one in place and the ``history - 1``
+            before it appended after the row (the episode's first frame repeated before its start).
+    """
+
+    tare: bool = False
+    ema: float = 0.0
+    history: int = 1
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.ema < 1.0:
+            raise ConfigError("wrench.ema", self.ema, "must be in [0, 1) (0: off)")
+        if not 1 <= self.history <= 8:
+            raise ConfigError("wrench.history", self.history, "must be 1 (off) to 8 frames")
+
+    @property
+    def on(self) -> bool:
+        return self.tare or self.ema > 0 or self.history > 1
+
+    @property
+    def extra(self) -> int:
+        """Columns the history appends to a row."""
+        return 6 * (self.history - 1)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any] | None) -> WrenchConditioning:
+        """A recorded conditioning (``config.json["obs_wrench"]``); none recorded: off."""
+        return cls(**(d or {}))
+
+
+@dataclasses.dataclass
+class WrenchCarry:
+    """A conditioning's state after an episode's rows so far: the tare, the EMA, the last frames."""
+
+    offset: np.ndarray
+    ema: np.ndarray
+    past: list[np.ndarray]
+
+
+def condition_wrench(wrench: np.ndarray, cond: WrenchConditioning,
+                     carry: WrenchCarry | None = None) -> tuple[np.ndarray, np.ndarray, WrenchCarry]:
+    """Condition (N, 6) float32 wrench rows of one episode, in order, continuing from ``carry`` (None: the
+    episode's first row is ``wrench[0]``). Returns the conditioned rows, their (N, extra) history columns
+    (the newest frame before a row first) and the carry after them."""
+    wrench = np.asarray(wrench, np.float32)
+    out = np.empty_like(wrench)
+    hist = np.empty((len(wrench), cond.extra), np.float32)
+    a = np.float32(cond.ema)
+    for i, x in enumerate(wrench):
+        if carry is None:
+            offset = x.copy() if cond.tare else np.zeros(6, np.float32)
+            x = x - offset
+            carry = WrenchCarry(offset, x, [x] * (cond.history - 1))
+        else:
+            x = x - carry.offset
+            carry.ema = a * carry.ema + (np.float32(1) - a) * x if cond.ema > 0 else x
+        out[i] = carry.ema
+        if cond.extra:
+            hist[i] = np.concatenate(carry.past[::-1])
+            carry.past = [*carry.past[1:], carry.ema]
+    assert carry is not None or len(wrench) == 0
+    return out, hist, carry  # type: ignore[return-value]
+
+
 class Featurizer:
     """Builds rows for one modality; ``indices`` and ``scale`` are what the networks' encoder selects.
 
@@ -63,10 +148,12 @@ class Featurizer:
             episode reset pose.
         origin: ``(x, y, z, yaw)`` of the fixed base-frame origin of ``frame="base"`` (the trained
             location's nominal pose, kept by the run so every location is seen in the same frame).
+        wrench: the wrench's conditioning (off by default); a modality must observe the wrench to take one.
     """
 
     def __init__(self, modality: str, vae: BetaVAE | None = None, *, frame: str = "reset",
-                 origin: tuple[float, float, float, float] | list[float] | None = None) -> None:
+                 origin: tuple[float, float, float, float] | list[float] | None = None,
+                 wrench: WrenchConditioning | None = None) -> None:
         if frame not in FRAMES:
             raise ConfigError("obs_frame", frame, f"unknown observation frame; known: {', '.join(FRAMES)}")
         if (frame == "base") != (origin is not None) or (origin is not None and len(origin) != 4):
@@ -95,11 +182,31 @@ class Featurizer:
             self.scale = [schema.STATE_SCALE[i] for i in self.indices]
             self.dim = len(schema.STATE_NAMES)
             self.names = list(schema.STATE_NAMES)
+        self.wrench = wrench or WrenchConditioning()
+        if self.wrench.on:
+            if not set(range(12, 18)) <= set(spec.indices()):
+                raise ConfigError("wrench", dataclasses.asdict(self.wrench),
+                                  f"modality {modality} observes no wrench to condition")
+            self.indices = self.indices + list(range(self.dim, self.dim + self.wrench.extra))
+            self.scale = self.scale + schema.STATE_SCALE[WRENCH] * (self.wrench.history - 1)
+            self.names = self.names + [f"{n}_prev{k}" for k in range(1, self.wrench.history)
+                                       for n in schema.STATE_NAMES[WRENCH]]
+            self.dim += self.wrench.extra
+
+    def stream(self) -> FeatureStream:
+        """The rows of one episode, one state at a time (acting): the conditioning's causal state carried."""
+        return FeatureStream(self)
 
     def rows(self, states: np.ndarray, images: np.ndarray | None = None, *, reset_pose: np.ndarray | None = None,
              batch: int = 1024) -> np.ndarray:
-        """float32 (N, dim) rows of (N, 18) ``observation.state`` rows of one episode and, for image
-        modalities, their uint8 (N, H, W, 3) wrist frames; ``reset_pose``: the episode's (``frame="base"``)."""
+        """float32 (N, dim) rows of the (N, 18) ``observation.state`` rows of one whole episode (from its
+        first) and, for image modalities, their uint8 (N, H, W, 3) wrist frames; ``reset_pose``: the
+        episode's (``frame="base"``)."""
+        return self._rows(states, images, reset_pose=reset_pose, batch=batch)[0]
+
+    def _rows(self, states: np.ndarray, images: np.ndarray | None = None, *, reset_pose: np.ndarray | None = None,
+              batch: int = 1024, carry: WrenchCarry | None = None) -> tuple[np.ndarray, WrenchCarry | None]:
+        """``rows`` continuing an episode from a conditioning's ``carry``; returns the carry after them too."""
         states = np.asarray(states, np.float32)
         if states.ndim != 2 or states.shape[1] != len(schema.STATE_NAMES):
             raise ValueError(f"states must be (N, {len(schema.STATE_NAMES)}), got {states.shape}")
@@ -108,22 +215,37 @@ class Featurizer:
                 raise ValueError("observation frame 'base' needs the episode's reset pose (episode meta "
                                  "'reset_pose'), and this episode has none")
             states = base_frame_states(states, reset_pose, np.asarray(self.origin))
+        hist = None
+        if self.wrench.on:
+            states = states.copy()
+            states[:, WRENCH], hist, carry = condition_wrench(states[:, WRENCH], self.wrench, carry)
         if not self.image:
-            return states
+            return (states if hist is None else np.concatenate([states, hist], axis=1)), carry
         if images is None or len(images) != len(states):
             raise ValueError(f"modality {self.modality} needs one wrist frame per state: "
                              f"{len(states)} states, {None if images is None else len(images)} frames")
         assert self.vae is not None
         out = np.empty((len(states), self.dim), np.float32)
-        n18 = len(schema.STATE_NAMES)
+        n18, end = len(schema.STATE_NAMES), self.dim - self.wrench.extra
         out[:, :n18] = states
         out[:, n18:n18 + 6] = tcp_frame_twist(states[:, 0:6], states[:, 6:12])
         for i in range(0, len(states), batch):
-            out[i:i + batch, n18 + 6:] = self.vae.features(images[i:i + batch])
-        return out
+            out[i:i + batch, n18 + 6:end] = self.vae.features(images[i:i + batch])
+        if hist is not None:
+            out[:, end:] = hist
+        return out, carry
+
+
+class FeatureStream:
+    """One episode's rows as its states arrive (an actor's): the first ``row`` is the episode's first state."""
+
+    def __init__(self, featurizer: Featurizer) -> None:
+        self.featurizer = featurizer
+        self._carry: WrenchCarry | None = None
 
     def row(self, state: np.ndarray, image: np.ndarray | None = None, *,
             reset_pose: np.ndarray | None = None) -> np.ndarray:
-        """One row, for acting."""
-        return self.rows(np.asarray(state)[None], None if image is None else np.asarray(image)[None],
-                         reset_pose=reset_pose)[0]
+        rows, self._carry = self.featurizer._rows(np.asarray(state)[None],
+                                                  None if image is None else np.asarray(image)[None],
+                                                  reset_pose=reset_pose, carry=self._carry)
+        return rows[0]

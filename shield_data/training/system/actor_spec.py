@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+from typing import Any
 
 from shield_data.training.acting.actor import EpisodeActor
 
@@ -31,6 +32,7 @@ class ActorSpec:
         action_dim: action components.
         obs_frame: the frame of the observed pose (``features.FRAMES``).
         obs_origin: the base frame's origin where ``obs_frame`` is ``base``.
+        obs_wrench: the wrench's conditioning (``features.WrenchConditioning`` as a dict).
         algo: the learner whose acting network this is (``registry.ALGOS``).
         hidden: the acting network's hidden layers.
         latent_dim: a SAC actor's latent width (None for DDPG).
@@ -67,6 +69,7 @@ class ActorSpec:
     deadline_s: float
     heartbeat_s: float = 0.5
     start_index: int = 0
+    obs_wrench: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def for_validation(self) -> ActorSpec:
         """The spec a validation runs: no corrector and no exploration noise."""
@@ -89,7 +92,7 @@ def build_actor(spec: ActorSpec) -> EpisodeActor:
     from shield_data.sim_collect.tasks import get_task
     from shield_data.training.acting.corrector import make_corrector
     from shield_data.training.agents.registry import actor_network
-    from shield_data.training.data.features import Featurizer
+    from shield_data.training.data.features import Featurizer, WrenchConditioning
 
     task = get_task(spec.task)
     if spec.epsilon is not None:
@@ -97,7 +100,8 @@ def build_actor(spec: ActorSpec) -> EpisodeActor:
     from shield_data.training.data.vae import load_vae
 
     vae = load_vae(pathlib.Path(spec.vae)) if spec.vae else None
-    featurizer = Featurizer(spec.modality, vae, frame=spec.obs_frame, origin=spec.obs_origin)
+    featurizer = Featurizer(spec.modality, vae, frame=spec.obs_frame, origin=spec.obs_origin,
+                            wrench=WrenchConditioning.from_json(spec.obs_wrench))
     env = InsertionEnv(task, spec.modality, robot=spec.robot, condition=spec.condition,
                        sensor_noise=spec.sensor_noise)
     # the run's algo's acting network (DDPG's actor, SAC's mean action)

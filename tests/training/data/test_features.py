@@ -65,7 +65,7 @@ def test_vision_ft_row_is_tcp_twist_wrench_and_features(vision_episode, vae) -> 
     # the env's own vision-ft state is what the encoder's first 12 inputs are
     env = InsertionEnv("hdmi-moving")
     obs, info = env.reset(seed=3)
-    row = f.row(info["state"], info["image"])
+    row = f.stream().row(info["state"], info["image"])
     np.testing.assert_allclose(row[f.indices[:12]], obs["state"], atol=1e-6)
     env.close()
     with pytest.raises(ValueError, match="one wrist frame per state"):
@@ -77,10 +77,17 @@ class _Recording(Featurizer):
         super().__init__(*a, **k)
         self.seen: list[np.ndarray] = []
 
-    def row(self, state, image=None, *, reset_pose=None):
-        out = super().row(state, image, reset_pose=reset_pose)
-        self.seen.append(out)
-        return out
+    def stream(self):
+        """The actor's rows, recorded as it builds them."""
+        inner, seen = super().stream(), self.seen
+
+        class _Seen:
+            def row(self, state, image=None, *, reset_pose=None):
+                out = inner.row(state, image, reset_pose=reset_pose)
+                seen.append(out)
+                return out
+
+        return _Seen()
 
 
 def test_actor_rows_online_equal_the_rows_rebuilt_from_its_episode(vae) -> None:
@@ -227,3 +234,85 @@ def test_base_frame_needs_its_origin_and_the_reset_pose() -> None:
         Featurizer("pose-ft", origin=(0.0, 0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="reset pose"):
         Featurizer("pose-ft", frame="base", origin=(0.0, 0.0, 0.0, 0.0)).rows(np.zeros((2, 18)))
+
+
+# ------------------------------------------------------------------------------------- wrench conditioning
+@pytest.fixture(scope="module")
+def noisy_episode():
+    """A spiral episode on the realistic cell (iiwa, datasheet sensor noise with its per-episode bias)."""
+    env = InsertionEnv("nist-usb", "pose-ft", robot="iiwa", sensor_noise=True)
+    r = run_episode(env, make_scripted_policy("spiral", env.spec_task), seed=11, index=0, keep=True)
+    env.close()
+    return r.episode
+
+
+def test_the_tare_removes_the_wrench_at_reset(noisy_episode) -> None:
+    from shield_data.training.data.features import WrenchConditioning
+
+    states = noisy_episode.state()
+    raw = states[:, 12:18]
+    assert np.abs(raw[0]).max() > 0.01  # the sensor's bias (and the plug's weight) at reset
+    rows = Featurizer("pose-ft", wrench=WrenchConditioning(tare=True)).rows(states)
+    np.testing.assert_array_equal(rows[0, 12:18], 0.0)
+    np.testing.assert_allclose(rows[:, 12:18], raw - raw[0], atol=1e-6)
+    np.testing.assert_array_equal(rows[:, :12], states[:, :12])  # the pose and twist untouched
+
+
+def test_the_ema_low_passes_the_wrench(noisy_episode) -> None:
+    from shield_data.training.data.features import WrenchConditioning
+
+    states = noisy_episode.state()
+    raw = states[:, 12:18].astype(np.float64)
+    rows = Featurizer("pose-ft", wrench=WrenchConditioning(ema=0.7)).rows(states)
+    want = np.empty_like(raw)
+    want[0] = raw[0]
+    for t in range(1, len(raw)):
+        want[t] = 0.7 * want[t - 1] + 0.3 * raw[t]
+    np.testing.assert_allclose(rows[:, 12:18], want, atol=1e-4)
+    jitter = lambda w: np.abs(np.diff(w, axis=0)).mean()  # noqa: E731 - step-to-step change
+    assert jitter(rows[:, 12:18]) < 0.7 * jitter(raw)  # off, the ratio is 1
+
+
+def test_the_history_appends_the_frames_before(noisy_episode) -> None:
+    from shield_data.training.data.features import WrenchConditioning
+
+    states = noisy_episode.state()
+    f = Featurizer("pose-ft", wrench=WrenchConditioning(tare=True, history=3))
+    rows = f.rows(states)
+    assert rows.shape == (len(states), 18 + 12) and f.dim == 30 and len(f.indices) == len(f.scale) == 30
+    assert f.indices[-12:] == list(range(18, 30)) and f.names[18:24] == [f"{n}_prev1" for n in schema.STATE_NAMES[12:18]]
+    w = rows[:, 12:18]
+    np.testing.assert_array_equal(rows[5, 18:24], w[4])  # the newest frame before first
+    np.testing.assert_array_equal(rows[5, 24:30], w[3])
+    np.testing.assert_array_equal(rows[0, 18:30], np.concatenate([w[0], w[0]]))  # the first frame repeated
+    np.testing.assert_array_equal(rows[1, 18:30], np.concatenate([w[0], w[0]]))
+
+
+def test_the_actor_sees_online_the_conditioned_rows_the_replay_rebuilds() -> None:
+    """Tare, EMA and history are causal: the rows the actor saw step by step are those rebuilt from its log."""
+    from shield_data.training.data.features import WrenchConditioning
+
+    f = _Recording("pose-ft", wrench=WrenchConditioning(tare=True, ema=0.5, history=3))
+    torch.manual_seed(0)
+    pol = ActorPolicy(Actor(ObsEncoder(f.indices, f.scale), 4, (16,)), f)
+    env = InsertionEnv("nist-usb", "pose-ft", robot="iiwa", sensor_noise=True)
+    seen = []
+    for seed in (5, 6):  # a second episode starts its own tare, EMA and history
+        f.seen.clear()
+        r = run_episode(env, pol, seed=seed, index=0, keep=True)
+        rebuilt = f.rows(r.episode.state())
+        np.testing.assert_array_equal(np.stack(f.seen), rebuilt[:-1])
+        seen.append(np.stack(f.seen))
+    env.close()
+    np.testing.assert_array_equal(seen[1][0, 12:18], 0.0)
+
+
+def test_a_modality_without_the_wrench_refuses_its_conditioning() -> None:
+    from shield_data.training.data.features import WrenchConditioning
+
+    with pytest.raises(ConfigError, match="observes no wrench"):
+        Featurizer("pose", wrench=WrenchConditioning(tare=True))
+    for bad in ({"ema": 1.0}, {"ema": -0.1}, {"history": 0}, {"history": 9}):
+        with pytest.raises(ConfigError, match=f"wrench.{next(iter(bad))}"):
+            WrenchConditioning(**bad)
+    assert Featurizer("pose-ft").dim == 18 and not WrenchConditioning().on
