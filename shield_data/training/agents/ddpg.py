@@ -118,9 +118,9 @@ class DDPGLearner(LearnerBase):
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
-                                          weight_decay=config.weight_decay, foreach=True)
+                                          weight_decay=config.weight_decay, fused=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr,
-                                           weight_decay=config.weight_decay, foreach=True)
+                                           weight_decay=config.weight_decay, fused=True)
         self._online = [p for net in (self.actor, self.critic) for p in net.parameters()]
         self._target = [p for net in (self.actor_t, self.critic_t) for p in net.parameters()]
         self.rng = np.random.default_rng([seed, 7])
