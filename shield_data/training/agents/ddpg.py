@@ -51,6 +51,9 @@ class DDPGConfig:
         bc_filter: apply that Q filter. Off, every demonstration sample is cloned (as TD3+BC does): on the
             realistic cell the critic over-rates the actions the demos never took, the filter then rejects
             the demos, and the offline actor drives the plug sideways at full speed (issue 20).
+        bc_half_life: learner updates over which the BC weight halves (from ``bc_weight`` at the first
+            update); None: constant. The demos anchor the actor while the critic is poor, then let the critic
+            take over.
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
         critics: heads of the critic ensemble. Above 1 each head learns its own TD loss, the target takes the
@@ -73,6 +76,7 @@ class DDPGConfig:
     grad_clip: float | None = None
     bc_weight: float = 0.0
     bc_filter: bool = True
+    bc_half_life: int | None = None
     bc_corrections: bool = False
     critics: int = 1
 
@@ -97,6 +101,8 @@ class DDPGConfig:
             if not lo < hi:
                 raise ConfigError("ddpg.target_bounds", self.target_bounds, "needs low < high")
             self.target_bounds = (lo, hi)
+        if self.bc_half_life is not None and self.bc_half_life < 1:
+            raise ConfigError("ddpg.bc_half_life", self.bc_half_life, "must be >= 1 update (or None: constant)")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ConfigError("ddpg.grad_clip", self.grad_clip, "must be > 0 (or None: off)")
 
@@ -167,8 +173,9 @@ class DDPGLearner(LearnerBase):
             better = ((q.detach() > q_pi.detach()) & demo) if cfg.bc_filter else demo
             bc = ((pi - batch["action"]) ** 2).sum(-1)
             bc_loss = (bc * better).sum() / demo.sum().clamp(min=1)
-            actor_loss = actor_loss + cfg.bc_weight * bc_loss
-            metrics["bc_loss"] = float(bc_loss.detach())
+            w = cfg.bc_weight if cfg.bc_half_life is None else cfg.bc_weight * 0.5 ** (self.steps / cfg.bc_half_life)
+            actor_loss = actor_loss + w * bc_loss
+            metrics["bc_loss"], metrics["bc_weight"] = float(bc_loss.detach()), w
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         if cfg.grad_clip is not None:

@@ -201,6 +201,16 @@ def test_behaviour_cloning_of_the_corrections_is_an_option(demo_replay) -> None:
         assert m["bc_loss"] == (pytest.approx(err, rel=1e-5) if on else 0.0)
 
 
+def test_the_bc_weight_halves_every_half_life(demo_replay) -> None:
+    torch.set_num_threads(1)
+    learner = small_learner(bc_weight=8.0, bc_filter=False, bc_half_life=2)
+    weights = [learner.run(demo_replay, 1)["bc_weight"] for _ in range(5)]
+    assert weights == pytest.approx([8.0, 8.0 * 0.5 ** 0.5, 4.0, 4.0 * 0.5 ** 0.5, 2.0])
+    assert small_learner(bc_weight=8.0).run(demo_replay, 3)["bc_weight"] == 8.0
+    with pytest.raises(ConfigError, match="bc_half_life"):
+        DDPGConfig(bc_half_life=0)
+
+
 def test_a_critic_ensemble_learns_each_head_on_the_clipped_double_q_target(demo_replay) -> None:
     """Two heads: the TD target bootstraps from the smaller target head, each head has its own TD loss, Q is
     their mean; one head keeps the single critic's parameter names (its files load as before)."""
