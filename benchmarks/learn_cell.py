@@ -65,6 +65,21 @@ def unit_name(task: str, cell: str, eps_mm: float, tag: str, seed: int) -> str:
     return f"{task}_{cell}_eps{eps_mm:g}mm_{tag}_seed{seed}"
 
 
+def code_version() -> dict[str, Any]:
+    """The commit this script's checkout is at, and the tracked files it changes (a unit's provenance)."""
+    import subprocess
+
+    here = pathlib.Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+        diff = subprocess.run(["git", "-C", str(here), "diff", "HEAD", "--stat"], capture_output=True, text=True,
+                              check=True).stdout.strip().splitlines()
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "changed": None}
+    return {"commit": head, "changed": diff[:-1]}
+
+
 # --------------------------------------------------------------------------------------------- diagnosis
 def level_books(run: pathlib.Path) -> dict[str, Any]:
     """Per curriculum level, from the run's ``train_log.jsonl``: episodes, successes, critic loss, Q."""
@@ -249,6 +264,7 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
     # spiral and policy on the same episodes: the episodes each solved, paired
     both = [(p["success"], s["success"]) for p, s in zip(per, evals["spiral"]["per_episode"])]
     result = {
+        "code": code_version(),
         "unit": name, "task": args.task, "robot": robot, "sensor_noise": noise, "yaw_deg": yaw_deg,
         "epsilon": list(eps), "modality": args.modality, "seed": seed, "protocol": args.protocol,
         "train_options": train_opts, "cpu_minutes": args.cpu_minutes, "demos": args.demos,
