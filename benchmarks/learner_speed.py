@@ -5,6 +5,12 @@
   sizes, batch size, Adam optimisers (same learning rates and weight decay), 1-step + n-step TD losses with
   the same target bounds and Polyak update, sampling its minibatches from the same numpy arrays (target
   >= 0.85). The two are timed in turn (A, B, A, B, ...) in this process and the medians divided.
+* ``backends`` (at each of ``--backend-hidden``, 256x256 and 128x128): updates per CPU second of the torch
+  learner, of the JAX-compiled one (``--ddpg.backend jax``) and of a bare jitted JAX loop of the same update
+  written here (the fastest reference found: eager torch, ``torch.compile`` and JAX were measured for issue 20),
+  timed in turn on the same replay with ``time.process_time`` (every thread's CPU counts).
+  ``jax_over_torch`` is the speed-up a run gets; ``jax_learner_over_bare_jax`` the learner's overhead over the
+  bare loop (target >= 0.9). The headline ``ratio`` is the faster backend over the fastest reference.
 * ``demo_over_default_steps_per_s``: updates/s of the learner with the demo preset's hidden sizes
   (``DemoConfig.hidden``, 128x128) ÷ with the learner's default ones (256x256), timed in turn.
 * ``actor_ratio``: env steps/s of an ``EpisodeActor`` (the async system's actor: MCAP log per episode,
@@ -23,7 +29,8 @@
   mode only (several draws of the nondeterministic asynchronous run against one of the synchronous one).
 
 Every process uses ``torch.set_num_threads(1)``. Prints ``name: value`` lines and ends with the headline
-``ratio: R`` (the learner ratio).
+``ratio: R``: the faster learner backend ÷ the fastest reference at the first ``--backend-hidden`` (without
+the backend comparison, the torch learner ÷ the bare torch loop).
 """
 
 from __future__ import annotations
@@ -168,6 +175,103 @@ def bench_learner(episodes: list, steps: int, repeats: int) -> dict[str, float]:
             "learner_steps_per_s": statistics.median(a), "bare_torch_steps_per_s": statistics.median(b),
             "learner_ratio_pairwise_median": statistics.median(ratios),
             "learner_ratio": statistics.median(a) / statistics.median(b)}
+
+
+# ------------------------------------------------------------------------------------------ bare JAX
+class BareJAX:
+    """The same update as ``BareDDPG`` (1-step + n-step targets from one target pass, the LayerNorm critic,
+    Adam with L2 weight decay, Polyak), jitted whole by JAX, sampling from the learner's replay arrays."""
+
+    def __init__(self, learner, replay, seed: int = 0) -> None:
+        import jax
+        import jax.numpy as jnp
+        import optax
+
+        from shield_data.training.agents import ddpg_jax  # sets XLA's one-thread flags before jax loads
+
+        cfg = learner.cfg
+        self.cfg = cfg
+        enc = learner.actor.encoder
+        idx, inv = enc.indices.numpy(), enc.inv_scale.numpy()
+        a_plan = ddpg_jax._plan(learner.actor.net, "net.")
+        c_plan = ddpg_jax._plan(learner.critic.net, "net.")
+        mlp = ddpg_jax._mlp
+
+        def actor(p, o):
+            return mlp(a_plan, p, o[:, idx] * inv)
+
+        def critic(p, o, a):
+            return mlp(c_plan, p, jnp.concatenate([o[:, idx] * inv, a], -1))[..., 0]
+
+        opt_a = optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.actor_lr))
+        opt_c = optax.chain(optax.add_decayed_weights(cfg.weight_decay), optax.adam(cfg.critic_lr))
+        lo, hi = cfg.target_bounds
+        tau, nw = cfg.tau, cfg.n_step_weight
+
+        def update(s, b):
+            n = b["obs"].shape[0]
+            both = jnp.concatenate([b["next_obs"], b["nobs"]])
+            qn = critic(s["ct"], both, actor(s["at"], both))
+            y1 = jnp.clip(b["reward"] + b["discount1"] * qn[:n], lo, hi)
+            yn = jnp.clip(b["nreturn"] + b["ndiscount"] * qn[n:], lo, hi)
+
+            def closs(pc):
+                q = critic(pc, b["obs"], b["action"])
+                return ((q - y1) ** 2 + nw * (q - yn) ** 2).mean()
+
+            lc, gc = jax.value_and_grad(closs)(s["c"])
+            uc, oc = opt_c.update(gc, s["oc"], s["c"])
+            pc = optax.apply_updates(s["c"], uc)
+            la, ga = jax.value_and_grad(lambda pa: -critic(pc, b["obs"], actor(pa, b["obs"])).mean())(s["a"])
+            ua, oa = opt_a.update(ga, s["oa"], s["a"])
+            pa = optax.apply_updates(s["a"], ua)
+            lerp = lambda t, o: t + tau * (o - t)  # noqa: E731
+            return {"a": pa, "c": pc, "at": jax.tree.map(lerp, s["at"], pa), "ct": jax.tree.map(lerp, s["ct"], pc),
+                    "oa": oa, "oc": oc}, lc, la
+
+        pa, pc = ddpg_jax._params(learner.actor), ddpg_jax._params(learner.critic)
+        self.state = {"a": pa, "c": pc, "at": pa, "ct": pc, "oa": opt_a.init(pa), "oc": opt_c.init(pc)}
+        self.update = jax.jit(update)
+        self.data, self.size = replay._data, replay.size
+        self.rng = np.random.default_rng([seed, 7])
+        self.keys = ("obs", "action", "reward", "discount1", "next_obs", "nreturn", "ndiscount", "nobs")
+
+    def run(self, num_steps: int) -> None:
+        for _ in range(num_steps):
+            idx = self.rng.integers(0, self.size, size=self.cfg.batch_size)
+            self.state, lc, la = self.update(self.state, {k: self.data[k][idx] for k in self.keys})
+            float(lc), float(la)  # a loop reads its losses, as the learner does
+
+
+def bench_backends(episodes: list, steps: int, repeats: int, hidden: tuple[int, ...]) -> dict[str, float | str]:
+    """Updates per CPU second of the torch learner, the JAX learner and the bare JAX loop, interleaved."""
+    import dataclasses
+
+    from shield_data.training.agents.ddpg_jax import JaxDDPGLearner
+
+    _, replay, torch_learner = build_learner(episodes, hidden=hidden)
+    cfg = dataclasses.replace(torch_learner.cfg, backend="jax")
+    enc = torch_learner.actor.encoder
+    jax_learner = JaxDDPGLearner(cfg, torch_learner.actor.net[-2].out_features, enc.indices.tolist(),
+                                 (1.0 / enc.inv_scale).tolist())
+    bare = BareJAX(torch_learner, replay)
+    runs = {"torch_learner": lambda n: torch_learner.run(replay, n), "jax_learner": lambda n: jax_learner.run(replay, n),
+            "bare_jax": bare.run}
+    rates: dict[str, list[float]] = {k: [] for k in runs}
+    for run in runs.values():
+        run(50)  # warm up (and compile)
+    for _ in range(repeats):
+        for k, run in runs.items():
+            t0 = time.process_time()
+            run(steps)
+            rates[k].append(steps / (time.process_time() - t0))
+    tag = "x".join(map(str, hidden))
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    out: dict[str, float | str] = {f"backends_{tag}_{k}_steps_per_cpu_s": v for k, v in med.items()}
+    out[f"backends_{tag}_jax_over_torch"] = med["jax_learner"] / med["torch_learner"]
+    out[f"backends_{tag}_jax_learner_over_bare_jax"] = med["jax_learner"] / med["bare_jax"]
+    out[f"backends_{tag}_best_over_fastest_reference"] = max(med["jax_learner"], med["torch_learner"]) / med["bare_jax"]
+    return out
 
 
 def bench_hidden(episodes: list, steps: int, repeats: int) -> dict[str, float | str]:
@@ -348,6 +452,8 @@ def main() -> None:
     ap.add_argument("--actor-episodes", type=int, default=8, help="episodes per timed actor pass")
     ap.add_argument("--actor-repeats", type=int, default=5)
     ap.add_argument("--no-actor", action="store_true", help="skip the actor-beside-learner measurement")
+    ap.add_argument("--backend-hidden", default="256x256,128x128",
+                    help="hidden sizes of the backend comparison, comma-separated ('' skips it)")
     ap.add_argument("--time-to-target", action="store_true", help="also train the demo preset to 99%% async and "
                                                                   "sync (long: ~10+ minutes)")
     ap.add_argument("--online-minutes", type=float, default=11.0, help="online budget of each time-to-target run")
@@ -365,6 +471,11 @@ def main() -> None:
     lr = bench_learner(episodes, args.steps, args.repeats)
     _print(lr)
     _print(bench_hidden(episodes, args.steps, args.repeats))
+    headline = None
+    for h in filter(None, args.backend_hidden.split(",")):
+        br = bench_backends(episodes, args.steps, args.repeats, tuple(int(x) for x in h.split("x")))
+        _print(br)
+        headline = br[f"backends_{h}_best_over_fastest_reference"] if headline is None else headline
     ar = None
     if not args.no_actor:
         ar = bench_actor(episodes, args.actor_episodes, args.actor_repeats)
@@ -374,7 +485,7 @@ def main() -> None:
         if not modes or not set(modes) <= {"async", "sync"}:
             raise SystemExit(f"--modes {args.modes!r}: expected async, sync or async,sync")
         _print(time_to_target(args.seed, args.online_minutes, modes, args.eval_episodes, args.keep))
-    print(f"ratio: {lr['learner_ratio']:.3f}")
+    print(f"ratio: {lr['learner_ratio'] if headline is None else headline:.3f}")
 
 
 if __name__ == "__main__":

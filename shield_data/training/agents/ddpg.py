@@ -25,6 +25,9 @@ from shield_data.training.agents.learner import LearnerBase
 from shield_data.training.agents.networks import Actor, Critic, ObsEncoder
 from shield_data.training.data.replay import Replay
 
+BACKENDS = ("torch", "jax")
+"""What can run the DDPG update (``DDPGConfig.backend``)."""
+
 
 @dataclasses.dataclass
 class DDPGConfig:
@@ -56,6 +59,9 @@ class DDPGConfig:
             take over.
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
+        backend: what runs the update: ``torch`` (eager PyTorch) or ``jax`` (the same update compiled whole
+            by XLA, ``ddpg_jax.JaxDDPGLearner``: about twice the updates per CPU second; the same weights
+            and run files).
         critics: heads of the critic ensemble. Above 1 each head learns its own TD loss, the target takes the
             targets' minimum (clipped double-Q: TD3, RLPD and SERL's remedy for over-estimation) and the
             actor ascends their mean.
@@ -79,6 +85,7 @@ class DDPGConfig:
     bc_half_life: int | None = None
     bc_corrections: bool = False
     critics: int = 1
+    backend: str = "torch"
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -101,6 +108,8 @@ class DDPGConfig:
             if not lo < hi:
                 raise ConfigError("ddpg.target_bounds", self.target_bounds, "needs low < high")
             self.target_bounds = (lo, hi)
+        if self.backend not in BACKENDS:
+            raise ConfigError("ddpg.backend", self.backend, f"unknown; known: {', '.join(BACKENDS)}")
         if self.bc_half_life is not None and self.bc_half_life < 1:
             raise ConfigError("ddpg.bc_half_life", self.bc_half_life, "must be >= 1 update (or None: constant)")
         if self.grad_clip is not None and not self.grad_clip > 0:

@@ -29,8 +29,12 @@ LearnerConfig = DDPGConfig | SACConfig
 
 def make_learner(config: LearnerConfig, action_dim: int, indices: list[int], scale: list[float], *,
                  seed: int) -> Learner:
-    """The learner of ``config``: ``DDPGLearner`` or ``SACLearner``, seeded with ``seed``."""
+    """The learner of ``config``: ``DDPGLearner`` (or its JAX-compiled update) or ``SACLearner``, seeded."""
     if isinstance(config, DDPGConfig):
+        if config.backend == "jax":
+            from shield_data.training.agents.ddpg_jax import JaxDDPGLearner  # jax is imported only where used
+
+            return JaxDDPGLearner(config, action_dim, indices, scale, seed=seed)
         return DDPGLearner(config, action_dim, indices, scale, seed=seed)
     return SACLearner(config, action_dim, indices, scale, seed=seed)
 

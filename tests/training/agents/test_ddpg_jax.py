@@ -1,0 +1,138 @@
+"""The JAX-compiled DDPG update (``--ddpg.backend jax``): the torch learner's update, weights and run files;
+its own checkpoints resume it bit-identically; a sync run on the realistic cell trains and evaluates."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from shield_data import schema
+from shield_data.logs import read_episode
+from shield_data.sim_collect.observation import get_modality
+from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner
+from shield_data.training.agents.registry import make_learner
+from shield_data.training.data.replay import PrioritizedReplay, UniformReplay
+
+jax_ddpg = pytest.importorskip("shield_data.training.agents.ddpg_jax")
+
+
+def _fill(rb, dataset):
+    for p in dataset.logs.paths:
+        ep = read_episode(p)
+        rb.add_episode(ep.state(), ep.action, ep.reward, bool(ep.terminated[-1]), ep.source)
+    return rb
+
+
+@pytest.fixture(scope="module")
+def demo_replay(dataset) -> UniformReplay:
+    return _fill(UniformReplay(len(schema.STATE_NAMES), len(schema.ACTION_NAMES_XYZRZ), gamma=0.99, n_step=10),
+                 dataset)
+
+
+def _pair(**cfg):
+    idx = get_modality("pose-ft").indices()
+    config = DDPGConfig(hidden=(32, 32), batch_size=64, **cfg)
+    args = (config, len(schema.ACTION_NAMES_XYZRZ), idx, [schema.STATE_SCALE[i] for i in idx])
+    return DDPGLearner(*args, seed=3), jax_ddpg.JaxDDPGLearner(*args, seed=3)
+
+
+@pytest.mark.parametrize("cfg", [{}, {"bc_weight": 10.0, "bc_filter": False, "bc_half_life": 20},
+                                 {"critics": 2, "bc_weight": 1.0, "bc_corrections": True, "n_step_weight": 0.5}],
+                         ids=["plain", "bc-unfiltered-decaying", "ensemble-filtered-bc"])
+def test_the_jax_update_is_the_torch_update(demo_replay, cfg) -> None:
+    """Same seed, same minibatches: the same initial weights, the same losses and, after 30 updates, the same
+    weights to float rounding (another matmul and reduction order)."""
+    torch.set_num_threads(1)
+    ref, fast = _pair(**cfg)
+    for name in ("actor", "critic", "actor_t", "critic_t"):
+        for (k, a), b in zip(getattr(ref, name).state_dict().items(), getattr(fast, name).state_dict().values()):
+            assert torch.equal(a, b), (name, k)
+    for i in range(30):
+        batch = demo_replay.sample(np.random.default_rng(i), 64)
+        m_ref = ref.step({k: v.clone() for k, v in batch.items()})
+        m_fast = fast.step({k: v.clone() for k, v in batch.items()})
+        assert m_fast.keys() == m_ref.keys()
+        for k in m_ref:
+            assert m_fast[k] == pytest.approx(m_ref[k], rel=1e-3, abs=1e-5), (i, k)
+    for name in ("actor", "critic", "critic_t"):
+        for k, a in getattr(ref, name).state_dict().items():
+            np.testing.assert_allclose(getattr(fast, name).state_dict()[k], a, atol=2e-4, err_msg=f"{name}.{k}")
+    assert fast.steps == ref.steps == 30
+
+
+def test_prioritised_weights_and_td_errors_as_the_torch_learner(dataset) -> None:
+    torch.set_num_threads(1)
+    ref, fast = _pair()
+    tds = []
+    for learner in (ref, fast):
+        rb = _fill(PrioritizedReplay(len(schema.STATE_NAMES), len(schema.ACTION_NAMES_XYZRZ), gamma=0.99,
+                                     n_step=10), dataset)
+        learner.rng = np.random.default_rng(5)
+        learner.run(rb, 5)
+        tds.append(learner._last_td)
+    np.testing.assert_allclose(tds[1], tds[0], rtol=1e-3, atol=1e-6)
+
+
+def test_a_restored_jax_learner_continues_bit_identically(demo_replay, tmp_path) -> None:
+    torch.set_num_threads(1)
+    _, a = _pair(bc_weight=2.0)
+    a.run(demo_replay, 7)
+    a.save_state(tmp_path / "state.safetensors")
+    _, b = _pair(bc_weight=2.0)
+    b.restore_state(tmp_path / "state.safetensors")
+    a.run(demo_replay, 6)
+    b.run(demo_replay, 6)
+    assert a.last_metrics == b.last_metrics and a.steps == b.steps == 13
+    for k, v in a.critic.state_dict().items():
+        assert torch.equal(v, b.critic.state_dict()[k]), k
+    ref, _ = _pair(bc_weight=2.0)  # the torch learner's checkpoint is another form: refused, named
+    ref.save_state(tmp_path / "torch.safetensors")
+    with pytest.raises(ValueError, match="--ddpg.backend torch"):
+        b.restore_state(tmp_path / "torch.safetensors")
+
+
+def test_the_acting_network_is_updated_in_place_and_weights_go_both_ways(demo_replay) -> None:
+    """The sync loop acts with ``learner.actor`` itself: after ``run`` it holds the new weights; weights put
+    in with ``load_weights`` are what the next update starts from."""
+    torch.set_num_threads(1)
+    _, fast = _pair()
+    actor = fast.actor
+    before = fast.weights()
+    fast.run(demo_replay, 3)
+    assert fast.actor is actor and not torch.equal(actor.net[0].weight, before["net.0.weight"])
+    fast.load_weights(before)
+    np.testing.assert_array_equal(np.asarray(fast._state["actor"]["net.0.weight"]), before["net.0.weight"].numpy())
+
+
+def test_the_registry_builds_it_and_a_sync_run_on_the_realistic_cell_trains_and_evaluates(dataset, tmp_path) -> None:
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.acting.policy import resolve_policy
+    from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig, ValidationConfig
+    from shield_data.training.train import train
+
+    idx = get_modality("pose-ft").indices()
+    assert isinstance(make_learner(DDPGConfig(backend="jax"), 4, idx, [1.0] * len(idx), seed=0),
+                      jax_ddpg.JaxDDPGLearner)
+    runs = []
+    for name in ("a", "b"):
+        cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / name, seed=0,
+                          ddpg=DDPGConfig(hidden=(32, 32), batch_size=32, backend="jax", bc_weight=10.0,
+                                          bc_filter=False),
+                          system=SystemConfig(sync=True), validation=ValidationConfig(validation_episodes=0),
+                          budget=BudgetConfig(offline_steps=20, online_episodes=2))
+        assert cfg.robot == "iiwa" and cfg.sensor_noise
+        s = train(cfg)
+        assert s["online_episodes"] == 2
+        runs.append(tmp_path / name)
+    recorded = json.loads((runs[0] / "config.json").read_text())
+    assert recorded["ddpg"]["backend"] == "jax"
+    from safetensors.torch import load_file
+
+    a, b = (load_file(str(r / "actor.safetensors")) for r in runs)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)  # bit-reproducible in its mode
+    policy, _ = resolve_policy(str(runs[0]), get_task("nist-usb"))  # eval's torch actor loads its weights
+    act, _ = policy.act(None, {"state": np.zeros(18, np.float32)})
+    assert act.shape == (4,) and np.all(np.abs(act) <= 1)
