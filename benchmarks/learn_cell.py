@@ -65,6 +65,22 @@ def unit_name(task: str, cell: str, eps_mm: float, tag: str, seed: int) -> str:
     return f"{task}_{cell}_eps{eps_mm:g}mm_{tag}_seed{seed}"
 
 
+def sim_tree() -> str | None:
+    """The git tree id of this checkout's ``shield_data/sim_collect`` (None outside git, or where the sim's
+    code has uncommitted changes: nothing cached is then shared)."""
+    import subprocess
+
+    here = pathlib.Path(__file__).resolve().parent
+    try:
+        tree = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD:shield_data/sim_collect"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--", "../shield_data/sim_collect"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return None if dirty else tree[:12]
+
+
 def code_version() -> dict[str, Any]:
     """The commit this script's checkout is at, and the tracked files it changes (a unit's provenance)."""
     import subprocess
@@ -234,10 +250,16 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
                     "1000000", *common, *modality, *train_opts, "--out", str(run)]
         assert cli(argv) == 0
     summary = json.loads(cfg_path.read_text())["summary"]
+    # the spiral's and the plunge's results depend on the cell, the episodes and the sim alone: every protocol
+    # tried on a cell shares them (kept under --out, keyed by the git tree of the sim's code)
+    tree = sim_tree()
+    base = work if tree is None else (
+        args.out / "baselines" / f"{args.task}_{cell}_eps{args.epsilon_mm:g}mm_seed{seed}_n{args.eval_episodes}_{tree}")
+    base.mkdir(parents=True, exist_ok=True)
     evals = {}
     for pol, n in ((str(run), args.eval_episodes), ("spiral", args.eval_episodes)):
         key = "policy" if pol == str(run) else pol
-        ev = work / f"eval_{key}.json"
+        ev = work / "eval_policy.json" if key == "policy" else base / "eval_spiral.json"
         if not ev.exists():
             assert cli(["eval", "--policy", pol, "--episodes", str(n), "--seed", str(EVAL_SEED + seed),
                         "--out", str(ev), *common]) == 0
@@ -246,7 +268,11 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
     task = get_task(args.task).replace(epsilon=eps)
     env = InsertionEnv(task, args.modality, robot=robot, sensor_noise=noise)
     n_plunge = min(200, args.eval_episodes)
-    plunge = [run_episode(env, Plunge(), seed=episode_seed(EVAL_SEED + seed, i)).success for i in range(n_plunge)]
+    plunge_file = base / "plunge.json"
+    if not plunge_file.exists():
+        write_atomic(plunge_file, json.dumps([run_episode(env, Plunge(), seed=episode_seed(EVAL_SEED + seed, i)).success
+                                              for i in range(n_plunge)]))
+    plunge = json.loads(plunge_file.read_text())
     policy, _ = resolve_policy(str(run), task)
     critic, gamma = load_critic(run)
     per = evals["policy"]["per_episode"]
