@@ -128,6 +128,7 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
         if cfg.budget.online_episodes == 0:
             run.stop, run.stop_reason = StopReason.OFFLINE_ONLY, "offline only (online_episodes 0)"
         run.budget.start_online()
+        run.check_budget()
         loop = SyncLoop(run) if cfg.system.sync else AsyncLoop(run)
         try:
             if not run.done():

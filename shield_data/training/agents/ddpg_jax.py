@@ -23,6 +23,7 @@ import os
 # one thread, as the torch learner's torch.set_num_threads(1): set before jax is first imported
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
+import warnings  # noqa: E402
 from typing import Any  # noqa: E402
 
 import jax  # noqa: E402
@@ -35,6 +36,10 @@ from torch import nn  # noqa: E402
 from shield_data.schema import ActionSource  # noqa: E402
 from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner  # noqa: E402
 from shield_data.training.data.replay import Replay  # noqa: E402
+
+# The actor and validator processes start by subprocess (fork and exec at once: nothing of JAX runs in the
+# child), which JAX's fork hook would warn of at every start.
+warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
 
 Params = dict[str, jax.Array]
 _NO_TD = torch.empty(0)

@@ -191,16 +191,14 @@ class Selection:
         it: ``select``'s candidates, each validated on ``validation_episodes``, at the seconds per episode this
         run's validations have taken so far; before the first one, at a validation episode's seconds per env
         step (``step_s``) times the task's ``max_steps`` (a validation of a policy that still fails runs to the
-        time limit), and 0 before any online episode."""
+        time limit)."""
         if self.shipped or self.cfg.validation_episodes == 0:
             return 0.0
         st = self.state
         timed = [v for v in st.validations if v.get("episodes") and v.get("seconds") is not None]
         if timed:
             per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
-        elif st.env_steps > 0:
-            per_episode = self.step_s() * self.parts.task.max_steps
         else:
-            return 0.0
+            per_episode = self.step_s() * self.parts.task.max_steps
         candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)
         return candidates * self.cfg.validation_episodes * per_episode

@@ -121,7 +121,6 @@ def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path
     cfg = _no_demos(tmp_path, validation_episodes=200, cpu_minutes=1.0)
     run = _demo_free_run(cfg)
     monkeypatch.setattr(Budget, "cpu_s", lambda self: 50.0)
-    assert run.selection.reserve_s() == 0.0 and not run.done()  # nothing measured yet: nothing kept back
     # before any validation: a validation step's CPU seconds, measured once on a calibration episode, times a
     # timed-out episode's steps (an online step, logged and corrected, would price it about twice as high)
     run.state.env_steps, run.state.episode_seconds = 1000, 0.05
@@ -165,3 +164,21 @@ def test_the_cpu_budget_keeps_back_the_episodes_in_flight_and_the_final_saves(tm
         for p in procs:
             p.kill()
             p.wait()
+
+
+def test_a_budget_that_cannot_hold_the_final_validation_says_so_at_the_start(tmp_path) -> None:
+    """``--cpu-minutes`` smaller than the final selection's validation: one note at the online phase's start,
+    naming both options; a budget that holds it says nothing."""
+    from shield_data.progress import Note
+
+    for minutes, said in ((0.01, True), (60.0, False)):
+        cfg = _no_demos(tmp_path / str(minutes), validation_episodes=400, cpu_minutes=minutes)
+        run = _demo_free_run(cfg)
+        notes: list[str] = []
+        run.runlog.event = lambda e: notes.append(e.text) if isinstance(e, Note) else None  # type: ignore[method-assign]
+        run.check_budget()
+        budget_notes = [n for n in notes if "cannot hold" in n]
+        assert len(budget_notes) == int(said), notes
+        if said:
+            assert "--cpu-minutes" in budget_notes[0] and "--validation-episodes" in budget_notes[0]
+            assert "400 episodes a candidate" in budget_notes[0]
