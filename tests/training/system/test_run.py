@@ -175,7 +175,7 @@ def test_a_budget_that_cannot_hold_the_final_validation_says_so_at_the_start(tmp
         cfg = _no_demos(tmp_path / str(minutes), validation_episodes=400, cpu_minutes=minutes)
         run = _demo_free_run(cfg)
         notes: list[str] = []
-        run.runlog.event = lambda e: notes.append(e.text) if isinstance(e, Note) else None  # type: ignore[method-assign]
+        run.runlog.event = lambda e, notes=notes: notes.append(e.text) if isinstance(e, Note) else None  # type: ignore[method-assign]
         run.check_budget()
         budget_notes = [n for n in notes if "cannot hold" in n]
         assert len(budget_notes) == int(said), notes
