@@ -9,7 +9,7 @@
 # packing), images (PNG), writer, reader, builder (rows -> Episode, metadata validation), sinks.
 from shield_data.logs.messages import TOPIC_SCHEMAS, TOPIC_WRIST_IMAGE, camera_topic
 from shield_data.logs.reader import EpisodeReader, IncompleteLogError, list_episode_logs, read_episode
-from shield_data.logs.sinks import EpisodeBuffer, EpisodeSink, FanOutSink
+from shield_data.logs.sinks import EpisodeBuffer, EpisodeSink, FanOutSink, TimedSink
 from shield_data.logs.writer import EpisodeWriter
 
 __all__ = [
@@ -20,6 +20,7 @@ __all__ = [
     "EpisodeSink",
     "EpisodeWriter",
     "FanOutSink",
+    "TimedSink",
     "IncompleteLogError",
     "camera_topic",
     "list_episode_logs",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from types import TracebackType
 from typing import Any, Protocol, Self, runtime_checkable
@@ -226,3 +227,35 @@ class FanOutSink:
                 error = error or exc
         if error is not None:
             raise error
+
+
+class TimedSink:
+    """An :class:`EpisodeSink` that passes every write to ``sink`` and sums the CPU seconds they take
+    (``cpu_s``): what logging an episode costs its process."""
+
+    def __init__(self, sink: EpisodeSink, cpu_s: float = 0.0) -> None:
+        self.sink, self.cpu_s = sink, cpu_s
+        """``cpu_s``: seconds already spent on ``sink`` (opening it)"""
+
+    def _timed(self, write: Any, *args: Any) -> None:
+        t = time.process_time()
+        try:
+            write(*args)
+        finally:
+            self.cpu_s += time.process_time() - t
+
+    def write_state(self, t_ns: int, pose_rel6: Any, pose_abs7: Any, velocity6: Any, wrench6: Any) -> None:
+        self._timed(self.sink.write_state, t_ns, pose_rel6, pose_abs7, velocity6, wrench6)
+
+    def write_step(self, t_ns: int, action: Any, action_names: Sequence[str], cmd_twist6: Any,
+                   source: ActionSource | str | int) -> None:
+        self._timed(self.sink.write_step, t_ns, action, action_names, cmd_twist6, source)
+
+    def write_image(self, t_ns: int, rgb: Any, camera: str = "wrist") -> None:
+        self._timed(self.sink.write_image, t_ns, rgb, camera)
+
+    def write_label(self, t_ns: int, reward: float, terminated: bool, truncated: bool) -> None:
+        self._timed(self.sink.write_label, t_ns, reward, terminated, truncated)
+
+    def finish(self, meta_end: Mapping[str, Any] | None = None) -> None:
+        self._timed(self.sink.finish, meta_end)

@@ -17,7 +17,7 @@ from shield_data import schema
 from shield_data.episode import Episode
 from shield_data.errors import ConfigError, LogError, LogExistsError
 from shield_data.executors import Executor, InProcess, in_process
-from shield_data.logs import EpisodeBuffer, EpisodeSink, EpisodeWriter, FanOutSink
+from shield_data.logs import EpisodeBuffer, EpisodeSink, EpisodeWriter, FanOutSink, TimedSink
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME
@@ -48,6 +48,8 @@ class EpisodeResult:
     path: pathlib.Path | None
     episode: Episode | None = None
     insertion_time_s: float | None = None
+    log_cpu_s: float = 0.0
+    """CPU seconds its MCAP log took to write (0 unlogged): what an unlogged run of it would have saved"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,8 +120,12 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
     # One road: every write goes to the episode's sinks, the MCAP log and/or the in-memory buffer, whose
     # Episode is built by the same builder the log reader uses.
     sinks: list[EpisodeSink] = []
+    log: TimedSink | None = None
     if out_path is not None:
-        sinks.append(EpisodeWriter(out_path, meta_start=meta, chunk_size=LOG_CHUNK_BYTES, start_time_ns=env.t_ns))
+        t = time.process_time()
+        writer = EpisodeWriter(out_path, meta_start=meta, chunk_size=LOG_CHUNK_BYTES, start_time_ns=env.t_ns)
+        log = TimedSink(writer, time.process_time() - t)
+        sinks.append(log)
     buffer = EpisodeBuffer(meta_start=meta, where=out_path or f"episode {index} (seed {seed})") if keep else None
     if buffer is not None:
         sinks.append(buffer)
@@ -162,7 +168,7 @@ def run_episode(env: InsertionEnv, policy: Policy, *, seed: int, index: int = 0,
     return EpisodeResult(index=index, seed=seed, success=end["success"], steps=end["steps"],
                          duration_s=end["duration_s"], terminated=term, truncated=trunc,
                          sim_fault=end["sim_fault"], path=out_path, episode=ep,
-                         insertion_time_s=end["insertion_time_s"])
+                         insertion_time_s=end["insertion_time_s"], log_cpu_s=0.0 if log is None else log.cpu_s)
 
 
 def _result_dict(r: EpisodeResult) -> dict[str, Any]:

@@ -102,3 +102,32 @@ def test_an_aborted_episode_builds_nothing_and_fan_out_finishes_every_sink(tmp_p
     assert second.finished
     with pytest.raises(LogError, match="finished"):
         second.write_label(0, 0.0, False, False)
+
+
+def test_a_timed_sink_passes_everything_through_and_sums_its_cpu_seconds(tmp_path: Path) -> None:
+    """The timed writer's log is the writer's; its seconds are the writes' CPU time, not the caller's."""
+    import time
+
+    from shield_data.logs import TimedSink
+
+    d = make_data(30)
+    timed = TimedSink(EpisodeWriter(tmp_path / "timed.mcap", meta_start=META), cpu_s=0.5)
+    assert isinstance(timed, EpisodeSink)
+    t = time.process_time()
+    feed(timed, d)
+    spent = time.process_time() - t
+    with EpisodeWriter(tmp_path / "plain.mcap", meta_start=META) as plain:
+        feed(plain, d)
+    a, b = read_episode(tmp_path / "timed.mcap"), read_episode(tmp_path / "plain.mcap")
+    assert a.meta == b.meta and np.array_equal(a.action, b.action) and np.array_equal(a.wrench, b.wrench)
+    assert 0.5 < timed.cpu_s <= 0.5 + spent + 1e-3
+
+    class Busy(EpisodeBuffer):  # a sink whose steps burn CPU: the timer sees them
+        def write_step(self, *a, **k) -> None:
+            sum(range(200_000))
+            super().write_step(*a, **k)
+
+    busy, idle = TimedSink(Busy(meta_start=META)), TimedSink(EpisodeBuffer(meta_start=META))
+    feed(busy, d)
+    feed(idle, d)
+    assert busy.cpu_s > idle.cpu_s + 30 * 1e-3 and busy.sink.episode is not None

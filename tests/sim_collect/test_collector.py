@@ -64,3 +64,18 @@ def test_write_collect_record_is_exclusive(tmp_path: Path) -> None:
     assert (tmp_path / "collect_000005.json").read_text() == "not ours"
     assert (tmp_path / "collect_000005-1.json").read_text() == "not ours either"
     assert not list(tmp_path.glob(".collect_*"))  # no temporary file left behind
+
+
+def test_a_logged_episode_reports_what_its_log_cost(tmp_path) -> None:
+    """``log_cpu_s``: the CPU seconds of the MCAP writer alone (0 unlogged), less than the whole episode's."""
+    import time
+
+    env = InsertionEnv("nist-usb")
+    pol = make_scripted_policy("scripted", env.spec_task)
+    t = time.process_time()
+    logged = run_episode(env, pol, seed=4, out_path=tmp_path / "e.mcap")
+    whole = time.process_time() - t
+    unlogged = run_episode(env, pol, seed=4, keep=True)
+    env.close()
+    assert unlogged.log_cpu_s == 0.0 and logged.steps == unlogged.steps
+    assert 0 < logged.log_cpu_s < whole

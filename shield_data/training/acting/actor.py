@@ -47,7 +47,7 @@ class ActorResult:
                 "steps": r.steps, "sim_fault": r.sim_fault, "version": version, "learner_steps": learner_steps,
                 "takeovers": self.takeovers, "correction_steps": self.correction_steps, "level": level,
                 "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()},
-                "actor": actor, "seconds": self.seconds, "t": time.time()}
+                "actor": actor, "seconds": self.seconds, "log_seconds": r.log_cpu_s, "t": time.time()}
 
 
 class EpisodeActor:

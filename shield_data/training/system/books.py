@@ -63,6 +63,7 @@ class Books:
         st.successes += int(row["success"])
         st.env_steps += int(row["steps"])
         st.episode_seconds += float(row.get("seconds", 0.0))
+        st.log_seconds += float(row.get("log_seconds", 0.0))
         st.takeovers += int(row.get("takeovers", 0))
         a = str(row.get("actor", 0))
         st.takeovers_by_actor[a] = st.takeovers_by_actor.get(a, 0) + int(row.get("takeovers", 0))

@@ -32,6 +32,8 @@ class RunState:
     cpu_s: float = 0.0
     episode_seconds: float = 0.0
     """the online episodes' own seconds in their actors (rows' ``seconds``), over ``env_steps``"""
+    log_seconds: float = 0.0
+    """the part of ``episode_seconds`` their MCAP logs took to write"""
     validation_step_s: float | None = None
     """CPU seconds per env step of a validation episode (no corrector, no log), from one calibration episode"""
 

@@ -171,8 +171,8 @@ class Selection:
 
     def step_s(self) -> float:
         """CPU seconds per env step of a validation episode, measured once per run on one episode of its own
-        seed (``calibration_seed``) with the current weights. An online episode's step costs about twice as
-        much (its MCAP log, the corrector), so pricing validations by it kept back twice what they took."""
+        seed (``calibration_seed``) with the current weights: the price before any online episode (an early
+        policy's episode may stay out of contact, which steps faster than a validation of a later one)."""
         st = self.state
         if st.validation_step_s is None:
             if self._validator is None:
@@ -189,15 +189,18 @@ class Selection:
     def reserve_s(self) -> float:
         """CPU seconds the final selection would take if the run stopped now, which the CPU budget keeps for
         it: ``select``'s candidates, each validated on ``validation_episodes``, at the seconds per episode this
-        run's validations have taken so far; before the first one, at a validation episode's seconds per env
-        step (``step_s``) times the task's ``max_steps`` (a validation of a policy that still fails runs to the
-        time limit)."""
+        run's validations have taken so far; before the first one, at the online episodes' CPU seconds per env
+        step less their MCAP logs' (a validation runs the same steps unlogged; the corrector's share stays in)
+        times the task's ``max_steps`` (a validation of a policy that still fails runs to the time limit);
+        before any online episode, at one calibration episode's seconds per step (``step_s``)."""
         if self.shipped or self.cfg.validation_episodes == 0:
             return 0.0
         st = self.state
         timed = [v for v in st.validations if v.get("episodes") and v.get("seconds") is not None]
         if timed:
             per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
+        elif st.env_steps > 0 and st.episode_seconds > 0:  # an online step less its log, as a validation runs it
+            per_episode = (st.episode_seconds - st.log_seconds) / st.env_steps * self.parts.task.max_steps
         else:
             per_episode = self.step_s() * self.parts.task.max_steps
         candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)

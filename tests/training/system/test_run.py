@@ -121,15 +121,18 @@ def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path
     cfg = _no_demos(tmp_path, validation_episodes=200, cpu_minutes=1.0)
     run = _demo_free_run(cfg)
     monkeypatch.setattr(Budget, "cpu_s", lambda self: 50.0)
-    # before any validation: a validation step's CPU seconds, measured once on a calibration episode, times a
-    # timed-out episode's steps (an online step, logged and corrected, would price it about twice as high)
-    run.state.env_steps, run.state.episode_seconds = 1000, 0.05
+    # before any episode: a validation step's CPU seconds, measured once on a calibration episode, times a
+    # timed-out episode's steps
     max_steps = run.parts.task.max_steps
     reserve = run.selection.reserve_s()
     step = run.state.validation_step_s
     assert step is not None and 0 < step < 1 and reserve == pytest.approx(200 * step * max_steps)
     run.state.validation_step_s = 0.05 / 1000  # measured once: a later call prices by the stored value
     assert run.selection.reserve_s() == pytest.approx(200 * 0.05 / 1000 * max_steps)
+    # after online episodes, before any validation: their CPU seconds per step less their logs' (an unlogged
+    # validation step), times a timed-out episode's steps
+    run.state.env_steps, run.state.episode_seconds, run.state.log_seconds = 1000, 0.05, 0.02
+    assert run.selection.reserve_s() == pytest.approx(200 * 0.03 / 1000 * max_steps)
     run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
                              {"successes": 10, "episodes": 50, "seconds": 1.5}]  # 0.02 s an episode
     assert run.selection.reserve_s() == pytest.approx(200 * 0.02)  # the last weights only
