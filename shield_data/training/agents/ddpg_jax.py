@@ -23,6 +23,7 @@ import os
 # one thread, as the torch learner's torch.set_num_threads(1): set before jax is first imported
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
+import pathlib  # noqa: E402
 import warnings  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -36,6 +37,13 @@ from torch import nn  # noqa: E402
 from shield_data.schema import ActionSource  # noqa: E402
 from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner  # noqa: E402
 from shield_data.training.data.replay import Replay  # noqa: E402
+
+# XLA's compiled update kept across processes (a resumed run, the next cell, the validator's restarts): about
+# half a learner's start-up CPU (4.7 -> 2.2 CPU-s at 128x128); a user's JAX_COMPILATION_CACHE_DIR wins
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "shield-data" / "jax"
+    jax.config.update("jax_compilation_cache_dir", str(_cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # The actor and validator processes start by subprocess (fork and exec at once: nothing of JAX runs in the
 # child), which JAX's fork hook would warn of at every start.
