@@ -11,6 +11,7 @@ import time
 from typing import TYPE_CHECKING
 
 from shield_data.errors import ConfigError
+from shield_data.progress import StopReason
 from shield_data.progress_render import ProgressRenderer
 
 if TYPE_CHECKING:
@@ -151,6 +152,10 @@ def run_demo(cfg: DemoConfig) -> int:
         else:
             print(f"  seed {s}: stopped early (another seed reached the target)", file=sys.stderr)
     print(f"  selected seed {summary['seed']}: {run}", file=sys.stderr)
+    validated = summary.get("stop") == StopReason.TARGET.value
+    shipped = summary.get("selected_actor", "last")
+    if not validated:  # never silently: the table below is then the shipped actor's only held-out figure
+        print(f"  the budget ended before an actor passed validation; shipped: {shipped}", file=sys.stderr)
 
     results = []
     eval_seed = cfg.seed + 100_000
@@ -183,6 +188,10 @@ def run_demo(cfg: DemoConfig) -> int:
     print(f"SHIELD DDPGfD on {task.name} (pose + F/T), reset perturbation +-{task.epsilon[0] * 1e3:.1f} mm x/y, "
           f"+-{task.epsilon[2] * 1e3:.1f} mm z; {cfg.eval_episodes} evaluation episodes each, same seeds")
     print(results_table(results))
+    if not validated:
+        r = results[0]
+        print(f"NOTE: the trained policy did not pass validation before its budget ended (shipped: {shipped}); "
+              f"held out here: {r['successes']}/{r['episodes']}")
     print()
     print(f"wrote ({total / 60:.1f} min):")
     for label, p in [("demonstration logs (MCAP)", logs), ("LeRobot dataset", ds_root), ("training run", run),

@@ -32,3 +32,8 @@ def test_demo_pipeline_on_a_tiny_budget(tmp_path, capsys) -> None:
     assert train_lines and "stopped (" in train_lines[-1], captured.err
     assert any("elapsed" in ln for ln in train_lines[:-1]), captured.err
     assert summary["train"]["seed"] == 0 and "selected seed 0" in captured.err
+    # a budget this small ends before any actor passes validation: said, beside the shipped actor's figure
+    assert summary["train"]["stop"] != "target"
+    assert "the budget ended before an actor passed validation; shipped: " in captured.err
+    assert "NOTE: the trained policy did not pass validation before its budget ended" in printed
+    assert f"held out here: {k}/2" in printed
