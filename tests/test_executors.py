@@ -71,7 +71,7 @@ def test_worker_processes_write_the_single_process_logs(tmp_path) -> None:
     one = collect(env, policy, episodes=4, seed=2, out_dir=tmp_path / "one", policy_id="scripted")
     two = collect(env, policy, episodes=4, seed=2, out_dir=tmp_path / "two", policy_id="scripted",
                   executor=LocalPool(workers=2), setup=SETUP)
-    strip = lambda rs: [{**vars(r), "path": r.path.name} for r in rs]  # noqa: E731
+    strip = lambda rs: [{**vars(r), "path": r.path.name, "log_cpu_s": None} for r in rs]  # noqa: E731 - a timing
     assert strip(one) == strip(two)
     for a, b in zip(list_episode_logs(tmp_path / "one"), list_episode_logs(tmp_path / "two"), strict=True):
         _episodes_equal(a, b)

@@ -48,8 +48,9 @@ class EpisodeResult:
     path: pathlib.Path | None
     episode: Episode | None = None
     insertion_time_s: float | None = None
-    log_cpu_s: float = 0.0
-    """CPU seconds its MCAP log took to write (0 unlogged): what an unlogged run of it would have saved"""
+    log_cpu_s: float = dataclasses.field(default=0.0, compare=False)
+    """CPU seconds its MCAP log took to write (0 unlogged, or kept from an earlier run): a measurement, not
+    part of the result (two runs of one episode compare equal)"""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -360,7 +360,7 @@ class TrainConfig:
     def from_json(cls, d: dict[str, Any]) -> TrainConfig:
         """The config a run recorded (``config.json["train"]``; names this version does not know are left out)."""
         d = dict(d)
-        d["ddpg"] = DDPGConfig(**d["ddpg"])
+        d["ddpg"] = DDPGConfig(**{"backend": "torch", **d["ddpg"]})  # runs from before the JAX update: torch
         d["sac"] = SACConfig(**d.get("sac", {}))  # runs from before --algo have neither
         d["rlpd"] = RLPDConfig(**d.get("rlpd", {}))
         d["replay"] = ReplayConfig(**d.get("replay", {}))

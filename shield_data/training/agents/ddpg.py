@@ -59,9 +59,8 @@ class DDPGConfig:
             take over.
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
-        backend: what runs the update: ``torch`` (eager PyTorch) or ``jax`` (the same update compiled whole
-            by XLA, ``ddpg_jax.JaxDDPGLearner``: about twice the updates per CPU second; the same weights
-            and run files).
+        backend: what runs the update: ``jax`` (the update compiled whole by XLA, ``ddpg_jax.JaxDDPGLearner``:
+            2-2.5x the updates per CPU second; the same weights and run files) or ``torch`` (eager PyTorch).
         critics: heads of the critic ensemble. Above 1 each head learns its own TD loss, the target takes the
             targets' minimum (clipped double-Q: TD3, RLPD and SERL's remedy for over-estimation) and the
             actor ascends their mean.
@@ -85,7 +84,7 @@ class DDPGConfig:
     bc_half_life: int | None = None
     bc_corrections: bool = False
     critics: int = 1
-    backend: str = "torch"
+    backend: str = "jax"
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)

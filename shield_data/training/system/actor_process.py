@@ -129,6 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     return run_actor(pathlib.Path(argv[0]), int(argv[1]))
 
 
+def exit_now(rc: int) -> None:
+    """Leave the process with ``rc`` once its files are closed, skipping the interpreter's teardown: freeing
+    torch and MuJoCo costs an actor process about 0.6 CPU-s, which the run's CPU budget would pay at every
+    stop (its logs and reports are closed by then; only stdout and stderr need a flush)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 def stop_on_sigterm() -> None:
     """SIGTERM leaves like Ctrl-C (an actor finishes its open log as aborted)."""
 
@@ -139,4 +148,4 @@ def stop_on_sigterm() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

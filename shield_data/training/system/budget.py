@@ -31,6 +31,11 @@ def proc_cpu_seconds(pid: int) -> float:
         return 0.0
 
 
+def live(procs: list[ActorHandle]) -> list[ActorHandle]:
+    """The processes of ``procs`` that run on this machine and have not ended."""
+    return [p for p in procs if p.pid is not None and p.poll() is None]
+
+
 class Budget:
     """The rate limiter and the budgets of one run (its counts in the shared ``RunState``)."""
 
@@ -103,11 +108,8 @@ class Budget:
         """Count ``proc``'s CPU time toward the run's while it lives (a process of this machine)."""
         self._watched.append(proc)
 
-    def _live(self) -> list[ActorHandle]:
-        return [p for p in self._watched if p.pid is not None and p.poll() is None]
-
     def _live_cpu(self) -> float:
-        return sum(proc_cpu_seconds(p.pid) for p in self._live())
+        return sum(proc_cpu_seconds(p.pid) for p in live(self._watched))
 
     def in_flight_s(self) -> float:
         """CPU seconds a stop now still commits: each live watched process's current episode (an actor
@@ -116,7 +118,7 @@ class Budget:
         the last checkpoint cost. 0 in the synchronous loop before its first checkpoint."""
         st = self.state
         per_episode = st.episode_seconds / st.episodes if st.episodes else 0.0
-        return len(self._live()) * per_episode + 2 * self.save_s
+        return len(live(self._watched)) * per_episode + 2 * self.save_s
 
     def cpu_s(self) -> float:
         """CPU seconds of the run so far: this process, its finished children and its live watched
@@ -131,6 +133,18 @@ class Budget:
         now = cpu_seconds() + self._live_cpu()
         self.state.cpu_s += now - self._cpu0
         self._cpu0 = now
+
+    def cannot_hold(self, reserve_s: Callable[[], float], validation_episodes: int) -> str | None:
+        """At the online phase's start: why the CPU budget cannot hold ``reserve_s()``, the final selection's
+        validation (the run then stops at once and ends over its budget by what that validation takes)."""
+        if self.cfg.cpu_minutes is None or self.cfg.online_episodes == 0:
+            return None
+        budget, used, kept = self.cfg.cpu_minutes * 60, self.cpu_s(), reserve_s()
+        if used + kept <= budget:
+            return None
+        return (f"cpu budget: {budget:.0f} CPU-s cannot hold the final selection's validation ({used:.0f} used, "
+                f"{kept:.0f} for {validation_episodes} episodes a candidate): the run will end over its budget; "
+                "raise --cpu-minutes or lower --validation-episodes")
 
     def exceeded(self, reserve_s: Callable[[], float]) -> tuple[StopReason, str] | None:
         """Why the online phase must stop now, if it must: the episodes, the wall time, or the CPU time with

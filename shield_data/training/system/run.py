@@ -98,20 +98,6 @@ class Run:
                 "corrections_left": left, "takeovers_counted": counted, "stop": stop, "env_steps": st.env_steps,
                 "allowed_env_steps": self.budget.allowed_env_steps(), "max_episodes": cfg.budget.online_episodes}
 
-    def check_budget(self) -> None:
-        """At the online phase's start: say so when the CPU budget cannot hold the final selection's
-        validation (the run then stops at once and ends over its budget by what that validation takes)."""
-        budget = self.cfg.budget.cpu_minutes
-        if budget is None or self.cfg.budget.online_episodes == 0 or self.selection.shipped:
-            return
-        used, kept = self.budget.cpu_s(), self.selection.reserve_s()
-        if used + kept > budget * 60:
-            v = self.cfg.validation
-            self.runlog.event(Note(f"cpu budget: {budget * 60:.0f} CPU-s cannot hold the final selection's validation "
-                                   f"({used:.0f} used, {kept:.0f} for {v.validation_episodes} episodes a candidate): "
-                                   f"the run will end over its budget; raise --cpu-minutes or lower "
-                                   f"--validation-episodes"))
-
     def done(self) -> bool:
         """Whether the online phase should stop (and why, in ``self.stop``)."""
         if self.stop is None and (why := self.budget.exceeded(self.selection.reserve_s)) is not None:

@@ -25,7 +25,7 @@ import torch
 
 from shield_data.training.agents.learner import Weights
 from shield_data.training.run_dir import RunDir
-from shield_data.training.system.actor_process import learner_gone, stop_on_sigterm
+from shield_data.training.system.actor_process import exit_now, learner_gone, stop_on_sigterm
 from shield_data.training.system.actor_spec import ActorSpec, build_actor
 from shield_data.training.system.launchers import end_process, gone
 from shield_data.training.system.seeds import validation_seed
@@ -158,4 +158,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -136,3 +136,16 @@ def test_the_registry_builds_it_and_a_sync_run_on_the_realistic_cell_trains_and_
     policy, _ = resolve_policy(str(runs[0]), get_task("nist-usb"))  # eval's torch actor loads its weights
     act, _ = policy.act(None, {"state": np.zeros(18, np.float32)})
     assert act.shape == (4,) and np.all(np.abs(act) <= 1)
+
+
+def test_jax_is_the_default_and_a_run_recorded_before_it_resumes_with_torch(tmp_path) -> None:
+    """The learner runs the JAX update unless told otherwise; a run recorded before the backend existed was
+    the torch learner's, and its checkpoint resumes with torch."""
+    from shield_data.training.config import SystemConfig, TrainConfig
+
+    assert DDPGConfig().backend == "jax"
+    cfg = TrainConfig(dataset=tmp_path, out=tmp_path / "run", system=SystemConfig(sync=True))
+    old = cfg.to_json()
+    del old["ddpg"]["backend"]
+    assert TrainConfig.from_json(old).ddpg.backend == "torch"
+    assert TrainConfig.from_json(cfg.to_json()).ddpg.backend == "jax"

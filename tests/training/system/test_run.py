@@ -170,18 +170,14 @@ def test_the_cpu_budget_keeps_back_the_episodes_in_flight_and_the_final_saves(tm
 
 
 def test_a_budget_that_cannot_hold_the_final_validation_says_so_at_the_start(tmp_path) -> None:
-    """``--cpu-minutes`` smaller than the final selection's validation: one note at the online phase's start,
-    naming both options; a budget that holds it says nothing."""
-    from shield_data.progress import Note
-
+    """``--cpu-minutes`` smaller than the final selection's validation: one note at the online phase's start
+    (``train`` emits it), naming both options; a budget that holds it says nothing."""
     for minutes, said in ((0.01, True), (60.0, False)):
         cfg = _no_demos(tmp_path / str(minutes), validation_episodes=400, cpu_minutes=minutes)
         run = _demo_free_run(cfg)
-        notes: list[str] = []
-        run.runlog.event = lambda e, notes=notes: notes.append(e.text) if isinstance(e, Note) else None  # type: ignore[method-assign]
-        run.check_budget()
-        budget_notes = [n for n in notes if "cannot hold" in n]
-        assert len(budget_notes) == int(said), notes
+        why = run.budget.cannot_hold(run.selection.reserve_s, cfg.validation.validation_episodes)
+        budget_notes = [why] if why is not None else []
+        assert len(budget_notes) == int(said), budget_notes
         if said:
             assert "--cpu-minutes" in budget_notes[0] and "--validation-episodes" in budget_notes[0]
             assert "400 episodes a candidate" in budget_notes[0]
