@@ -46,8 +46,10 @@ PROTOCOLS = {
          "--ddpg.hidden 128 128",
 }
 PROTOCOLS["HBC"] = PROTOCOLS["H"] + " --ddpg.bc-weight 10 --ddpg.no-bc-filter"
-"""Named ``train`` option sets; H is issue 9's best protocol (``learn_3mm.py``); HBC adds issue 20's remedy,
-unfiltered behaviour cloning of the demonstrations at weight 10."""
+PROTOCOLS["HBCT"] = PROTOCOLS["HBC"] + " --wrench.tare --wrench.ema 0.5"
+"""Named ``train`` option sets; H is issue 9's best protocol (``learn_3mm.py``); HBC adds issue 20's first
+remedy, unfiltered behaviour cloning of the demonstrations at weight 10; HBCT its second, the wrench tared at
+reset and low-passed (473/500 against HBC's 445/500 on the CLI's cell, seed 0)."""
 LATERAL_TOL = 0.001
 """m: a timed-out plug this close to the hole (x/y) was over it (a jam or a yaw misalignment), else lost."""
 YAW_TOL = math.radians(1.0)
