@@ -364,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     args.tag = args.tag or (args.protocol if args.protocol in PROTOCOLS else "custom")
     args.results.mkdir(parents=True, exist_ok=True)
     cells = FACTORIAL if args.factorial else [(args.robot, args.noise, args.yaw_deg)]
-    worst = 1.0
+    worst: float | None = None
     for seed in args.seeds:
         for robot, noise, yaw in cells:
             name = unit_name(args.task, cell_name(robot, noise, yaw), args.epsilon_mm, args.tag, seed)
@@ -376,8 +376,12 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 r = run_unit(args, robot, noise, yaw, seed)
             report(r)
-            worst = min(worst, r["policy"]["k"] / r["policy"]["n"])
+            rate = r["policy"]["k"] / r["policy"]["n"]
+            worst = rate if worst is None else min(worst, rate)
             sys.stdout.flush()
+    if worst is None:  # --summary-only before any unit finished: no figure to give
+        print("units: 0 finished")
+        return 1
     print(f"worst_unit_success: {worst:.4f}")
     print(f"ratio: {worst / args.target:.4f}")
     return 0
