@@ -75,15 +75,19 @@ class Selection:
             return 1, 1
         if block is None:
             block = self.next_block()
-        if self._validator is None:
-            self._validator = build_actor(self.parts.actor_spec.for_validation())
-        v = self._validator
-        v.load_weights({k: t.detach().clone() for k, t in weights.items()})
+        v = self._actor_with(weights)
         t = time.process_time()
         k, ran = run_round(v, seed=self.seed, block=block, episodes=n, need=self.cfg.need, early_stop=early_stop,
                            options=self.final_options(), on_episode=on_episode)
         self.record(block, k, ran, self.parts.learner.steps, time.process_time() - t)
         return k, ran
+
+    def _actor_with(self, weights: Weights) -> EpisodeActor:
+        """The in-place validation's actor (built at its first use) holding a copy of ``weights``."""
+        if self._validator is None:
+            self._validator = build_actor(self.parts.actor_spec.for_validation())
+        self._validator.load_weights({k: t.detach().clone() for k, t in weights.items()})
+        return self._validator
 
     def validate_rounds(self, weights: Weights, on_episode: Callable[[], None] | None = None) -> list[tuple[int, int]]:
         """Validate ``weights`` in place on up to ``validation_rounds`` fresh blocks, stopping at a failed
@@ -175,11 +179,7 @@ class Selection:
         policy's episode may stay out of contact, which steps faster than a validation of a later one)."""
         st = self.state
         if st.validation_step_s is None:
-            if self._validator is None:
-                self._validator = build_actor(self.parts.actor_spec.for_validation())
-            v = self._validator
-            v.load_weights({k: t.detach().clone() for k, t in self.parts.learner.weights().items()})
-            out = v.run(index=0, seed=calibration_seed(self.seed), out_path=None, options=self.final_options(),
+            out = self._actor_with(self.parts.learner.weights()).run(index=0, seed=calibration_seed(self.seed), out_path=None, options=self.final_options(),
                         meta={"phase": "calibration"})
             st.validation_step_s = out.seconds / max(1, out.result.steps)
             self.runlog.event(Note(f"cpu budget: a validation step costs {st.validation_step_s * 1e3:.2f} ms CPU "
