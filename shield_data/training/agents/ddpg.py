@@ -64,6 +64,9 @@ class DDPGConfig:
         critics: heads of the critic ensemble. Above 1 each head learns its own TD loss, the target takes the
             targets' minimum (clipped double-Q: TD3, RLPD and SERL's remedy for over-estimation) and the
             actor ascends their mean.
+        asymmetric: the critic also sees the sim's privileged goal, the socket's pose in the reset frame
+            (``features.GOAL_NAMES``, from each episode's meta); the actor sees only what a robot would. It needs
+            sim episodes (online, and the demos' dataset from sim): a real robot's dataset trains without it.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -85,6 +88,7 @@ class DDPGConfig:
     bc_corrections: bool = False
     critics: int = 1
     backend: str = "jax"
+    asymmetric: bool = False
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -123,11 +127,15 @@ class DDPGLearner(LearnerBase):
     optimisers, step count, generators), so a restored learner continues bit-identically."""
 
     def __init__(self, config: DDPGConfig, action_dim: int, indices: list[int], scale: list[float],
-                 *, seed: int = 0) -> None:
+                 *, seed: int = 0, critic_indices: list[int] | None = None,
+                 critic_scale: list[float] | None = None) -> None:
+        """``indices`` / ``scale``: the replay row's columns the actor sees; ``critic_indices`` /
+        ``critic_scale``: the critic's (an asymmetric critic's add the privileged goal; None: the actor's)."""
         self.cfg = config
         torch.manual_seed(seed)
         self.actor = Actor(ObsEncoder(indices, scale), action_dim, config.hidden)
-        self.critic = Critic(ObsEncoder(indices, scale), action_dim, config.hidden,
+        self.critic = Critic(ObsEncoder(indices if critic_indices is None else critic_indices,
+                                        scale if critic_scale is None else critic_scale), action_dim, config.hidden,
                              layer_norm=config.critic_layer_norm, ensemble=config.critics)
         self.actor_t = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_t = copy.deepcopy(self.critic).requires_grad_(False)

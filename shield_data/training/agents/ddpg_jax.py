@@ -99,9 +99,12 @@ class JaxDDPGLearner(DDPGLearner):
     """``DDPGLearner`` with its update compiled by JAX; see the module docstring."""
 
     def __init__(self, config: DDPGConfig, action_dim: int, indices: list[int], scale: list[float],
-                 *, seed: int = 0) -> None:
-        super().__init__(config, action_dim, indices, scale, seed=seed)
-        idx, inv = np.asarray(indices), self.actor.encoder.inv_scale.numpy().copy()
+                 *, seed: int = 0, critic_indices: list[int] | None = None,
+                 critic_scale: list[float] | None = None) -> None:
+        super().__init__(config, action_dim, indices, scale, seed=seed, critic_indices=critic_indices,
+                         critic_scale=critic_scale)
+        idx, inv = self.actor.encoder.indices.numpy().copy(), self.actor.encoder.inv_scale.numpy().copy()
+        c_idx, c_inv = self.critic.encoder.indices.numpy().copy(), self.critic.encoder.inv_scale.numpy().copy()
         actor_plan = _plan(self.actor.net, "net.")
         heads = [_plan(self.critic.net, "net."), *(_plan(h, f"more.{i}.") for i, h in enumerate(self.critic.more))]
         cfg = self.cfg
@@ -113,7 +116,7 @@ class JaxDDPGLearner(DDPGLearner):
             return _mlp(actor_plan, p, encode(obs))
 
         def critic_all(p: Params, obs: jax.Array, act: jax.Array) -> jax.Array:
-            x = jnp.concatenate([encode(obs), act], -1)
+            x = jnp.concatenate([obs[:, c_idx] * c_inv, act], -1)
             return jnp.stack([_mlp(h, p, x)[..., 0] for h in heads])
 
         self._opt_a = _optimizer(cfg.actor_lr, cfg.weight_decay, cfg.grad_clip)

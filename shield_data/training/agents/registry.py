@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from torch import nn
 
-from shield_data.errors import PolicyError
+from shield_data.errors import ConfigError, PolicyError
 from shield_data.training.agents import ddpg, sac
 from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner
 from shield_data.training.agents.learner import Learner
@@ -28,14 +28,19 @@ LearnerConfig = DDPGConfig | SACConfig
 
 
 def make_learner(config: LearnerConfig, action_dim: int, indices: list[int], scale: list[float], *,
-                 seed: int) -> Learner:
-    """The learner of ``config``: ``DDPGLearner`` (or its JAX-compiled update) or ``SACLearner``, seeded."""
+                 seed: int, critic_indices: list[int] | None = None,
+                 critic_scale: list[float] | None = None) -> Learner:
+    """The learner of ``config``: ``DDPGLearner`` (or its JAX-compiled update) or ``SACLearner``, seeded.
+    ``critic_indices`` / ``critic_scale``: an asymmetric critic's columns (``Featurizer.critic_indices``)."""
     if isinstance(config, DDPGConfig):
+        critic = {"critic_indices": critic_indices, "critic_scale": critic_scale}
         if config.backend == "jax":
             from shield_data.training.agents.ddpg_jax import JaxDDPGLearner  # jax is imported only where used
 
-            return JaxDDPGLearner(config, action_dim, indices, scale, seed=seed)
-        return DDPGLearner(config, action_dim, indices, scale, seed=seed)
+            return JaxDDPGLearner(config, action_dim, indices, scale, seed=seed, **critic)
+        return DDPGLearner(config, action_dim, indices, scale, seed=seed, **critic)
+    if critic_indices is not None and list(critic_indices) != list(indices):
+        raise ConfigError("algo", type(config).__name__, "only DDPGfD has an asymmetric critic (--ddpg.asymmetric)")
     return SACLearner(config, action_dim, indices, scale, seed=seed)
 
 

@@ -23,6 +23,7 @@ from shield_data import schema
 from shield_data.datasets import ReplayTensors, load_dataset, load_replay
 from shield_data.errors import DatasetError
 from shield_data.training.data.episodes import EpisodeData, check_replay_tensors, dataset_episodes
+from shield_data.training.data.features import goal_in_reset_frame
 
 
 @dataclasses.dataclass
@@ -110,23 +111,31 @@ class DemoSource:
     def num_episodes(self) -> int:
         return int(len(np.unique(self.tensors.episode_index.numpy())))
 
-    def episodes(self, *, reset_poses: bool = False) -> Iterator[EpisodeData]:
+    def episodes(self, *, reset_poses: bool = False, goals: bool = False) -> Iterator[EpisodeData]:
         """The dataset's episodes; ``reset_poses``: with each one's reset pose from the dataset's sidecar (a
-        base-frame featurizer needs them), refusing a dataset that lacks any."""
-        poses = None
-        if reset_poses and len(self.tensors):
-            from shield_data.datasets.reader import read_reset_poses
+        base-frame featurizer needs them), refusing a dataset that lacks any; ``goals``: with each one's
+        privileged goal from the sidecar's meta (an asymmetric critic), refusing one that lacks any."""
+        poses = goal_rows = None
+        if (reset_poses or goals) and len(self.tensors):
+            from shield_data.datasets.reader import read_episode_rows, read_reset_poses
 
+            needs = "base observation frame" if reset_poses else "asymmetric critic"
             if self.root is None or not (self.root / schema.SHIELD_EPISODES_FILE).is_file():
-                raise DatasetError(self.where, f"no {schema.SHIELD_EPISODES_FILE}: the episodes' reset poses, "
-                                               "which the base observation frame needs, are unknown")
-            poses = read_reset_poses(self.root)
-            missing = sorted(set(np.unique(self.tensors.episode_index.numpy()).tolist()) - set(poses))
-            if missing:
-                raise DatasetError(self.root / schema.SHIELD_EPISODES_FILE,
-                                   f"episodes {missing[:5]} have no meta.reset_pose, which the base observation "
-                                   "frame needs")
-        return dataset_episodes(self.tensors, self.frames, poses)
+                raise DatasetError(self.where, f"no {schema.SHIELD_EPISODES_FILE}: the episodes' meta, which the "
+                                               f"{needs} needs, is unknown")
+            wanted = set(np.unique(self.tensors.episode_index.numpy()).tolist())
+            side = self.root / schema.SHIELD_EPISODES_FILE
+            if reset_poses:
+                poses = read_reset_poses(self.root)
+                missing = sorted(wanted - set(poses))
+                if missing:
+                    raise DatasetError(side, f"episodes {missing[:5]} have no meta.reset_pose, which the base "
+                                             "observation frame needs")
+            if goals:
+                rows = read_episode_rows(self.root)
+                goal_rows = {i: goal_in_reset_frame(rows.get(i, {}).get("meta") or {}, f"{side} episode {i}")
+                             for i in sorted(wanted)}
+        return dataset_episodes(self.tensors, self.frames, poses, goal_rows)
 
     def describe(self) -> dict[str, Any]:
         return {"dataset": self.where, "repo_id": self.repo_id, "transitions": len(self.tensors),

@@ -22,7 +22,7 @@ from shield_data import schema
 from shield_data.datasets import ReplayTensors
 from shield_data.episode import Episode
 from shield_data.errors import DatasetError
-from shield_data.training.data.features import Featurizer
+from shield_data.training.data.features import Featurizer, goal_in_reset_frame
 from shield_data.training.data.replay import UniformReplay
 
 
@@ -42,6 +42,8 @@ class EpisodeData:
             otherwise.
         reset_pose: the episode's reset pose ``(x, y, z, rx, ry, yaw)`` in the base frame (its meta's
             ``reset_pose``), which a base-frame featurizer needs; None where unknown.
+        goal: the episode's privileged goal (``features.goal_in_reset_frame``), which an asymmetric critic's
+            featurizer needs; None where not asked for.
     """
 
     states: np.ndarray
@@ -52,6 +54,7 @@ class EpisodeData:
     bootstrap_last: bool = True
     images: np.ndarray | None = None
     reset_pose: np.ndarray | None = None
+    goal: np.ndarray | None = None
 
     @property
     def num_steps(self) -> int:
@@ -78,14 +81,16 @@ def check_replay_tensors(rt: ReplayTensors, where: object, *,
 
 
 def dataset_episodes(rt: ReplayTensors, frames: np.ndarray | None = None,
-                     reset_poses: dict[int, np.ndarray] | None = None) -> Iterator[EpisodeData]:
+                     reset_poses: dict[int, np.ndarray] | None = None,
+                     goals: dict[int, np.ndarray] | None = None) -> Iterator[EpisodeData]:
     """Episodes of a dataset's bulk replay tensors, in dataset order.
 
     An episode's T+1 states are its T step rows followed by its final state (the logged final state when
     the dataset has one, else the last step's own state with ``bootstrap_last`` from ``rt.valid``). A
     dataset has no camera frame of the final state, so ``frames`` (one per step row) repeats the last
     step's frame there (only bootstrapping from a truncated end reads it; a terminal end never is).
-    ``reset_poses``: each dataset episode's reset pose, by episode index, where known.
+    ``reset_poses``, ``goals``: each dataset episode's reset pose and privileged goal, by episode index, where
+    known.
     """
     ep = rt.episode_index.numpy()
     cuts = np.flatnonzero(np.diff(ep)) + 1
@@ -99,23 +104,26 @@ def dataset_episodes(rt: ReplayTensors, frames: np.ndarray | None = None,
                           rewards=reward[idx], terminated=bool(rt.terminated[last]), sources=source[idx],
                           bootstrap_last=bool(rt.valid[last]),
                           images=None if frames is None else frames[np.concatenate([idx, idx[-1:]])],
-                          reset_pose=(reset_poses or {}).get(int(ep[last])))
+                          reset_pose=(reset_poses or {}).get(int(ep[last])), goal=(goals or {}).get(int(ep[last])))
 
 
-def from_episode(ep: Episode, camera: str | None = None) -> EpisodeData:
+def from_episode(ep: Episode, camera: str | None = None, *, goal: bool = False) -> EpisodeData:
     """An in-memory episode (an online rollout, ``run_episode(keep=True)``) as :class:`EpisodeData`;
-    ``camera``: the camera whose frames image modalities observe (None: no images)."""
+    ``camera``: the camera whose frames image modalities observe (None: no images); ``goal``: with its
+    privileged goal from its meta (an asymmetric critic)."""
     return EpisodeData(states=ep.state(), actions=ep.action, rewards=ep.reward,
                        terminated=bool(ep.terminated[-1]) if ep.num_steps else False, sources=ep.source,
                        images=None if camera is None else ep.images.get(camera),
-                       reset_pose=None if ep.meta.get("reset_pose") is None else np.asarray(ep.meta["reset_pose"]))
+                       reset_pose=None if ep.meta.get("reset_pose") is None else np.asarray(ep.meta["reset_pose"]),
+                       goal=goal_in_reset_frame(ep.meta, f"episode {ep.meta.get('seed', '?')}'s log") if goal else None)
 
 
 def add_episodes(replay: UniformReplay, featurizer: Featurizer, episodes: Iterable[EpisodeData]) -> int:
     """Featurize each episode's states (and frames) and add it to ``replay``; returns the episodes read."""
     n = 0
     for e in episodes:
-        rows = featurizer.rows(e.states, e.images if featurizer.image else None, reset_pose=e.reset_pose)
+        rows = featurizer.rows(e.states, e.images if featurizer.image else None, reset_pose=e.reset_pose,
+                               goal=e.goal)
         replay.add_episode(rows, e.actions, e.rewards, e.terminated, e.sources, bootstrap_last=e.bootstrap_last)
         n += 1
     return n

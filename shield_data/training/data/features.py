@@ -15,6 +15,12 @@ tared at reset, low-passed by an EMA, and a short history of it appended to the 
 episode's rows in order, so ``Featurizer.rows`` of a logged episode and a :class:`FeatureStream` stepped
 through it online give the same rows.
 
+An asymmetric critic (``--ddpg.asymmetric``) also sees the sim's privileged goal: the socket's nominal pose in
+the episode's reset frame (:func:`goal_in_reset_frame`, :data:`GOAL_NAMES`), appended to each replay row
+after everything the actor observes. It is read from the episode's meta (``nominal_pose``, ``reset_pose``),
+which a sim log records exactly and a real robot does not know (it knows only the taught pose): a real
+robot's dataset trains without it. Acting rows (:class:`FeatureStream`) never carry it.
+
 Rows are built from logged quantities only (the TCP-frame twist is derived from the relative pose and the
 reset-frame twist with :func:`observation.tcp_frame_twist`), so a dataset row and the row the actor sees in
 sim agree exactly.
@@ -23,12 +29,13 @@ sim agree exactly.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from shield_data import geometry, schema
-from shield_data.errors import ConfigError
+from shield_data.errors import ConfigError, DatasetError
 from shield_data.sim_collect.observation import EXT_STATE_NAMES, get_modality, tcp_frame_twist
 from shield_data.training.data.vae import BetaVAE
 
@@ -59,6 +66,33 @@ def base_frame_states(states: np.ndarray, reset_pose: np.ndarray, origin: np.nda
     out[:, 6:9] = out[:, 6:9] @ turn.T
     out[:, 9:12] = out[:, 9:12] @ turn.T
     return out.astype(np.float32)
+
+
+GOAL_NAMES = ["goal_x", "goal_y", "goal_z", "goal_yaw"]
+"""The privileged goal columns of an asymmetric critic's rows: the socket's nominal TCP pose in the reset frame."""
+GOAL_SCALE = schema.STATE_SCALE[0:3] + schema.STATE_SCALE[5:6]
+
+
+def goal_in_reset_frame(meta: Mapping[str, Any], where: object = "episode meta") -> np.ndarray:
+    """The socket's nominal TCP pose ``(x, y, z, yaw)`` in the episode's reset frame, float32 (4,): where the
+    plug must go, as the sim placed it. ``meta`` is an episode's (``nominal_pose``, ``reset_pose``, both
+    ``(x, y, z, rx, ry, yaw)`` in the base frame); a ``DatasetError`` naming ``where`` when it lacks them
+    or the socket moves (a moving socket has no one goal per episode)."""
+    if meta.get("socket_motion") is not None:
+        raise DatasetError(where, f"the socket moves ({meta['socket_motion']!r}): the asymmetric critic's "
+                                  "goal is one pose per episode; train without --ddpg.asymmetric")
+    try:
+        nominal = np.asarray(meta["nominal_pose"], np.float64)
+        reset = np.asarray(meta["reset_pose"], np.float64)
+    except KeyError as e:
+        raise DatasetError(where, f"no meta.{e.args[0]}: the asymmetric critic needs the sim's socket pose, "
+                                  "which a real robot's log does not have; train without --ddpg.asymmetric") from None
+    if nominal.shape != (6,) or reset.shape != (6,) or not (np.all(np.isfinite(nominal)) and np.all(np.isfinite(reset))):
+        raise DatasetError(where, f"meta.nominal_pose {meta['nominal_pose']!r} / meta.reset_pose "
+                                  f"{meta['reset_pose']!r}: expected 6 finite numbers each")
+    xyz = geometry.rotz(reset[5]).T @ (nominal[:3] - reset[:3])
+    yaw = (nominal[5] - reset[5] + np.pi) % (2 * np.pi) - np.pi
+    return np.array([*xyz, yaw], np.float32)
 
 
 WRENCH = slice(12, 18)
@@ -149,11 +183,14 @@ class Featurizer:
         origin: ``(x, y, z, yaw)`` of the fixed base-frame origin of ``frame="base"`` (the trained
             location's nominal pose, kept by the run so every location is seen in the same frame).
         wrench: the wrench's conditioning (off by default); a modality must observe the wrench to take one.
+        privileged: append the privileged goal (:data:`GOAL_NAMES`) to every row ``rows`` builds, for an
+            asymmetric critic: ``critic_indices`` / ``critic_scale`` select it, ``indices`` / ``scale`` (the
+            actor's) never do, and ``stream`` rows (acting) do not carry it.
     """
 
     def __init__(self, modality: str, vae: BetaVAE | None = None, *, frame: str = "reset",
                  origin: tuple[float, float, float, float] | list[float] | None = None,
-                 wrench: WrenchConditioning | None = None) -> None:
+                 wrench: WrenchConditioning | None = None, privileged: bool = False) -> None:
         if frame not in FRAMES:
             raise ConfigError("obs_frame", frame, f"unknown observation frame; known: {', '.join(FRAMES)}")
         if (frame == "base") != (origin is not None) or (origin is not None and len(origin) != 4):
@@ -192,17 +229,36 @@ class Featurizer:
             self.names = self.names + [f"{n}_prev{k}" for k in range(1, self.wrench.history)
                                        for n in schema.STATE_NAMES[WRENCH]]
             self.dim += self.wrench.extra
+        self.privileged = privileged
+        self.critic_indices, self.critic_scale = list(self.indices), list(self.scale)
+        if privileged:
+            self.critic_indices += list(range(self.dim, self.dim + len(GOAL_NAMES)))
+            self.critic_scale += GOAL_SCALE
+            self.dim += len(GOAL_NAMES)
+
+    @property
+    def acting_dim(self) -> int:
+        """Columns of an acting row (``stream``): the replay row less the privileged goal."""
+        return self.dim - (len(GOAL_NAMES) if self.privileged else 0)
 
     def stream(self) -> FeatureStream:
         """The rows of one episode, one state at a time (acting): the conditioning's causal state carried."""
         return FeatureStream(self)
 
     def rows(self, states: np.ndarray, images: np.ndarray | None = None, *, reset_pose: np.ndarray | None = None,
-             batch: int = 1024) -> np.ndarray:
+             goal: np.ndarray | None = None, batch: int = 1024) -> np.ndarray:
         """float32 (N, dim) rows of the (N, 18) ``observation.state`` rows of one whole episode (from its
         first) and, for image modalities, their uint8 (N, H, W, 3) wrist frames; ``reset_pose``: the
-        episode's (``frame="base"``)."""
-        return self._rows(states, images, reset_pose=reset_pose, batch=batch)[0]
+        episode's (``frame="base"``); ``goal``: its privileged goal (:func:`goal_in_reset_frame`), which a
+        ``privileged`` featurizer needs."""
+        rows = self._rows(states, images, reset_pose=reset_pose, batch=batch)[0]
+        if not self.privileged:
+            return rows
+        if goal is None or np.shape(goal) != (len(GOAL_NAMES),):
+            raise ValueError(f"an asymmetric critic's rows need the episode's goal ({len(GOAL_NAMES)} values), "
+                             f"got {None if goal is None else np.shape(goal)}")
+        return np.concatenate([rows, np.broadcast_to(np.asarray(goal, np.float32), (len(rows), len(GOAL_NAMES)))],
+                              axis=1)
 
     def _rows(self, states: np.ndarray, images: np.ndarray | None = None, *, reset_pose: np.ndarray | None = None,
               batch: int = 1024, carry: WrenchCarry | None = None) -> tuple[np.ndarray, WrenchCarry | None]:
@@ -225,8 +281,8 @@ class Featurizer:
             raise ValueError(f"modality {self.modality} needs one wrist frame per state: "
                              f"{len(states)} states, {None if images is None else len(images)} frames")
         assert self.vae is not None
-        out = np.empty((len(states), self.dim), np.float32)
-        n18, end = len(schema.STATE_NAMES), self.dim - self.wrench.extra
+        out = np.empty((len(states), self.acting_dim), np.float32)
+        n18, end = len(schema.STATE_NAMES), self.acting_dim - self.wrench.extra
         out[:, :n18] = states
         out[:, n18:n18 + 6] = tcp_frame_twist(states[:, 0:6], states[:, 6:12])
         for i in range(0, len(states), batch):
@@ -237,7 +293,8 @@ class Featurizer:
 
 
 class FeatureStream:
-    """One episode's rows as its states arrive (an actor's): the first ``row`` is the episode's first state."""
+    """One episode's rows as its states arrive (an actor's): the first ``row`` is the episode's first state.
+    Acting rows never carry a privileged goal (``Featurizer.acting_dim`` columns)."""
 
     def __init__(self, featurizer: Featurizer) -> None:
         self.featurizer = featurizer

@@ -84,7 +84,8 @@ class Books:
         from shield_data.sim_collect.observation import CAMERA_NAME
 
         camera = CAMERA_NAME if self.parts.featurizer.image else None
-        add_episodes(self.parts.replay, self.parts.featurizer, [from_episode(ep, camera)])
+        add_episodes(self.parts.replay, self.parts.featurizer,
+                     [from_episode(ep, camera, goal=self.parts.featurizer.privileged)])
 
     def read_log(self, path: pathlib.Path) -> Episode | None:
         """An online log as far as it was written; None when a kill left no whole step in it."""

@@ -69,8 +69,10 @@ def actor_spec(cfg: TrainConfig, demos: DemoSource, featurizer: Featurizer) -> A
 
 def build_parts(cfg: TrainConfig, demos: DemoSource, featurizer: Featurizer, task: TaskSpec) -> Parts:
     """Compose the parts of ``cfg`` around an opened demonstration source."""
-    learner = make_learner(cfg.learner, demos.action_dim, featurizer.indices, featurizer.scale, seed=cfg.seed)
+    learner = make_learner(cfg.learner, demos.action_dim, featurizer.indices, featurizer.scale, seed=cfg.seed,
+                           critic_indices=featurizer.critic_indices, critic_scale=featurizer.critic_scale)
     replay = make_replay(cfg, featurizer.dim, demos.action_dim)
-    add_episodes(replay, featurizer, demos.episodes(reset_poses=featurizer.frame == "base"))
+    add_episodes(replay, featurizer, demos.episodes(reset_poses=featurizer.frame == "base",
+                                                    goals=featurizer.privileged))
     curriculum = Curriculum.for_task(task, cfg.curriculum)
     return Parts(learner, replay, demos, curriculum, featurizer, task, actor_spec(cfg, demos, featurizer))
