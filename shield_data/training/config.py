@@ -128,6 +128,10 @@ class ValidationConfig:
         revalidate_after: online episodes from the start of a failed validation to the start of the next
             (None: ``window // 5``). The validator process's verdict comes some episodes after its start (the
             learner went on); the next validation starts at once when they are more than this.
+        selection_episodes: held-out episodes each candidate of the final selection runs (a run that did not
+            pass a validation ships the best of its last, best-window and best-validated weights); None:
+            ``validation_episodes``. The CPU budget keeps them back for the whole run (up to three candidates),
+            so fewer buy training time, for a noisier choice between candidates.
     """
 
     target_success: float = 0.99
@@ -136,9 +140,13 @@ class ValidationConfig:
     validate_at: float = 0.9
     validation_rounds: int = 1
     revalidate_after: int | None = None
+    selection_episodes: int | None = None
 
     def __post_init__(self) -> None:
         _at_least(self, ("validation_episodes",), 0)
+        if self.selection_episodes is not None and not 1 <= self.selection_episodes <= max(1, self.validation_episodes):
+            raise ConfigError("selection_episodes", self.selection_episodes,
+                              f"must be 1 to validation_episodes ({self.validation_episodes}), or unset")
         if self.revalidate_after is not None and self.revalidate_after < 0:
             raise ConfigError("revalidate_after", self.revalidate_after, "must be >= 0 (or unset)")
         for f in ("target_success", "validate_at"):
@@ -155,6 +163,11 @@ class ValidationConfig:
     def need(self) -> int:
         """Successes a validation round needs to pass (ceil with a tolerance, so 0.99 * 100 is 99)."""
         return int(math.ceil(self.target_success * self.validation_episodes - 1e-9))
+
+    @property
+    def selection(self) -> int:
+        """Held-out episodes a candidate of the final selection runs."""
+        return self.selection_episodes if self.selection_episodes is not None else self.validation_episodes
 
     @property
     def gap(self) -> int:

@@ -135,7 +135,7 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
             run.stop, run.stop_reason = StopReason.OFFLINE_ONLY, "offline only (online_episodes 0)"
         run.budget.start_online()
         if not run.selection.shipped and (why := run.budget.cannot_hold(
-                run.selection.reserve_s, cfg.validation.validation_episodes)) is not None:
+                run.selection.reserve_s, cfg.validation.selection)) is not None:
             runlog.event(Note(why))
         loop = SyncLoop(run) if cfg.system.sync else AsyncLoop(run)
         try:

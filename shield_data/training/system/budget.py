@@ -144,7 +144,7 @@ class Budget:
             return None
         return (f"cpu budget: {budget:.0f} CPU-s cannot hold the final selection's validation ({used:.0f} used, "
                 f"{kept:.0f} for {validation_episodes} episodes a candidate): the run will end over its budget; "
-                "raise --cpu-minutes or lower --validation-episodes")
+                "raise --cpu-minutes or lower --selection-episodes")
 
     def exceeded(self, reserve_s: Callable[[], float]) -> tuple[StopReason, str] | None:
         """Why the online phase must stop now, if it must: the episodes, the wall time, or the CPU time with

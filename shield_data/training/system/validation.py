@@ -66,10 +66,11 @@ class Selection:
         return rate >= self.cfg.trigger and self.state.episodes >= self.state.next_validation and not self.pending
 
     def validate(self, weights: Weights, *, early_stop: bool, block: int | None = None,
-                 on_episode: Callable[[], None] | None = None) -> tuple[int, int]:
+                 on_episode: Callable[[], None] | None = None, episodes: int | None = None) -> tuple[int, int]:
         """Run ``weights`` without a corrector at the final curriculum level on validation seed block ``block``
         (None: the next unused one); early stop once more failures than the target allows. Returns
-        (successes, episodes run). ``on_episode``: called after each episode (a heartbeat)."""
+        (successes, episodes run). ``on_episode``: called after each episode (a heartbeat); ``episodes``: run
+        only the block's first ones (the final selection's ``selection_episodes``)."""
         n = self.cfg.validation_episodes
         if n == 0:
             return 1, 1
@@ -77,8 +78,9 @@ class Selection:
             block = self.next_block()
         v = self._actor_with(weights)
         t = time.process_time()
-        k, ran = run_round(v, seed=self.seed, block=block, episodes=n, need=self.cfg.need, early_stop=early_stop,
-                           options=self.final_options(), on_episode=on_episode)
+        k, ran = run_round(v, seed=self.seed, block=block, episodes=n if episodes is None else episodes,
+                           need=self.cfg.need, early_stop=early_stop, options=self.final_options(),
+                           on_episode=on_episode, block_size=n)
         self.record(block, k, ran, self.parts.learner.steps, time.process_time() - t)
         return k, ran
 
@@ -149,8 +151,8 @@ class Selection:
                         "success": success}
 
     def select(self, last: Weights, rate: float, on_episode: Callable[[], None] | None = None) -> None:
-        """Without a validated stop: validate in full the ``last`` weights, the best window's and the
-        best-scoring validated ones, and ship the best (the first of a tie in that order); without validation
+        """Without a validated stop: validate on ``selection`` episodes each the ``last`` weights, the best
+        window's and the best-scoring validated ones, and ship the best (the first of a tie in that order); without validation
         episodes (or episodes) the last, at the window's ``rate``."""
         if self.shipped:
             return
@@ -167,7 +169,8 @@ class Selection:
         best: tuple[int, Weights, str, float] | None = None
         block = self.next_block()  # one fresh block for all the candidates: a fair comparison
         for weights, what in candidates:
-            k, n = self.validate(weights, early_stop=False, block=block, on_episode=on_episode)
+            k, n = self.validate(weights, early_stop=False, block=block, on_episode=on_episode,
+                                 episodes=self.cfg.selection)
             if best is None or k > best[0]:
                 best = (k, weights, f"{what}validation {k}/{n})", k / n)
         assert best is not None
@@ -188,7 +191,7 @@ class Selection:
 
     def reserve_s(self) -> float:
         """CPU seconds the final selection would take if the run stopped now, which the CPU budget keeps for
-        it: ``select``'s candidates, each validated on ``validation_episodes``, at the seconds per episode this
+        it: ``select``'s candidates, each validated on ``selection`` episodes, at the seconds per episode this
         run's validations have taken so far; before the first one, at the online episodes' CPU seconds per env
         step less their MCAP logs' (a validation runs the same steps unlogged; the corrector's share stays in)
         times the task's ``max_steps`` (a validation of a policy that still fails runs to the time limit);
@@ -204,4 +207,4 @@ class Selection:
         else:
             per_episode = self.step_s() * self.parts.task.max_steps
         candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)
-        return candidates * self.cfg.validation_episodes * per_episode
+        return candidates * self.cfg.selection * per_episode

@@ -37,14 +37,17 @@ class _Runs(Protocol):
 
 
 def run_round(actor: _Runs, *, seed: int, block: int, episodes: int, need: int, early_stop: bool,
-              options: dict[str, Any], on_episode: Callable[[], None] | None = None) -> tuple[int, int]:
-    """One round: the actor's current weights on seed block ``block`` of ``episodes`` episodes; with
-    ``early_stop``, stop once the round has passed (``need`` successes) or can no longer pass. Returns
-    (successes, episodes run)."""
+              options: dict[str, Any], on_episode: Callable[[], None] | None = None,
+              block_size: int | None = None) -> tuple[int, int]:
+    """One round: the actor's current weights on the first ``episodes`` episodes of seed block ``block`` (of
+    ``block_size`` episodes, None: ``episodes``); with ``early_stop``, stop once the round has passed (``need``
+    successes) or can no longer pass. Returns (successes, episodes run)."""
     allowed = episodes - need
+    size = episodes if block_size is None else block_size
+    assert episodes <= size, (episodes, size)
     k = fails = ran = 0
     for j in range(episodes):
-        r = actor.run(index=j, seed=validation_seed(seed, block, episodes, j), out_path=None, options=options,
+        r = actor.run(index=j, seed=validation_seed(seed, block, size, j), out_path=None, options=options,
                       meta={"phase": "validation"}).result
         ran += 1
         if on_episode is not None:

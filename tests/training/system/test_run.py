@@ -179,5 +179,52 @@ def test_a_budget_that_cannot_hold_the_final_validation_says_so_at_the_start(tmp
         budget_notes = [why] if why is not None else []
         assert len(budget_notes) == int(said), budget_notes
         if said:
-            assert "--cpu-minutes" in budget_notes[0] and "--validation-episodes" in budget_notes[0]
+            assert "--cpu-minutes" in budget_notes[0] and "--selection-episodes" in budget_notes[0]
             assert "400 episodes a candidate" in budget_notes[0]
+
+
+def test_the_final_selection_runs_selection_episodes_a_candidate_on_a_fresh_blocks_first_seeds(tmp_path, monkeypatch) -> None:
+    """``selection_episodes``: each candidate of the final selection runs that many episodes, all on the first
+    seeds of one fresh block of ``validation_episodes`` (disjoint from every other block), and the CPU budget
+    keeps back only those."""
+    import types
+
+    from shield_data.training.system import validation, validator
+    from shield_data.training.system.seeds import validation_seed
+
+    seen = []
+
+    class _Actor:
+        def run(self, *, index, seed, out_path, options, meta):
+            seen.append(seed)
+            return types.SimpleNamespace(result=types.SimpleNamespace(success=seed % 3 != 0))
+
+    def fake_round(actor, **kw):  # the real round on an actor that records its seeds
+        return validator.run_round(_Actor(), **kw)
+
+    monkeypatch.setattr(validation, "run_round", fake_round)
+    full = _no_demos(tmp_path / "full", validation_episodes=200)
+    cfg = _no_demos(tmp_path / "sel", validation_episodes=200, selection_episodes=7)
+    runs = [_demo_free_run(c) for c in (full, cfg)]
+    for run in runs:
+        run.state.episodes, run.state.env_steps, run.state.episode_seconds = 5, 500, 1.0
+        run.state.validations = [{"block": 0, "successes": 1, "episodes": 50, "seconds": 1.0}]
+        run.selection.best_state = run.selection.validated_state = run.parts.learner.weights()
+    assert runs[1].selection.reserve_s() == pytest.approx(runs[0].selection.reserve_s() * 7 / 200)
+    sel = runs[1].selection
+    sel.select(runs[1].parts.learner.weights(), 0.5)
+    rows = runs[1].state.validations[1:]
+    assert [(r["block"], r["episodes"]) for r in rows] == [(1, 7)] * 3
+    assert seen == [validation_seed(cfg.seed, 1, 200, j) for j in range(7)] * 3
+    assert sel.shipped["selected"].endswith(f"validation {rows[0]['successes']}/7)")
+
+
+def test_selection_episodes_is_bounded_by_the_validation_episodes() -> None:
+    from shield_data.errors import ConfigError
+    from shield_data.training.config import ValidationConfig
+
+    assert ValidationConfig(validation_episodes=400).selection == 400
+    assert ValidationConfig(validation_episodes=400, selection_episodes=100).selection == 100
+    for bad in (0, 401):
+        with pytest.raises(ConfigError, match="selection_episodes"):
+            ValidationConfig(validation_episodes=400, selection_episodes=bad)
