@@ -232,14 +232,14 @@ class BareJAX:
         pa, pc = ddpg_jax._params(learner.actor), ddpg_jax._params(learner.critic)
         self.state = {"a": pa, "c": pc, "at": pa, "ct": pc, "oa": opt_a.init(pa), "oc": opt_c.init(pc)}
         self.update = jax.jit(update)
-        self.data, self.size = replay._data, replay.size
+        self.mat, self.cols, self.size = replay._mat, replay._cols, replay.size  # the learner's own storage
         self.rng = np.random.default_rng([seed, 7])
         self.keys = ("obs", "action", "reward", "discount1", "next_obs", "nreturn", "ndiscount", "nobs")
 
     def run(self, num_steps: int) -> None:
         for _ in range(num_steps):
-            idx = self.rng.integers(0, self.size, size=self.cfg.batch_size)
-            self.state, lc, la = self.update(self.state, {k: self.data[k][idx] for k in self.keys})
+            rows = self.mat[self.rng.integers(0, self.size, size=self.cfg.batch_size)]  # one gather, as the replay
+            self.state, lc, la = self.update(self.state, {k: rows[:, self.cols[k]] for k in self.keys})
             float(lc), float(la)  # a loop reads its losses, as the learner does
 
 

@@ -54,31 +54,46 @@ class Replay(Protocol):
 
 
 class UniformReplay:
-    """Grows without bound (capacity doubles); samples uniformly with the caller's generator."""
+    """Grows without bound (capacity doubles); samples uniformly with the caller's generator.
+
+    The float fields of a row sit side by side in one float32 matrix (and ``source`` in an int64 vector), so a
+    minibatch is one gather: a sixth of the time nine gathers took (``benchmarks/learner_speed.py``). A
+    batch's tensors are column views of that gather."""
 
     def __init__(self, obs_dim: int, action_dim: int, *, gamma: float, n_step: int, capacity: int = 4096) -> None:
         self.gamma, self.n_step = gamma, n_step
         self.size = 0
-        self._dims = {"obs": obs_dim, "action": action_dim, "next_obs": obs_dim, "nobs": obs_dim}
-        self._data = {f: self._alloc(f, capacity) for f in _FIELDS}
+        dims = {"obs": obs_dim, "action": action_dim, "next_obs": obs_dim, "nobs": obs_dim}
+        self._cols: dict[str, slice | int] = {}
+        w = 0
+        for f in _FIELDS[:-1]:  # every field but source
+            d = dims.get(f)
+            self._cols[f] = slice(w, w + d) if d else w
+            w += d or 1
+        self._width = w
+        self._mat = np.zeros((capacity, w), np.float32)
+        self._source = np.zeros(capacity, np.int64)
         self.episodes = 0
         self.source_counts = np.zeros(3, np.int64)
 
-    def _alloc(self, field: str, capacity: int) -> np.ndarray:
-        if field == "source":
-            return np.zeros(capacity, np.int64)
-        dim = self._dims.get(field)
-        return np.zeros((capacity, dim) if dim else capacity, np.float32)
+    @property
+    def _data(self) -> dict[str, np.ndarray]:
+        """Each field's rows (views of the storage, capacity long)."""
+        return {**{f: self._mat[:, c] for f, c in self._cols.items()}, "source": self._source}
+
+    @property
+    def sources(self) -> np.ndarray:
+        """Each row's ``ActionSource`` value (a view, ``len(self)`` long)."""
+        return self._source[: self.size]
 
     def _reserve(self, n: int) -> None:
-        cap = len(self._data["obs"])
+        cap = len(self._mat)
         if self.size + n <= cap:
             return
         new = max(2 * cap, self.size + n)
-        for f, arr in self._data.items():
-            grown = self._alloc(f, new)
-            grown[: self.size] = arr[: self.size]
-            self._data[f] = grown
+        mat, src = np.zeros((new, self._width), np.float32), np.zeros(new, np.int64)
+        mat[: self.size], src[: self.size] = self._mat[: self.size], self._source[: self.size]
+        self._mat, self._source = mat, src
 
     def add_episode(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, terminated: bool,
                     sources: np.ndarray, *, bootstrap_last: bool = True) -> None:
@@ -131,7 +146,8 @@ class UniformReplay:
         return self._gather(rng.integers(0, self.size, size=batch_size))
 
     def _gather(self, idx: np.ndarray) -> dict[str, torch.Tensor]:
-        return {f: torch.from_numpy(self._data[f][idx]) for f in _FIELDS}
+        rows = torch.from_numpy(self._mat[idx])
+        return {**{f: rows[:, c] for f, c in self._cols.items()}, "source": torch.from_numpy(self._source[idx])}
 
     def update(self, batch: dict[str, torch.Tensor], td: torch.Tensor) -> None:
         """Uniform replay: the TD errors change nothing."""
@@ -151,8 +167,8 @@ class PrioritizedReplay(UniformReplay):
 
     def _reserve(self, n: int) -> None:
         super()._reserve(n)
-        if len(self._prio) < len(self._data["obs"]):
-            grown = np.zeros(len(self._data["obs"]), np.float64)
+        if len(self._prio) < len(self._mat):
+            grown = np.zeros(len(self._mat), np.float64)
             grown[: self.size] = self._prio[: self.size]
             self._prio = grown
 
@@ -202,7 +218,7 @@ class SymmetricReplay:
         before = len(self.inner)
         self.inner.add_episode(states, actions, rewards, terminated, sources, bootstrap_last=bootstrap_last)
         rows = np.arange(before, len(self.inner))
-        demo = self.inner._data["source"][rows] == int(ActionSource.DEMO)
+        demo = self.inner.sources[rows] == int(ActionSource.DEMO)
         for side in (True, False):
             self._rows[side] = np.concatenate([self._rows[side], rows[demo == side]])
 

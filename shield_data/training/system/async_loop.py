@@ -47,6 +47,9 @@ class AsyncLoop:
 
     POLL_UPDATES = 20
     """Learner updates between looks at the actors' reports."""
+    IDLE_MIN_S, IDLE_MAX_S = 0.002, 0.016
+    """The learner's first and longest sleep while it waits for env steps (the wait doubles in between): a
+    2 ms poll cost the learner up to a third of a core while it waited."""
     STARTUP_S = 60.0
     """Seconds a spawned actor may take to its first heartbeat (on a busy machine its imports alone can take
     longer than a short ``heartbeat_deadline_s``, which would restart it for ever)."""
@@ -193,6 +196,7 @@ class AsyncLoop:
         self.launcher = make_launcher(cfg)
         for i in range(cfg.system.actors):
             self.spawn(i)
+        idle = self.IDLE_MIN_S
         try:
             while not run.done():
                 self.heartbeat.beat()
@@ -210,9 +214,12 @@ class AsyncLoop:
                 if n == 0:  # every env step received is trained on: wait for the actors' next episode
                     if self._last_pub != learner.steps:  # having told them how far they may run now
                         self.publish()
-                    time.sleep(0.002)
+                    time.sleep(idle)
+                    idle = min(self.IDLE_MAX_S, 2 * idle)  # a longer wait polls less (its CPU counts)
                 elif run.learn(n) is None:  # --no-demos: waiting for a batch of transitions
                     time.sleep(0.01)
+                else:
+                    idle = self.IDLE_MIN_S
                 # a changed control block (corrections left, curriculum) goes out at once, not k updates later
                 if learner.steps - self._last_pub >= cfg.system.publish_every or self._changed(run.control()):
                     self.publish()

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import os
-import pathlib
 import resource
 import time
 from collections.abc import Callable
@@ -22,11 +21,19 @@ def cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
 def proc_cpu_seconds(pid: int) -> float:
     """CPU seconds (user + system) of a live process from /proc (0 where unavailable)."""
     try:
-        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        fd = os.open(f"/proc/{pid}/stat", os.O_RDONLY)
+        try:
+            raw = os.read(fd, 4096)
+        finally:
+            os.close(fd)
+        fields = raw.rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _CLK_TCK
     except (OSError, IndexError, ValueError):
         return 0.0
 
@@ -83,14 +90,15 @@ class Budget:
         self.t_online = time.perf_counter()
         self._online0 = (self.cpu_s(), self.state.episodes)
 
-    def episode_cpu_s(self) -> float:
+    def episode_cpu_s(self, now: float | None = None) -> float:
         """CPU seconds the run spends per online episode (its updates and its actors' share included), over
-        this process's online phase so far: what the next episode costs before the budget is checked again."""
+        this process's online phase so far: what the next episode costs before the budget is checked again.
+        ``now``: the run's ``cpu_s()`` if the caller has just read it."""
         if self._online0 is None:
             return 0.0
         cpu0, ep0 = self._online0
         n = self.state.episodes - ep0
-        return (self.cpu_s() - cpu0) / n if n > 0 else 0.0
+        return ((self.cpu_s() if now is None else now) - cpu0) / n if n > 0 else 0.0
 
     @property
     def online_s(self) -> float:
@@ -154,8 +162,8 @@ class Budget:
             return StopReason.EPISODES, "online_episodes reached"
         if self.online_s > self.cfg.online_minutes * 60:
             return StopReason.TIME, "online_minutes reached"
-        if (self.cfg.cpu_minutes is not None
-                and self.cpu_s() + self.episode_cpu_s() + self.in_flight_s() + reserve_s()
+        if self.cfg.cpu_minutes is not None and (
+                (now := self.cpu_s()) + self.episode_cpu_s(now) + self.in_flight_s() + reserve_s()
                 > self.cfg.cpu_minutes * 60):
             return StopReason.TIME, "cpu_minutes reached"
         return None
