@@ -208,7 +208,10 @@ class BareJAX:
         lo, hi = cfg.target_bounds
         tau, nw = cfg.tau, cfg.n_step_weight
 
-        def update(s, b):
+        cols = {f: c for f, c in replay.columns.items() if f != "source"}
+
+        def update(s, rows):  # the fields cut from the gathered rows inside XLA: the fastest form measured
+            b = {f: rows[:, c] for f, c in cols.items()}
             n = b["obs"].shape[0]
             both = jnp.concatenate([b["next_obs"], b["nobs"]])
             qn = critic(s["ct"], both, actor(s["at"], both))
@@ -232,15 +235,14 @@ class BareJAX:
         pa, pc = ddpg_jax._params(learner.actor), ddpg_jax._params(learner.critic)
         self.state = {"a": pa, "c": pc, "at": pa, "ct": pc, "oa": opt_a.init(pa), "oc": opt_c.init(pc)}
         self.update = jax.jit(update)
-        self.mat, self.cols, self.size = replay._mat, replay._cols, replay.size  # the learner's own storage
+        self.mat, self.size = replay._mat, replay.size  # the learner's own storage
         self.rng = np.random.default_rng([seed, 7])
-        self.keys = ("obs", "action", "reward", "discount1", "next_obs", "nreturn", "ndiscount", "nobs")
 
     def run(self, num_steps: int) -> None:
         for _ in range(num_steps):
             rows = self.mat[self.rng.integers(0, self.size, size=self.cfg.batch_size)]  # one gather, as the replay
-            self.state, lc, la = self.update(self.state, {k: rows[:, self.cols[k]] for k in self.keys})
-            float(lc), float(la)  # a loop reads its losses, as the learner does
+            self.state, lc, la = self.update(self.state, rows)
+        float(lc), float(la)  # a loop reads its last losses, as the learner does (once a run call)
 
 
 def bench_backends(episodes: list, steps: int, repeats: int, hidden: tuple[int, ...]) -> dict[str, float | str]:

@@ -164,6 +164,8 @@ class JaxDDPGLearner(DDPGLearner):
             return new, (c_loss, a_loss, q.mean(), bc_loss, td)
 
         self._update = jax.jit(update)
+        self._raw_update = update
+        self._packed: dict[tuple, Any] = {}  # a uniform replay's column layout -> its jitted packed update
         self._state = self._state_from_torch(fresh=True)
 
     # ------------------------------------------------------------------------------------- the update
@@ -188,17 +190,20 @@ class JaxDDPGLearner(DDPGLearner):
         return m
 
     def _step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        cfg = self.cfg
         b = {k: batch[k].numpy() for k in BATCH_KEYS}
         b["source"] = b["source"].astype(np.int32)
         weight = batch.get("weight")
-        w = cfg.bc_weight if cfg.bc_half_life is None else cfg.bc_weight * 0.5 ** (self.steps / cfg.bc_half_life)
-        self._state, (c_loss, a_loss, q_mean, bc_loss, td) = self._update(
-            self._state, b, None if weight is None else weight.numpy(), np.float32(w))
+        w = self._bc_w()
+        self._state, out = self._update(self._state, b, None if weight is None else weight.numpy(), np.float32(w))
         self.steps += 1
+        return self._metrics(out, w)
+
+    def _metrics(self, out: tuple, w: float) -> dict[str, float]:
+        """``last_metrics`` (and the TD errors) of an update's outputs, read from XLA at once."""
+        c_loss, a_loss, q_mean, bc_loss, td = out
         c_loss, a_loss, q_mean, bc_loss = map(float, jax.device_get((c_loss, a_loss, q_mean, bc_loss)))  # one read
         self.last_metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean}
-        if cfg.bc_weight > 0:
+        if self.cfg.bc_weight > 0:
             self.last_metrics |= {"bc_loss": bc_loss, "bc_weight": w}
         self._td = td
         return self.last_metrics
@@ -208,7 +213,38 @@ class JaxDDPGLearner(DDPGLearner):
         """The last update's TD errors (what a prioritised replay reads), read from the update on demand."""
         return torch.from_numpy(np.array(self._td))
 
+    def _packed_update(self, cols: dict[str, slice | int]) -> Any:
+        """The update on a uniform replay's gathered rows (``UniformReplay.sample_rows``): the fields are cut
+        from them inside the compiled program, so a minibatch crosses into XLA as one array, not nine."""
+        key = tuple((f, (c.start, c.stop) if isinstance(c, slice) else c) for f, c in cols.items())
+        fn = self._packed.get(key)
+        if fn is None:
+            update = self._raw_update
+
+            def packed(s: dict[str, Any], rows: jax.Array, bc_w: jax.Array):
+                b = {f: rows[:, c] for f, c in cols.items()}
+                b["source"] = b["source"].astype(jnp.int32)
+                return update(s, b, None, bc_w)
+
+            fn = self._packed[key] = jax.jit(packed)
+        return fn
+
+    def _bc_w(self) -> float:
+        cfg = self.cfg
+        return cfg.bc_weight if cfg.bc_half_life is None else cfg.bc_weight * 0.5 ** (self.steps / cfg.bc_half_life)
+
     def run(self, replay: Replay, num_steps: int) -> dict[str, float]:
+        sample_rows = getattr(replay, "sample_rows", None)
+        if sample_rows is not None and num_steps:  # a uniform replay: the packed fast path, one read at the end
+            fn = self._packed_update(replay.columns)
+            out = None
+            for _ in range(num_steps):
+                w = self._bc_w()
+                self._state, out = fn(self._state, sample_rows(self.rng, self.cfg.batch_size), np.float32(w))
+                self.steps += 1
+            self._metrics(out, w)
+            self._to_torch()
+            return self.last_metrics
         for _ in range(num_steps):
             batch = replay.sample(self.rng, self.cfg.batch_size)
             self._step(batch)

@@ -70,8 +70,9 @@ class UniformReplay:
             d = dims.get(f)
             self._cols[f] = slice(w, w + d) if d else w
             w += d or 1
-        self._width = w
-        self._mat = np.zeros((capacity, w), np.float32)
+        self._source_col = w  # the source again, as a float (exact: 0, 1, 2), for the packed rows
+        self._width = w + 1
+        self._mat = np.zeros((capacity, self._width), np.float32)
         self._source = np.zeros(capacity, np.int64)
         self.episodes = 0
         self.source_counts = np.zeros(3, np.int64)
@@ -134,6 +135,7 @@ class UniformReplay:
         d["nreturn"][sl] = nret[:keep]
         d["ndiscount"][sl] = ndisc[:keep]
         d["source"][sl] = sources[:keep]
+        self._mat[sl, self._source_col] = sources[:keep]
         self.size += keep
         self.episodes += 1
         np.add.at(self.source_counts, sources[:keep].astype(np.int64), 1)
@@ -144,6 +146,16 @@ class UniformReplay:
     def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
         """A minibatch drawn uniformly (with replacement); ``source`` is each row's ``ActionSource``."""
         return self._gather(rng.integers(0, self.size, size=batch_size))
+
+    @property
+    def columns(self) -> dict[str, slice | int]:
+        """Each field's column(s) in the rows ``sample_rows`` gives (``source`` as a float)."""
+        return {**self._cols, "source": self._source_col}
+
+    def sample_rows(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
+        """``sample``'s minibatch (the same draw from ``rng``) as one float32 matrix (batch, width; the fields
+        at ``columns``): for a learner that cuts the fields itself (the JAX update)."""
+        return self._mat[rng.integers(0, self.size, size=batch_size)]
 
     def _gather(self, idx: np.ndarray) -> dict[str, torch.Tensor]:
         rows = torch.from_numpy(self._mat[idx])
@@ -157,6 +169,9 @@ class PrioritizedReplay(UniformReplay):
     """TD-error prioritised replay (Schaul et al. 2016), proportional variant: P(i) ~ p_i^alpha, importance
     weights (N P(i))^-beta normalised by their max. Off by default: the paper found it no better than the
     uniform buffer. New rows get the largest priority seen so far."""
+
+    sample_rows = None  # type: ignore[assignment]
+    """No packed rows: a prioritised batch carries its importance weights and row indices (``sample``)."""
 
     def __init__(self, obs_dim: int, action_dim: int, *, gamma: float, n_step: int, alpha: float = 0.6,
                  beta: float = 0.4, eps: float = 1e-3, capacity: int = 4096) -> None:

@@ -63,6 +63,42 @@ def test_the_jax_update_is_the_torch_update(demo_replay, cfg) -> None:
     assert fast.steps == ref.steps == 30
 
 
+class _Unpacked:
+    """A replay without ``sample_rows``: the learner's general path (per-field tensors)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def sample(self, rng, batch_size):
+        return self.inner.sample(rng, batch_size)
+
+    def update(self, batch, td) -> None:
+        pass
+
+
+def test_the_packed_rows_of_a_uniform_replay_train_as_its_batches(demo_replay) -> None:
+    """``run`` on a uniform replay cuts the fields from one gathered row matrix inside XLA: the same draws,
+    the same update, as the per-field batches (and the torch learner's), to float rounding."""
+    torch.set_num_threads(1)
+    rows = demo_replay.sample_rows(np.random.default_rng(4), 64)
+    batch = demo_replay.sample(np.random.default_rng(4), 64)
+    assert demo_replay.columns.keys() == batch.keys()
+    for f, c in demo_replay.columns.items():
+        np.testing.assert_array_equal(rows[:, c], batch[f].numpy())
+    ref, packed = _pair(bc_weight=10.0, bc_filter=False)
+    _, plain = _pair(bc_weight=10.0, bc_filter=False)
+    for learner, replay in ((ref, _Unpacked(demo_replay)), (packed, demo_replay), (plain, _Unpacked(demo_replay))):
+        learner.rng = np.random.default_rng(9)
+        learner.run(replay, 25)
+    assert packed.steps == plain.steps == 25 and packed.last_metrics.keys() == plain.last_metrics.keys()
+    for k in plain.last_metrics:
+        assert packed.last_metrics[k] == pytest.approx(plain.last_metrics[k], rel=1e-4, abs=1e-6), k
+    for k, a in plain.critic.state_dict().items():
+        np.testing.assert_allclose(packed.critic.state_dict()[k], a, atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(packed.critic.state_dict()[k], ref.critic.state_dict()[k], atol=2e-4, err_msg=k)
+    assert PrioritizedReplay.sample_rows is None  # its batches carry weights: never packed
+
+
 def test_prioritised_weights_and_td_errors_as_the_torch_learner(dataset) -> None:
     torch.set_num_threads(1)
     ref, fast = _pair()
