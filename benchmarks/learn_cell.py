@@ -41,15 +41,19 @@ from typing import Any
 import numpy as np
 from learn_3mm import EVAL_SEED, Plunge  # held-out seeds (EVAL_SEED + training seed) and the plunge, as there
 
+_PLAIN = "--ddpg.bc-weight 0 --ddpg.bc-filter --ddpg.bc-half-life None --wrench.no-tare --wrench.ema 0"
 PROTOCOLS = {
     "H": "--corrector scripted --validation-episodes 400 --target-success 0.995 --validation-rounds 2 "
-         "--ddpg.hidden 128 128",
+         "--ddpg.hidden 128 128 " + _PLAIN,
 }
 PROTOCOLS["HBC"] = PROTOCOLS["H"] + " --ddpg.bc-weight 10 --ddpg.no-bc-filter"
 PROTOCOLS["HBCT"] = PROTOCOLS["HBC"] + " --wrench.tare --wrench.ema 0.5"
-"""Named ``train`` option sets; H is issue 9's best protocol (``learn_3mm.py``); HBC adds issue 20's first
-remedy, unfiltered behaviour cloning of the demonstrations at weight 10; HBCT its second, the wrench tared at
-reset and low-passed (473/500 against HBC's 445/500 on the CLI's cell, seed 0)."""
+PROTOCOLS["default"] = ""
+"""Named ``train`` option sets, each whole (``train``'s own defaults changed under them); H is issue 9's best
+protocol (``learn_3mm.py``); HBC adds issue 20's first remedy, unfiltered behaviour cloning of the
+demonstrations at weight 10; HBCT its second, the wrench tared at reset and low-passed; ``default`` is
+``train``'s defaults since issue 20: HBCT with the BC weight halving every 20,000 updates (the units tagged
+``HBCT-hl20k`` ran it as HBCT + ``--ddpg.bc-half-life 20000``)."""
 LATERAL_TOL = 0.001
 """m: a timed-out plug this close to the hole (x/y) was over it (a jam or a yaw misalignment), else lost."""
 YAW_TOL = math.radians(1.0)

@@ -85,8 +85,12 @@ def preset_train_config(cfg: DemoConfig, *, dataset: pathlib.Path, repo_id: str,
     benchmarks that vary one field (``sync``, ``online_minutes``)."""
     from shield_data.training.agents.ddpg import DDPGConfig
     from shield_data.training.config import TrainConfig
+    from shield_data.training.data.features import WrenchConditioning
 
-    kw: dict[str, object] = dict(dataset=dataset, repo_id=repo_id, out=out, task="nist-usb", modality="pose-ft", seed=cfg.seed,
+    # the preset's measured learner (docs/benchmarks.md), not train's later defaults: plain DDPG without BC,
+    # the raw wrench, no corrector, the wall-clock budget alone
+    kw: dict[str, object] = dict(corrector="none", wrench=WrenchConditioning(), cpu_minutes=None,
+              dataset=dataset, repo_id=repo_id, out=out, task="nist-usb", modality="pose-ft", seed=cfg.seed,
               offline_steps=cfg.offline_steps, online_minutes=cfg.online_minutes, robot=cfg.robot,
               epsilon=tuple(cfg.epsilon), sensor_noise=cfg.sensor_noise,
               validation_episodes=cfg.validation_episodes, target_success=cfg.validation_target,

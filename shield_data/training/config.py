@@ -35,6 +35,17 @@ from shield_data.training.agents.sac import RLPDConfig, SACConfig
 from shield_data.training.data.features import FRAMES, WrenchConditioning
 from shield_data.training.data.replay import ReplayConfig
 
+DEFAULT_DDPG = DDPGConfig(hidden=(128, 128), bc_weight=10.0, bc_filter=False, bc_half_life=20_000)
+"""``train``'s learner: DDPG at 128x128 (twice the updates per CPU second of 256x256) with the demonstrations
+cloned, unfiltered, at weight 10 halving every 20,000 updates (issue 20's ablations, ``docs/training.md``).
+``DDPGConfig()`` itself stays plain DDPG (no BC), as a run recorded before these defaults reads its own."""
+DEFAULT_WRENCH = WrenchConditioning(tare=True, ema=0.5)
+"""``train``'s wrench conditioning where the modality observes the wrench: tared at reset, EMA 0.5."""
+
+RECORDED_BEFORE: dict[str, Any] = {"cpu_minutes": None, "selection_episodes": None}
+"""What a run recorded before an option existed ran with, where ``train``'s default is now another (its
+``wrench`` and ``ddpg`` fields: ``WrenchConditioning.from_json`` and ``DDPGConfig``'s own defaults)."""
+
 FLAT = tyro.conf.arg(name="")
 """The marker of a group whose fields are top-level options (``--cpu-minutes``, not ``--budget.cpu-minutes``)."""
 
@@ -95,9 +106,9 @@ class BudgetConfig:
     """
 
     offline_steps: int = 2000
-    online_episodes: int = 600
-    online_minutes: float = 8.0
-    cpu_minutes: float | None = None
+    online_episodes: int = 100_000
+    online_minutes: float = 120.0
+    cpu_minutes: float | None = 15.0
     updates_per_step: float = 1.0
 
     def __post_init__(self) -> None:
@@ -134,11 +145,11 @@ class ValidationConfig:
             so fewer buy training time, for a noisier choice between candidates.
     """
 
-    target_success: float = 0.99
+    target_success: float = 0.995
     window: int = 100
-    validation_episodes: int = 200
+    validation_episodes: int = 400
     validate_at: float = 0.9
-    validation_rounds: int = 1
+    validation_rounds: int = 2
     revalidate_after: int | None = None
     selection_episodes: int | None = None
 
@@ -205,7 +216,8 @@ class TrainConfig:
             nominal pose: the relative-coordinates-off ablation; a dataset must log its reset poses).
         wrench: how the wrist wrench reaches the networks (``features.WrenchConditioning``): tared at reset
             (``--wrench.tare``), low-passed (``--wrench.ema``), with a short history (``--wrench.history``).
-            Off by default; the modality must observe the wrench.
+            By default tared and EMA 0.5 where the modality observes the wrench (``DEFAULT_WRENCH``); off where
+            it does not. An explicit conditioning needs a modality that observes the wrench.
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
@@ -241,7 +253,7 @@ class TrainConfig:
     feature_map: pathlib.Path | None = None
     demos: bool = True
     obs_frame: str = "reset"
-    wrench: WrenchConditioning = dataclasses.field(default_factory=WrenchConditioning)
+    wrench: WrenchConditioning = dataclasses.field(default_factory=lambda: DEFAULT_WRENCH)
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
@@ -251,7 +263,7 @@ class TrainConfig:
     epsilon: tuple[float, float, float, float] | None = None
     seed: int = 0
     system: Annotated[SystemConfig, FLAT] = dataclasses.field(default_factory=SystemConfig)
-    corrector: str = "none"
+    corrector: str = "scripted"
     correction_budget: int = 20
     budget: Annotated[BudgetConfig, FLAT] = dataclasses.field(default_factory=BudgetConfig)
     validation: Annotated[ValidationConfig, FLAT] = dataclasses.field(default_factory=ValidationConfig)
@@ -259,7 +271,7 @@ class TrainConfig:
     sensor_noise: bool = True
     checkpoint_every: int = 10
     torch_threads: int = 1
-    ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
+    ddpg: DDPGConfig = dataclasses.field(default_factory=lambda: dataclasses.replace(DEFAULT_DDPG))
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
     rlpd: RLPDConfig = dataclasses.field(default_factory=RLPDConfig)
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
@@ -323,8 +335,11 @@ class TrainConfig:
         if not image and self.vae is not None:
             raise ConfigError("vae", str(self.vae), f"modality {self.modality} observes no image")
         if self.wrench.on and not set(range(12, 18)) <= set(get_modality(self.modality).indices()):
-            raise ConfigError("wrench", dataclasses.asdict(self.wrench),
-                              f"modality {self.modality} observes no wrench to condition")
+            if self.wrench == DEFAULT_WRENCH:  # the default conditions the wrench where there is one
+                self.wrench = WrenchConditioning()
+            else:
+                raise ConfigError("wrench", dataclasses.asdict(self.wrench),
+                                  f"modality {self.modality} observes no wrench to condition")
 
     def _check_system(self) -> None:
         """What the system's choices need of the rest: Ray installed, a viewer, the online logs."""
@@ -371,8 +386,9 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> TrainConfig:
-        """The config a run recorded (``config.json["train"]``; names this version does not know are left out)."""
-        d = dict(d)
+        """The config a run recorded (``config.json["train"]``; names this version does not know are left out;
+        an option a run recorded before it existed is what that run ran with, ``RECORDED_BEFORE``)."""
+        d = {**RECORDED_BEFORE, **d}
         d["ddpg"] = DDPGConfig(**{"backend": "torch", **d["ddpg"]})  # runs from before the JAX update: torch
         d["sac"] = SACConfig(**d.get("sac", {}))  # runs from before --algo have neither
         d["rlpd"] = RLPDConfig(**d.get("rlpd", {}))

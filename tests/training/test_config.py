@@ -19,7 +19,8 @@ RECORDED_KEYS = [
     "condition", "robot", "vae", "camera", "epsilon", "seed", "sync", "actors", "executor", "ray_address",
     "publish_every", "heartbeat_deadline_s", "corrector", "correction_budget", "offline_steps", "online_episodes",
     "online_minutes", "cpu_minutes", "updates_per_step", "target_success", "window", "validation_episodes",
-    "validate_at", "validation_rounds", "revalidate_after", "log_online", "sensor_noise", "checkpoint_every",
+    "validate_at", "validation_rounds", "revalidate_after", "selection_episodes", "log_online", "sensor_noise",
+    "checkpoint_every",
     "torch_threads", "ddpg", "sac", "rlpd", "replay", "curriculum"]
 """``config.json["train"]`` as every run has recorded it (``--resume``, ``report`` and the model card read it)."""
 
