@@ -112,8 +112,8 @@ def train_run(tmp_path_factory: pytest.TempPathFactory, dataset: Dataset) -> Run
 
     out = tmp_path_factory.mktemp("train") / "run"
     summary = train(
-        TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=out, seed=0,
-                    budget=BudgetConfig(offline_steps=20, online_episodes=2),
+        TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=out, seed=0, corrector="none",
+                    budget=BudgetConfig(offline_steps=20, online_episodes=2, online_minutes=8.0),
                     validation=ValidationConfig(window=2, validation_episodes=0),
                     system=SystemConfig(sync=True))
     )

@@ -81,8 +81,8 @@ def test_validation_decides_what_ships(dataset, tmp_path) -> None:
     """A validation pass ships the current weights and stops the run; a failed one waits window // 5 episodes
     before the next; at the end without a pass the best window's and the last weights are both validated."""
     base = dict(sync=True, dataset=dataset.root, repo_id=dataset.repo_id, offline_steps=2, window=5,
-                validation_episodes=2, validate_at=0.0, curriculum=CurriculumConfig(start_fraction=1.0), seed=1,
-                robot="floating", sensor_noise=False)
+                validation_episodes=2, validation_rounds=1, validate_at=0.0,
+                curriculum=CurriculumConfig(start_fraction=1.0), seed=1, robot="floating", sensor_noise=False)
     s = train(TrainConfig.from_flat(dict(out=tmp_path / "pass", online_episodes=20, target_success=0.0, **base)))
     assert s["stop"] == StopReason.TARGET.value and s["online_episodes"] == 5  # the first full window
     assert s["selected_actor"].startswith("validated at episode 4") and len(s["validations"]) == 1

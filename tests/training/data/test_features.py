@@ -146,7 +146,7 @@ def test_vision_training_runs_and_its_run_evaluates(tmp_path, vision_dataset) ->
                     validation=ValidationConfig(validation_episodes=0))
     out = tmp_path / "run"
     summary = train(TrainConfig(dataset=root, repo_id="local/hdmi", out=out, task="hdmi-moving", vae=vae_dir,
-                                ddpg=DDPGConfig(hidden=(16,), batch_size=8), system=SystemConfig(sync=True),
+                                corrector="none", ddpg=DDPGConfig(hidden=(16,), batch_size=8), system=SystemConfig(sync=True),
                                 validation=ValidationConfig(validation_episodes=0, window=1),
                                 budget=BudgetConfig(offline_steps=5, online_episodes=1)))
     cfg = json.loads((out / "config.json").read_text())

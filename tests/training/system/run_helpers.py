@@ -15,10 +15,11 @@ from shield_data.training.system.transport import read_reports
 
 
 def small(dataset, out: pathlib.Path, **kw) -> dict:
-    """A tiny run's TrainConfig arguments: tiny networks, the floating plug, no sensor noise."""
+    """A tiny run's TrainConfig arguments: tiny networks, the floating plug, no sensor noise, no corrector, one
+    validation round."""
     base = {"dataset": str(dataset.root), "repo_id": dataset.repo_id, "out": str(out), "robot": "floating",
             "sensor_noise": False, "offline_steps": 10, "online_episodes": 3, "window": 2,
-            "validation_episodes": 1, "checkpoint_every": 1, "seed": 0,
+            "validation_episodes": 1, "validation_rounds": 1, "corrector": "none", "checkpoint_every": 1, "seed": 0,
             "ddpg": {"hidden": (16, 16), "batch_size": 16}, "curriculum": {"start_fraction": 1.0}}
     base.update(kw)
     return base

@@ -28,7 +28,8 @@ def _no_demos(tmp_path, **kw) -> TrainConfig:
     from shield_data.training.agents.ddpg import DDPGConfig
 
     base = {"demos": False, "offline_steps": 0, "out": tmp_path / "run", "sync": True, "robot": "floating",
-            "sensor_noise": False, "validation_episodes": 0, "online_episodes": 2, "seed": 3,
+            "sensor_noise": False, "validation_episodes": 0, "validation_rounds": 1, "corrector": "none",
+            "online_episodes": 2, "seed": 3,
             "ddpg": DDPGConfig(hidden=(16, 16), batch_size=256), "curriculum": CurriculumConfig(start_fraction=1.0)}
     return TrainConfig.from_flat({**base, **kw})
 
