@@ -142,16 +142,17 @@ class Budget:
         self.state.cpu_s += now - self._cpu0
         self._cpu0 = now
 
-    def cannot_hold(self, reserve_s: Callable[[], float], validation_episodes: int) -> str | None:
+    def cannot_hold(self, reserve_s: Callable[[], float], episodes: int) -> str | None:
         """At the online phase's start: why the CPU budget cannot hold ``reserve_s()``, the final selection's
-        validation (the run then stops at once and ends over its budget by what that validation takes)."""
+        validation of ``episodes`` a candidate (the run then stops at once and ends over its budget by what that
+        validation takes)."""
         if self.cfg.cpu_minutes is None or self.cfg.online_episodes == 0:
             return None
         budget, used, kept = self.cfg.cpu_minutes * 60, self.cpu_s(), reserve_s()
         if used + kept <= budget:
             return None
         return (f"cpu budget: {budget:.0f} CPU-s cannot hold the final selection's validation ({used:.0f} used, "
-                f"{kept:.0f} for {validation_episodes} episodes a candidate): the run will end over its budget; "
+                f"{kept:.0f} for {episodes} episodes a candidate): the run will end over its budget; "
                 "raise --cpu-minutes or lower --selection-episodes")
 
     def exceeded(self, reserve_s: Callable[[], float]) -> tuple[StopReason, str] | None:

@@ -176,7 +176,7 @@ def test_a_budget_that_cannot_hold_the_final_validation_says_so_at_the_start(tmp
     for minutes, said in ((0.01, True), (60.0, False)):
         cfg = _no_demos(tmp_path / str(minutes), validation_episodes=400, cpu_minutes=minutes)
         run = _demo_free_run(cfg)
-        why = run.budget.cannot_hold(run.selection.reserve_s, cfg.validation.validation_episodes)
+        why = run.budget.cannot_hold(run.selection.reserve_s, cfg.validation.selection)
         budget_notes = [why] if why is not None else []
         assert len(budget_notes) == int(said), budget_notes
         if said:
