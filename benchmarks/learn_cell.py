@@ -133,7 +133,8 @@ def level_books(run: pathlib.Path) -> dict[str, Any]:
 
 
 def load_critic(run: pathlib.Path):
-    """The run's saved critic (``critic.safetensors``) with the encoder its config describes."""
+    """The run's saved critic (``critic.safetensors``), its encoder's columns and scale read from the saved
+    buffers (an asymmetric critic's add the privileged goal to the actor's), and whether it is privileged."""
     from safetensors.torch import load_file
 
     from shield_data.training.agents.ddpg import DDPGConfig
@@ -141,21 +142,27 @@ def load_critic(run: pathlib.Path):
 
     cfg = json.loads((run / "config.json").read_text())
     d = DDPGConfig(**cfg["ddpg"])
-    critic = Critic(ObsEncoder(cfg["obs_indices"], cfg["obs_scale"]), len(cfg["action_names"]), d.hidden,
-                    layer_norm=d.critic_layer_norm, ensemble=d.critics)
-    critic.load_state_dict(load_file(str(run / "critic.safetensors")))
-    return critic.eval(), d.gamma
+    state = load_file(str(run / "critic.safetensors"))
+    enc = ObsEncoder(state["encoder.indices"].tolist(), (1.0 / state["encoder.inv_scale"]).tolist())
+    critic = Critic(enc, len(cfg["action_names"]), d.hidden, layer_norm=d.critic_layer_norm, ensemble=d.critics)
+    critic.load_state_dict(state)
+    return critic.eval(), d.gamma, bool(cfg.get("critic_privileged"))
 
 
-def diagnose(env, policy, critic, gamma: float, seeds: list[tuple[int, int]]) -> list[dict[str, Any]]:
-    """Re-run held-out episodes (index, seed) as ``run_episode`` does, recording what the summary needs."""
+def diagnose(env, policy, critic, gamma: float, seeds: list[tuple[int, int]],
+             privileged: bool = False) -> list[dict[str, Any]]:
+    """Re-run held-out episodes (index, seed) as ``run_episode`` does, recording what the summary needs;
+    ``privileged``: the critic also sees the episode's goal (an asymmetric critic), appended to each row."""
     import torch
+
+    from shield_data.training.data.features import goal_in_reset_frame
 
     out = []
     for index, seed in seeds:
         obs, info = env.reset(seed=seed)
         meta = env.episode_meta()
         policy.reset(np.random.default_rng([seed, 1]), {**info, "reset_pose": meta["reset_pose"]})
+        goal = goal_in_reset_frame(meta).astype(np.float32) if privileged else None
         rows, acts, fmax = [], [], 0.0
         stream = None if policy.featurizer is None else policy.featurizer.stream()  # the critic's rows
         while True:
@@ -163,7 +170,7 @@ def diagnose(env, policy, critic, gamma: float, seeds: list[tuple[int, int]]) ->
             row = np.asarray(info["state"], np.float32)
             if stream is not None:
                 row = stream.row(row, info.get("image"), reset_pose=meta["reset_pose"])
-            rows.append(row)
+            rows.append(row if goal is None else np.concatenate([row, goal]))
             acts.append(np.asarray(a, np.float32))
             obs, r, term, trunc, info = env.step(a)
             ts = info["true_state"]
@@ -280,11 +287,11 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
                                               for i in range(n_plunge)]))
     plunge = json.loads(plunge_file.read_text())
     policy, _ = resolve_policy(str(run), task)
-    critic, gamma = load_critic(run)
+    critic, gamma, privileged = load_critic(run)
     per = evals["policy"]["per_episode"]
     pick = list(range(min(args.diagnose_episodes, len(per))))
     extra_fail = [i for i in range(len(pick), len(per)) if not per[i]["success"]][: args.diagnose_episodes]
-    diag = diagnose(env, policy, critic, gamma, [(i, per[i]["seed"]) for i in pick + extra_fail])
+    diag = diagnose(env, policy, critic, gamma, [(i, per[i]["seed"]) for i in pick + extra_fail], privileged)
     mismatch = sum(d["success"] != per[d["index"]]["success"] for d in diag)
     first = [d for d in diag if d["index"] < len(pick)]
     from shield_data.training.evaluate import wilson_interval
