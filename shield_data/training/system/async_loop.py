@@ -210,7 +210,7 @@ class AsyncLoop:
                 self.poll_validator()
                 if run.done():
                     break
-                n = run.budget.updates_due(self.POLL_UPDATES)
+                n = run.limiter.updates_due(self.POLL_UPDATES)
                 if n == 0:  # every env step received is trained on: wait for the actors' next episode
                     if self._last_pub != learner.steps:  # having told them how far they may run now
                         self.publish()

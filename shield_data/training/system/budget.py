@@ -1,5 +1,6 @@
 """The run's limits: the rate limiter that holds both the actors and the learner to ``updates_per_step``
-(Acme's SampleToInsertRatio), the wall-clock budget of the online phase and the CPU budget of the run."""
+(Acme's SampleToInsertRatio; ``RateLimiter``), the wall-clock budget of the online phase and the CPU budget
+of the run (``Budget``)."""
 
 from __future__ import annotations
 
@@ -43,8 +44,9 @@ def live(procs: list[ActorHandle]) -> list[ActorHandle]:
     return [p for p in procs if p.pid is not None and p.poll() is None]
 
 
-class Budget:
-    """The rate limiter and the budgets of one run (its counts in the shared ``RunState``)."""
+class RateLimiter:
+    """The rate limiter that holds both the actors and the learner to ``updates_per_step`` (Acme's
+    SampleToInsertRatio), on the counts of one run's ``RunState``."""
 
     def __init__(self, cfg: TrainConfig, learner: Learner, state: RunState, max_steps: int) -> None:
         self.cfg, self.learner, self.state = cfg.budget, learner, state
@@ -53,15 +55,7 @@ class Budget:
         self.learning_starts = 0 if cfg.demos else cfg.learner.batch_size
         """replay rows before the learner's first update: a batch of online transitions when the run has no
         demonstrations (``--no-demos``); none otherwise"""
-        self.t_online: float | None = None
-        self._cpu0 = cpu_seconds()
-        self._watched: list[ActorHandle] = []
-        self._online0: tuple[float, int] | None = None
-        """(CPU seconds, episodes) when this process's online phase started"""
-        self.save_s = 0.0
-        """CPU seconds the last checkpoint took to save (the final selection saves one and the shipped actor)"""
 
-    # ---------------------------------------------------------------------------------- rate limiter
     @property
     def online_updates(self) -> int:
         """The learner's updates since the offline phase: what both sides of the rate limiter count."""
@@ -84,6 +78,21 @@ class Budget:
             return None
         behind = self.online_updates / self.cfg.updates_per_step
         return int(behind) + self.learning_starts + self.room
+
+
+class Budget:
+    """The wall-clock budget of one run's online phase and the CPU budget of the run (its counts in the shared
+    ``RunState``)."""
+
+    def __init__(self, cfg: TrainConfig, state: RunState) -> None:
+        self.cfg, self.state = cfg.budget, state
+        self.t_online: float | None = None
+        self._cpu0 = cpu_seconds()
+        self._watched: list[ActorHandle] = []
+        self._online0: tuple[float, int] | None = None
+        """(CPU seconds, episodes) when this process's online phase started"""
+        self.save_s = 0.0
+        """CPU seconds the last checkpoint took to save (the final selection saves one and the shipped actor)"""
 
     # ----------------------------------------------------------------------------------------- clocks
     def start_online(self) -> None:
@@ -142,17 +151,22 @@ class Budget:
         self.state.cpu_s += now - self._cpu0
         self._cpu0 = now
 
+    def fits(self, cost_s: float) -> bool:
+        """Whether ``cost_s`` more CPU seconds, and what a stop still commits (``in_flight_s``), fit the CPU
+        budget (always, without one)."""
+        return self.cfg.cpu_minutes is None or self.cpu_s() + self.in_flight_s() + cost_s <= self.cfg.cpu_minutes * 60
+
     def cannot_hold(self, reserve_s: Callable[[], float], episodes: int) -> str | None:
         """At the online phase's start: why the CPU budget cannot hold ``reserve_s()``, the final selection's
-        validation of ``episodes`` a candidate (the run then stops at once and ends over its budget by what that
-        validation takes)."""
+        validation of ``episodes`` a candidate (the run then stops at once, and the selection runs the episodes
+        the budget still holds, one at least)."""
         if self.cfg.cpu_minutes is None or self.cfg.online_episodes == 0:
             return None
         budget, used, kept = self.cfg.cpu_minutes * 60, self.cpu_s(), reserve_s()
         if used + kept <= budget:
             return None
         return (f"cpu budget: {budget:.0f} CPU-s cannot hold the final selection's validation ({used:.0f} used, "
-                f"{kept:.0f} for {episodes} episodes a candidate): the run will end over its budget; "
+                f"{kept:.0f} for {episodes} episodes a candidate): it will run fewer; "
                 "raise --cpu-minutes or lower --selection-episodes")
 
     def exceeded(self, reserve_s: Callable[[], float]) -> tuple[StopReason, str] | None:

@@ -1,7 +1,7 @@
 """``Run``: what both loops share, the bookkeeping of one training run.
 
 A ``Run`` is composed of its parts (``parts``) and of one owner per concern, all on one ``RunState``:
-``budget`` (the rate limiter, the wall and CPU budgets), ``books`` (every received episode: replay,
+``limiter`` (the rate limiter), ``budget`` (the wall and CPU budgets), ``books`` (every received episode: replay,
 counters, curricula, the rolling window), ``selection`` (validation and what ships) and ``checkpoints``
 (save and resume). The ``Run`` itself is the offline phase, the order of what happens after each online
 episode, the control block the actors are published, and the end (select, save, summarise). It never
@@ -23,7 +23,7 @@ from shield_data.training.agents.learner import Weights
 from shield_data.training.config import TrainConfig
 from shield_data.training.run_dir import RunDir
 from shield_data.training.system.books import Books, row_from_log
-from shield_data.training.system.budget import Budget
+from shield_data.training.system.budget import Budget, RateLimiter
 from shield_data.training.system.checkpoints import Checkpoints
 from shield_data.training.system.parts import Parts
 from shield_data.training.system.runlog import RunLog
@@ -43,7 +43,8 @@ class Run:
         self.dir = RunDir(cfg.out)
         self.state = RunState()
         self.t0 = time.perf_counter()
-        self.budget = Budget(cfg, parts.learner, self.state, parts.task.max_steps)
+        self.budget = Budget(cfg, self.state)
+        self.limiter = RateLimiter(cfg, parts.learner, self.state, parts.task.max_steps)
         self.books = Books(parts, self.state, runlog, cfg.validation.window)
         self.selection = Selection(cfg, parts, self.state, runlog, lambda: self.elapsed)
         self.checkpoints = Checkpoints(self.dir, parts, self.state, self.books, self.selection, self.budget)
@@ -70,7 +71,7 @@ class Run:
 
     def learn(self, n: int) -> dict[str, float] | None:
         """``n`` learner updates, or None while the replay holds fewer than ``learning_starts`` rows."""
-        if len(self.parts.replay) < max(1, self.budget.learning_starts):
+        if len(self.parts.replay) < max(1, self.limiter.learning_starts):
             return None
         return self.parts.learner.run(self.parts.replay, n)
 
@@ -96,7 +97,7 @@ class Run:
             left = [max(0, s - c) for s, c in zip(correction_shares(cfg.correction_budget, n), counted)]
         return {"options": self.parts.curriculum.options(), "level": self.parts.curriculum.level,
                 "corrections_left": left, "takeovers_counted": counted, "stop": stop, "env_steps": st.env_steps,
-                "allowed_env_steps": self.budget.allowed_env_steps(), "max_episodes": cfg.budget.online_episodes}
+                "allowed_env_steps": self.limiter.allowed_env_steps(), "max_episodes": cfg.budget.online_episodes}
 
     def done(self) -> bool:
         """Whether the online phase should stop (and why, in ``self.stop``)."""
@@ -195,7 +196,7 @@ class Run:
     def finish(self, on_episode: Callable[[], None] | None = None) -> dict[str, Any]:
         """Select, save the shipped actor and the summary; returns the summary."""
         learner = self.parts.learner
-        self.selection.select(learner.weights(), self.books.rate, on_episode)
+        self.selection.select(learner.weights(), self.books.rate, on_episode, self.budget.fits)
         self.checkpoint()  # the learner's own state, before the shipped weights replace its actor
         live = learner.weights()
         learner.load_weights(self.selection.shipped["weights"])

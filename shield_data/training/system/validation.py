@@ -150,10 +150,15 @@ class Selection:
         self.shipped = {"weights": {k: v.detach().clone() for k, v in weights.items()}, "selected": selected,
                         "success": success}
 
-    def select(self, last: Weights, rate: float, on_episode: Callable[[], None] | None = None) -> None:
-        """Without a validated stop: validate on ``selection`` episodes each the ``last`` weights, the best
-        window's and the best-scoring validated ones, and ship the best (the first of a tie in that order); without validation
-        episodes (or episodes) the last, at the window's ``rate``."""
+    def select(self, last: Weights, rate: float, on_episode: Callable[[], None] | None = None,
+               fits: Callable[[float], bool] | None = None) -> None:
+        """Without a validated stop: validate the ``last`` weights, the best window's and the best-scoring
+        validated ones on the same ``selection`` episodes of one fresh block, and ship the one with the most
+        successes (the first of a tie in that order); without validation episodes (or episodes) the last, at
+        the window's ``rate``. The candidates take turns episode by episode, so ``fits`` (whether this many more
+        CPU seconds fit the run's budget; None: always) can end the selection after any round, every candidate
+        then having run the same episodes: a budget the reserve underestimated is kept, and the comparison
+        stays fair."""
         if self.shipped:
             return
         st = self.state
@@ -166,15 +171,25 @@ class Selection:
                                                 f"{st.best_rate:.2f}; "))
         if self.validated_state is not None:
             candidates.append((self.validated_state, f"best validated (at episode {st.best_validated_at}; "))
-        best: tuple[int, Weights, str, float] | None = None
-        block = self.next_block()  # one fresh block for all the candidates: a fair comparison
-        for weights, what in candidates:
-            k, n = self.validate(weights, early_stop=False, block=block, on_episode=on_episode,
-                                 episodes=self.cfg.selection)
-            if best is None or k > best[0]:
-                best = (k, weights, f"{what}validation {k}/{n})", k / n)
-        assert best is not None
-        self.ship(*best[1:])
+        block, n, options = self.next_block(), self.cfg.selection, self.final_options()
+        wins, seconds = [0] * len(candidates), [0.0] * len(candidates)
+        ran = 0
+        while ran < n and (ran == 0 or fits is None or fits(sum(seconds) / ran)):
+            for i, (weights, _) in enumerate(candidates):
+                t = time.process_time()
+                k, _ = run_round(self._actor_with(weights), seed=self.seed, block=block, episodes=1, first=ran,
+                                 need=1, early_stop=False, options=options, on_episode=on_episode,
+                                 block_size=self.cfg.validation_episodes)
+                wins[i] += k
+                seconds[i] += time.process_time() - t
+            ran += 1
+        if ran < n:
+            self.runlog.event(Note(f"cpu budget: the final selection stopped after {ran} of {n} episodes a "
+                                   "candidate"))
+        for k, s in zip(wins, seconds):
+            self.record(block, k, ran, self.parts.learner.steps, s)
+        i = max(range(len(candidates)), key=lambda j: (wins[j], -j))
+        self.ship(candidates[i][0], f"{candidates[i][1]}validation {wins[i]}/{ran})", wins[i] / ran)
 
     def step_s(self) -> float:
         """CPU seconds per env step of a validation episode, measured once per run on one episode of its own

@@ -38,15 +38,15 @@ class _Runs(Protocol):
 
 def run_round(actor: _Runs, *, seed: int, block: int, episodes: int, need: int, early_stop: bool,
               options: dict[str, Any], on_episode: Callable[[], None] | None = None,
-              block_size: int | None = None) -> tuple[int, int]:
-    """One round: the actor's current weights on the first ``episodes`` episodes of seed block ``block`` (of
-    ``block_size`` episodes, None: ``episodes``); with ``early_stop``, stop once the round has passed (``need``
-    successes) or can no longer pass. Returns (successes, episodes run)."""
+              block_size: int | None = None, first: int = 0) -> tuple[int, int]:
+    """One round: the actor's current weights on ``episodes`` episodes of seed block ``block`` (of
+    ``block_size`` episodes, None: ``episodes``) from its episode ``first``; with ``early_stop``, stop once the
+    round has passed (``need`` successes) or can no longer pass. Returns (successes, episodes run)."""
     allowed = episodes - need
     size = episodes if block_size is None else block_size
-    assert episodes <= size, (episodes, size)
+    assert first + episodes <= size, (first, episodes, size)
     k = fails = ran = 0
-    for j in range(episodes):
+    for j in range(first, first + episodes):
         r = actor.run(index=j, seed=validation_seed(seed, block, size, j), out_path=None, options=options,
                       meta={"phase": "validation"}).result
         ran += 1

@@ -66,7 +66,7 @@ def test_no_demos_lets_the_actors_run_until_the_first_update(tmp_path) -> None:
     cfg = _no_demos(tmp_path, sync=False)
     run = _demo_free_run(cfg)
     task = run.parts.task
-    assert run.budget.learning_starts == 256 and run.learn(10) is None and run.parts.learner.steps == 0
+    assert run.limiter.learning_starts == 256 and run.learn(10) is None and run.parts.learner.steps == 0
     assert run.control()["allowed_env_steps"] == 256 + task.max_steps
 
 
@@ -216,8 +216,35 @@ def test_the_final_selection_runs_selection_episodes_a_candidate_on_a_fresh_bloc
     sel.select(runs[1].parts.learner.weights(), 0.5)
     rows = runs[1].state.validations[1:]
     assert [(r["block"], r["episodes"]) for r in rows] == [(1, 7)] * 3
-    assert seen == [validation_seed(cfg.seed, 1, 200, j) for j in range(7)] * 3
+    assert seen == [validation_seed(cfg.seed, 1, 200, j) for j in range(7) for _ in range(3)]  # turn by turn
     assert sel.shipped["selected"].endswith(f"validation {rows[0]['successes']}/7)")
+
+    # a budget that runs out ends the selection after a whole round: every candidate on the same episodes
+    seen.clear()
+    asked: list[float] = []
+
+    def fits(cost_s: float) -> bool:
+        asked.append(cost_s)
+        return len(asked) < 3
+
+    cut = _demo_free_run(_no_demos(tmp_path / "cut", validation_episodes=200, selection_episodes=7))
+    cut.state.episodes, cut.state.validations = 5, [{"block": 0, "successes": 1, "episodes": 50, "seconds": 1.0}]
+    cut.selection.best_state = cut.selection.validated_state = cut.parts.learner.weights()
+    cut.selection.select(cut.parts.learner.weights(), 0.5, fits=fits)
+    assert len(asked) == 3 and all(a >= 0 for a in asked)  # asked after rounds 1, 2 and 3; the third said no
+    assert seen == [validation_seed(cfg.seed, 1, 200, j) for j in range(3) for _ in range(3)]
+    assert [r["episodes"] for r in cut.state.validations[1:]] == [3] * 3
+    assert cut.selection.shipped["selected"].endswith("/3)")
+
+
+def test_the_budget_fits_what_its_cpu_minutes_leave(tmp_path) -> None:
+    """``Budget.fits``: more CPU seconds fit while the run's CPU time, what a stop commits and them stay within
+    ``--cpu-minutes``; without a budget, anything fits."""
+    run = _demo_free_run(_no_demos(tmp_path / "b", cpu_minutes=1.0))
+    used = run.budget.cpu_s() + run.budget.in_flight_s()
+    assert run.budget.fits(max(0.0, 60.0 - used - 1.0)) and not run.budget.fits(60.0 - used + 1.0)
+    free = _demo_free_run(_no_demos(tmp_path / "free", cpu_minutes=None))
+    assert free.budget.fits(1e12)
 
 
 def test_selection_episodes_is_bounded_by_the_validation_episodes() -> None:
