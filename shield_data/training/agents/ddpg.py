@@ -57,6 +57,8 @@ class DDPGConfig:
         bc_half_life: learner updates over which the BC weight halves (from ``bc_weight`` at the first
             update); None: constant. The demos anchor the actor while the critic is poor, then let the critic
             take over.
+        bc_floor: what the halving BC weight decays to, not 0 (``bc_weight_at``): the demos keep anchoring
+            the actor after the critic has taken over. Needs ``bc_half_life`` and at most ``bc_weight``.
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
         backend: what runs the update: ``jax`` (the update compiled whole by XLA, ``ddpg_jax.JaxDDPGLearner``:
@@ -85,6 +87,7 @@ class DDPGConfig:
     bc_weight: float = 0.0
     bc_filter: bool = True
     bc_half_life: int | None = None
+    bc_floor: float = 0.0
     bc_corrections: bool = False
     critics: int = 1
     backend: str = "jax"
@@ -115,8 +118,18 @@ class DDPGConfig:
             raise ConfigError("ddpg.backend", self.backend, f"unknown; known: {', '.join(BACKENDS)}")
         if self.bc_half_life is not None and self.bc_half_life < 1:
             raise ConfigError("ddpg.bc_half_life", self.bc_half_life, "must be >= 1 update (or None: constant)")
+        if self.bc_floor != 0.0 and (self.bc_half_life is None or not 0 <= self.bc_floor <= self.bc_weight):
+            raise ConfigError("ddpg.bc_floor", self.bc_floor,
+                              "needs --ddpg.bc-half-life and 0 <= floor <= --ddpg.bc-weight")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ConfigError("ddpg.grad_clip", self.grad_clip, "must be > 0 (or None: off)")
+
+    def bc_weight_at(self, steps: int) -> float:
+        """The BC term's weight after ``steps`` learner updates: ``bc_weight``, halving every ``bc_half_life``
+        updates toward ``bc_floor`` where a half-life is set."""
+        if self.bc_half_life is None:
+            return self.bc_weight
+        return self.bc_floor + (self.bc_weight - self.bc_floor) * 0.5 ** (steps / self.bc_half_life)
 
 
 class DDPGLearner(LearnerBase):
@@ -189,7 +202,7 @@ class DDPGLearner(LearnerBase):
             better = ((q.detach() > q_pi.detach()) & demo) if cfg.bc_filter else demo
             bc = ((pi - batch["action"]) ** 2).sum(-1)
             bc_loss = (bc * better).sum() / demo.sum().clamp(min=1)
-            w = cfg.bc_weight if cfg.bc_half_life is None else cfg.bc_weight * 0.5 ** (self.steps / cfg.bc_half_life)
+            w = cfg.bc_weight_at(self.steps)
             actor_loss = actor_loss + w * bc_loss
             metrics["bc_loss"], metrics["bc_weight"] = float(bc_loss.detach()), w
         self.actor_opt.zero_grad(set_to_none=True)

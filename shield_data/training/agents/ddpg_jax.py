@@ -193,7 +193,7 @@ class JaxDDPGLearner(DDPGLearner):
         b = {k: batch[k].numpy() for k in BATCH_KEYS}
         b["source"] = b["source"].astype(np.int32)
         weight = batch.get("weight")
-        w = self._bc_w()
+        w = self.cfg.bc_weight_at(self.steps)
         self._state, out = self._update(self._state, b, None if weight is None else weight.numpy(), np.float32(w))
         self.steps += 1
         return self._metrics(out, w)
@@ -229,17 +229,13 @@ class JaxDDPGLearner(DDPGLearner):
             fn = self._packed[key] = jax.jit(packed)
         return fn
 
-    def _bc_w(self) -> float:
-        cfg = self.cfg
-        return cfg.bc_weight if cfg.bc_half_life is None else cfg.bc_weight * 0.5 ** (self.steps / cfg.bc_half_life)
-
     def run(self, replay: Replay, num_steps: int) -> dict[str, float]:
         sample_rows = getattr(replay, "sample_rows", None)
         if sample_rows is not None and num_steps:  # a uniform replay: the packed fast path, one read at the end
             fn = self._packed_update(replay.columns)
             out = None
             for _ in range(num_steps):
-                w = self._bc_w()
+                w = self.cfg.bc_weight_at(self.steps)
                 self._state, out = fn(self._state, sample_rows(self.rng, self.cfg.batch_size), np.float32(w))
                 self.steps += 1
             self._metrics(out, w)

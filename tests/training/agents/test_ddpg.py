@@ -211,6 +211,19 @@ def test_the_bc_weight_halves_every_half_life(demo_replay) -> None:
         DDPGConfig(bc_half_life=0)
 
 
+def test_the_bc_weight_halves_toward_its_floor(demo_replay) -> None:
+    """``bc_floor``: the weight's excess over the floor halves every half-life, so it ends at the floor."""
+    torch.set_num_threads(1)
+    learner = small_learner(bc_weight=9.0, bc_filter=False, bc_half_life=2, bc_floor=1.0)
+    weights = [learner.run(demo_replay, 1)["bc_weight"] for _ in range(5)]
+    assert weights == pytest.approx([9.0, 1.0 + 8.0 * 0.5 ** 0.5, 5.0, 1.0 + 8.0 * 0.5 ** 1.5, 3.0])
+    assert DDPGConfig(bc_weight=9.0, bc_half_life=2, bc_floor=1.0).bc_weight_at(10**6) == pytest.approx(1.0)
+    for bad in ({"bc_weight": 9.0, "bc_floor": 1.0}, {"bc_weight": 1.0, "bc_half_life": 2, "bc_floor": 2.0},
+                {"bc_weight": 1.0, "bc_half_life": 2, "bc_floor": -0.5}):
+        with pytest.raises(ConfigError, match="bc_floor"):
+            DDPGConfig(**bad)
+
+
 def test_a_critic_ensemble_learns_each_head_on_the_clipped_double_q_target(demo_replay) -> None:
     """Two heads: the TD target bootstraps from the smaller target head, each head has its own TD loss, Q is
     their mean; one head keeps the single critic's parameter names (its files load as before)."""

@@ -39,7 +39,7 @@ def _pair(**cfg):
     return DDPGLearner(*args, seed=3), jax_ddpg.JaxDDPGLearner(*args, seed=3)
 
 
-@pytest.mark.parametrize("cfg", [{}, {"bc_weight": 10.0, "bc_filter": False, "bc_half_life": 20},
+@pytest.mark.parametrize("cfg", [{}, {"bc_weight": 10.0, "bc_filter": False, "bc_half_life": 20, "bc_floor": 1.0},
                                  {"critics": 2, "bc_weight": 1.0, "bc_corrections": True, "n_step_weight": 0.5}],
                          ids=["plain", "bc-unfiltered-decaying", "ensemble-filtered-bc"])
 def test_the_jax_update_is_the_torch_update(demo_replay, cfg) -> None:
