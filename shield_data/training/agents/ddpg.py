@@ -57,8 +57,9 @@ class DDPGConfig:
         bc_half_life: learner updates over which the BC weight halves (from ``bc_weight`` at the first
             update); None: constant. The demos anchor the actor while the critic is poor, then let the critic
             take over.
-        bc_floor: what the halving BC weight decays to, not 0 (``bc_weight_at``): the demos keep anchoring
-            the actor after the critic has taken over. Needs ``bc_half_life`` and at most ``bc_weight``.
+        bc_floor: what the halving BC weight decays to instead of 0 (its excess over the floor halves every
+            half-life): the demos keep anchoring the actor after the critic has taken over. Needs
+            ``bc_half_life``, and at most ``bc_weight``.
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
         backend: what runs the update: ``jax`` (the update compiled whole by XLA, ``ddpg_jax.JaxDDPGLearner``:
