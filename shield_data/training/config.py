@@ -321,6 +321,9 @@ class TrainConfig:
         if self.algo != "ddpgfd" and self.replay.prioritized:
             raise ConfigError("replay.prioritized", True, f"--algo {self.algo} samples uniformly or symmetrically "
                                                           "(rlpd); prioritised replay is DDPGfD's option")
+        if self.replay.prioritized and getattr(self.learner, "demo_fraction", None) is not None:
+            raise ConfigError("replay.prioritized", True, "samples by TD error; --ddpg.demo-fraction samples "
+                                                          "each side uniformly: choose one")
         if self.corrector not in CORRECTORS:
             raise ConfigError("corrector", self.corrector, f"unknown corrector; known: {', '.join(CORRECTORS)}")
 

@@ -62,6 +62,10 @@ class DDPGConfig:
             ``bc_half_life``, and at most ``bc_weight``.
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
+        demo_fraction: share of each minibatch drawn from the demonstration rows (and the corrections',
+            with ``bc_corrections``: HIL-SERL's demonstration buffer), the rest from the agent's
+            (``replay.SymmetricReplay``, as RLPD samples); None: uniform over the replay, as DDPGfD samples, so
+            the demonstrations' share of a batch shrinks as the online episodes grow.
         backend: what runs the update: ``jax`` (the update compiled whole by XLA, ``ddpg_jax.JaxDDPGLearner``:
             2-2.5x the updates per CPU second; the same weights and run files) or ``torch`` (eager PyTorch).
         critics: heads of the critic ensemble. Above 1 each head learns its own TD loss, the target takes the
@@ -90,6 +94,7 @@ class DDPGConfig:
     bc_half_life: int | None = None
     bc_floor: float = 0.0
     bc_corrections: bool = False
+    demo_fraction: float | None = None
     critics: int = 1
     backend: str = "jax"
     asymmetric: bool = False
@@ -122,6 +127,8 @@ class DDPGConfig:
         if self.bc_floor != 0.0 and (self.bc_half_life is None or not 0 <= self.bc_floor <= self.bc_weight):
             raise ConfigError("ddpg.bc_floor", self.bc_floor,
                               "needs --ddpg.bc-half-life and 0 <= floor <= --ddpg.bc-weight")
+        if self.demo_fraction is not None and not 0 < self.demo_fraction < 1:
+            raise ConfigError("ddpg.demo_fraction", self.demo_fraction, "must be in (0, 1) (or None: uniform)")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ConfigError("ddpg.grad_clip", self.grad_clip, "must be > 0 (or None: off)")
 

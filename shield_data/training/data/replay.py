@@ -212,13 +212,16 @@ class PrioritizedReplay(UniformReplay):
 
 class SymmetricReplay:
     """RLPD's symmetric sampling (Ball et al. 2023) over a ``UniformReplay``: ``demo_fraction`` of each
-    minibatch from the demonstration rows, the rest from the online rows (the agent's and the corrector's),
-    uniform within each; uniform over every row while either side is empty. A wrapper, as Acme mixes
-    demonstrations in (``LfdAdder``): the learner samples it like any replay."""
+    minibatch from the demonstration rows (those whose source is in ``demo_sources``: HIL-SERL adds the
+    corrections), the rest from the other rows, uniform within each; uniform over every row while either
+    side is empty. A wrapper, as Acme mixes demonstrations in (``LfdAdder``): the learner samples it like any
+    replay, packed rows included."""
 
-    def __init__(self, inner: UniformReplay, demo_fraction: float = 0.5) -> None:
+    def __init__(self, inner: UniformReplay, demo_fraction: float = 0.5,
+                 demo_sources: tuple[ActionSource, ...] = (ActionSource.DEMO,)) -> None:
         self.inner, self.demo_fraction = inner, demo_fraction
-        self._rows = {True: np.zeros(0, np.int64), False: np.zeros(0, np.int64)}  # demo?: row indices
+        self._demo_sources = np.array([int(s) for s in demo_sources], np.int64)
+        self._rows = {True: np.zeros(0, np.int64), False: np.zeros(0, np.int64)}  # demo side?: row indices
 
     @property
     def episodes(self) -> int:
@@ -233,22 +236,35 @@ class SymmetricReplay:
         before = len(self.inner)
         self.inner.add_episode(states, actions, rewards, terminated, sources, bootstrap_last=bootstrap_last)
         rows = np.arange(before, len(self.inner))
-        demo = self.inner.sources[rows] == int(ActionSource.DEMO)
+        demo = np.isin(self.inner.sources[rows], self._demo_sources)
         for side in (True, False):
             self._rows[side] = np.concatenate([self._rows[side], rows[demo == side]])
 
     def __len__(self) -> int:
         return len(self.inner)
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
-        """``round(demo_fraction * batch_size)`` demonstration rows first, then the online rows."""
+    def _draw(self, rng: np.random.Generator, batch_size: int) -> np.ndarray | None:
+        """A minibatch's row indices: ``round(demo_fraction * batch_size)`` demonstration rows first, then the
+        others; None while either side is empty (the inner replay's uniform draw)."""
         demo, online = self._rows[True], self._rows[False]
         if not len(demo) or not len(online):
-            return self.inner.sample(rng, batch_size)
+            return None
         k = int(round(self.demo_fraction * batch_size))
-        idx = np.concatenate([demo[rng.integers(0, len(demo), size=k)],
-                              online[rng.integers(0, len(online), size=batch_size - k)]])
-        return self.inner._gather(idx)
+        return np.concatenate([demo[rng.integers(0, len(demo), size=k)],
+                               online[rng.integers(0, len(online), size=batch_size - k)]])
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        idx = self._draw(rng, batch_size)
+        return self.inner.sample(rng, batch_size) if idx is None else self.inner._gather(idx)
+
+    @property
+    def columns(self) -> dict[str, slice | int]:
+        return self.inner.columns
+
+    def sample_rows(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
+        """``sample``'s minibatch (the same draw) as the inner replay's packed rows."""
+        idx = self._draw(rng, batch_size)
+        return self.inner.sample_rows(rng, batch_size) if idx is None else self.inner._mat[idx]
 
     def update(self, batch: dict[str, torch.Tensor], td: torch.Tensor) -> None:
         """Uniform within each side: the TD errors change nothing."""

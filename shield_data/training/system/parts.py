@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from shield_data.schema import ActionSource
 from shield_data.sim_collect.tasks import TaskSpec
 from shield_data.training.acting.curriculum import Curriculum
 from shield_data.training.agents.ddpg import DDPGConfig
@@ -41,14 +42,17 @@ class Parts:
 
 def make_replay(cfg: TrainConfig, obs_dim: int, action_dim: int) -> Replay:
     """The replay a config asks for: uniform (never evicting) by default, TD-prioritised with
-    ``--replay.prioritized``, symmetric (RLPD) where the learner config has a ``demo_fraction``; its targets
+    ``--replay.prioritized``, symmetric (RLPD) where the learner config has a ``demo_fraction`` (with DDPG's
+    ``bc_corrections``, the corrections on the demonstrations' side); its targets
     use the chosen learner's ``gamma`` and ``n_step``."""
     lc = cfg.learner
     kw = {"gamma": lc.gamma, "n_step": lc.n_step}
     if cfg.replay.prioritized:
         return PrioritizedReplay(obs_dim, action_dim, alpha=cfg.replay.alpha, beta=cfg.replay.beta, **kw)
-    if isinstance(lc, SACConfig) and lc.demo_fraction is not None:
-        return SymmetricReplay(UniformReplay(obs_dim, action_dim, **kw), lc.demo_fraction)
+    if getattr(lc, "demo_fraction", None) is not None:  # SAC's, RLPD's and DDPG's
+        demo_side = (ActionSource.DEMO, ActionSource.CORRECTION) if getattr(lc, "bc_corrections", False) else (
+            ActionSource.DEMO,)
+        return SymmetricReplay(UniformReplay(obs_dim, action_dim, **kw), lc.demo_fraction, demo_side)
     return UniformReplay(obs_dim, action_dim, **kw)
 
 

@@ -10,11 +10,13 @@ import pytest
 import torch
 
 from shield_data import schema
+from shield_data.errors import ConfigError
 from shield_data.logs import read_episode
+from shield_data.schema import ActionSource
 from shield_data.sim_collect.observation import get_modality
 from shield_data.training.agents.ddpg import DDPGConfig, DDPGLearner
 from shield_data.training.agents.registry import make_learner
-from shield_data.training.data.replay import PrioritizedReplay, UniformReplay
+from shield_data.training.data.replay import PrioritizedReplay, ReplayConfig, UniformReplay
 
 jax_ddpg = pytest.importorskip("shield_data.training.agents.ddpg_jax")
 
@@ -185,3 +187,37 @@ def test_jax_is_the_default_and_a_run_recorded_before_it_resumes_with_torch(tmp_
     del old["ddpg"]["backend"]
     assert TrainConfig.from_json(old).ddpg.backend == "torch"
     assert TrainConfig.from_json(cfg.to_json()).ddpg.backend == "jax"
+
+
+def test_ddpg_with_a_demo_fraction_samples_symmetrically_on_the_packed_path(dataset, tmp_path) -> None:
+    """``--ddpg.demo-fraction``: the run's replay is symmetric (the corrections on the demonstrations' side
+    with ``bc_corrections``), and the JAX learner takes its packed rows: the same weights as the torch
+    learner on the same draws."""
+    from shield_data.training.config import TrainConfig
+    from shield_data.training.data.replay import SymmetricReplay
+    from shield_data.training.system.parts import make_replay
+
+    for corr, side in ((False, {int(ActionSource.DEMO)}), (True, {int(ActionSource.DEMO), int(ActionSource.CORRECTION)})):
+        cfg = TrainConfig.from_flat({"out": tmp_path / f"r{corr}", "demos": False, "offline_steps": 0,
+                                     "ddpg": DDPGConfig(demo_fraction=0.25, bc_weight=1.0, bc_corrections=corr)})
+        rb = make_replay(cfg, 4, 2)
+        assert isinstance(rb, SymmetricReplay) and set(rb._demo_sources.tolist()) == side
+    with pytest.raises(ConfigError, match="demo_fraction"):
+        DDPGConfig(demo_fraction=1.0)
+    with pytest.raises(ConfigError, match="replay.prioritized"):
+        TrainConfig.from_flat({"out": tmp_path / "p", "demos": False, "offline_steps": 0,
+                               "replay": ReplayConfig(prioritized=True), "ddpg": DDPGConfig(demo_fraction=0.25)})
+    torch.set_num_threads(1)
+    sym = SymmetricReplay(UniformReplay(len(schema.STATE_NAMES), len(schema.ACTION_NAMES_XYZRZ), gamma=0.99,
+                                        n_step=10), 0.5)
+    for p in dataset.logs.paths:  # each episode twice: as a demonstration, and as the agent's
+        ep = read_episode(p)
+        for src in (ActionSource.DEMO, ActionSource.AGENT):
+            sym.add_episode(ep.state(), ep.action, ep.reward, bool(ep.terminated[-1]),
+                            np.full(len(ep.action), src, np.int8))
+    ref, fast = _pair(demo_fraction=0.5, bc_weight=1.0, bc_filter=False)
+    ref.run(sym, 10)
+    fast.run(sym, 10)
+    assert fast.steps == ref.steps == 10
+    for k, a in ref.actor.state_dict().items():
+        np.testing.assert_allclose(fast.actor.state_dict()[k], a, atol=2e-4, err_msg=k)

@@ -101,6 +101,26 @@ def test_symmetric_sampler_splits_demo_and_online_rows_half_and_half() -> None:
     assert (src[:32] == ActionSource.DEMO).all() and (src[32:] != ActionSource.DEMO).all()
 
 
+def test_symmetric_sampler_puts_the_named_sources_on_the_demo_side_and_packs_the_same_draw() -> None:
+    """``demo_sources`` (HIL-SERL's corrections beside the demonstrations) and ``sample_rows``: the packed rows
+    of the very rows ``sample`` draws from the same generator state, at the inner replay's ``columns``."""
+    sym = SymmetricReplay(UniformReplay(OBS_DIM, ACT_DIM, gamma=0.9, n_step=3), 0.25,
+                          (ActionSource.DEMO, ActionSource.CORRECTION))
+    replay(episodes=6, demos=1, rb=sym)
+    T = 4
+    sym.add_episode(np.ones((T + 1, OBS_DIM), np.float32), np.zeros((T, ACT_DIM), np.float32),
+                    np.zeros(T, np.float32), False, np.full(T, ActionSource.CORRECTION, np.int8))
+    src = sym.sample(np.random.default_rng(1), 64)["source"].numpy()
+    assert np.isin(src[:16], [ActionSource.DEMO, ActionSource.CORRECTION]).all()
+    assert (src[16:] == ActionSource.AGENT).all()
+    assert (src[:16] == ActionSource.CORRECTION).any()  # 4 of the side's 16 rows: drawn in 16 with p ~ 0.99
+    batch, rows = sym.sample(np.random.default_rng(2), 32), sym.sample_rows(np.random.default_rng(2), 32)
+    assert sym.columns == sym.inner.columns
+    for f, c in sym.columns.items():
+        got = rows[:, c]
+        assert np.array_equal(got, batch[f].numpy().astype(got.dtype)), f
+
+
 def test_symmetric_sampler_is_uniform_while_one_side_is_empty() -> None:
     only_demos = SymmetricReplay(UniformReplay(OBS_DIM, ACT_DIM, gamma=0.9, n_step=3))
     only_demos.add_episode(np.zeros((5, OBS_DIM), np.float32), np.zeros((4, ACT_DIM), np.float32),
