@@ -6,6 +6,8 @@ budget, the protocol's options) -> ``eval`` on held-out seeds (never the trainin
 the spiral and a straight plunge on the same episodes, and a diagnosis of the run:
 
 - ``levels``: online episodes and successes per curriculum level, with the critic loss and Q there;
+- ``blocks``: the final level's online successes by blocks of 200 online episodes, with the BC term's weight
+  at each block's end and its mean loss (how far the actor has moved from the demonstrations' actions);
 - ``q_vs_return``: the run's final critic on the first ``--diagnose-episodes`` held-out episodes,
   Q(s_t, a_t) against the discounted return the episode actually got (sparse reward: gamma^(T-1-t) on a
   success, 0 otherwise), and Q at the first state of successes against failures;
@@ -124,7 +126,17 @@ def level_books(run: pathlib.Path) -> dict[str, Any]:
             b[f"{'q_mean' if k == 'q' else 'critic_loss'}"] = float(np.mean(v)) if v else None
     offline = [r for r in rows if r.get("phase") == "offline" and r.get("critic_loss") is not None]
     first60 = online[:60]
-    return {"levels": levels, "first_60_online_successes": sum(bool(r["success"]) for r in first60),
+    blocks = []  # the final level's online success by blocks of 200 episodes, beside the BC term's weight and loss
+    final = max((int(k) for k in levels), default=0)
+    for i in range(0, len(online), 200):
+        chunk = online[i:i + 200]
+        fin = [r for r in chunk if r.get("curriculum_level", 0) == final]
+        bc = [float(r["bc_loss"]) for r in chunk if r.get("bc_loss") is not None]
+        blocks.append({"from_episode": i, "final_level_episodes": len(fin),
+                       "final_level_successes": sum(bool(r["success"]) for r in fin),
+                       "learner_steps": chunk[-1].get("learner_steps"), "bc_weight": chunk[-1].get("bc_weight"),
+                       "bc_loss": float(np.mean(bc)) if bc else None})
+    return {"levels": levels, "first_60_online_successes": sum(bool(r["success"]) for r in first60), "blocks": blocks,
             "offline_last": ({k: offline[-1].get(k) for k in ("critic_loss", "q_mean", "learner_steps")}
                              if offline else None),
             "trace": [{k: r.get(k) for k in ("episode", "cpu_s", "curriculum_level", "recent_success", "q_mean",
