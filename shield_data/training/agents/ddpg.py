@@ -58,8 +58,9 @@ class DDPGConfig:
             update); None: constant. The demos anchor the actor while the critic is poor, then let the critic
             take over.
         bc_floor: what the halving BC weight decays to instead of 0 (its excess over the floor halves every
-            half-life): the demos keep anchoring the actor after the critic has taken over. Needs
-            ``bc_half_life``, and at most ``bc_weight``.
+            half-life): the demos keep anchoring the actor after the critic has taken over. No effect without
+            a half-life; a floor above ``bc_weight`` is ``bc_weight`` (so ``--ddpg.bc-weight 0`` still turns BC
+            off).
         bc_corrections: clone the corrector's steps too, beside the demonstrations' (HIL-SERL puts a
             person's corrections into the demonstration share).
         demo_fraction: share of each minibatch drawn from the demonstration rows (and the corrections',
@@ -112,7 +113,7 @@ class DDPGConfig:
         for f in ("actor_lr", "critic_lr"):
             if not getattr(self, f) > 0:
                 raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be > 0")
-        for f in ("n_step_weight", "weight_decay", "exploration_noise", "bc_weight"):
+        for f in ("n_step_weight", "weight_decay", "exploration_noise", "bc_weight", "bc_floor"):
             if not getattr(self, f) >= 0:
                 raise ConfigError(f"ddpg.{f}", getattr(self, f), "must be >= 0")
         if self.target_bounds is not None:
@@ -124,20 +125,18 @@ class DDPGConfig:
             raise ConfigError("ddpg.backend", self.backend, f"unknown; known: {', '.join(BACKENDS)}")
         if self.bc_half_life is not None and self.bc_half_life < 1:
             raise ConfigError("ddpg.bc_half_life", self.bc_half_life, "must be >= 1 update (or None: constant)")
-        if self.bc_floor != 0.0 and (self.bc_half_life is None or not 0 <= self.bc_floor <= self.bc_weight):
-            raise ConfigError("ddpg.bc_floor", self.bc_floor,
-                              "needs --ddpg.bc-half-life and 0 <= floor <= --ddpg.bc-weight")
         if self.demo_fraction is not None and not 0 < self.demo_fraction < 1:
             raise ConfigError("ddpg.demo_fraction", self.demo_fraction, "must be in (0, 1) (or None: uniform)")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ConfigError("ddpg.grad_clip", self.grad_clip, "must be > 0 (or None: off)")
 
     def bc_weight_at(self, steps: int) -> float:
-        """The BC term's weight after ``steps`` learner updates: ``bc_weight``, halving every ``bc_half_life``
-        updates toward ``bc_floor`` where a half-life is set."""
+        """The BC term's weight after ``steps`` learner updates: ``bc_weight``, its excess over ``bc_floor``
+        (at most ``bc_weight``) halving every ``bc_half_life`` updates where a half-life is set."""
         if self.bc_half_life is None:
             return self.bc_weight
-        return self.bc_floor + (self.bc_weight - self.bc_floor) * 0.5 ** (steps / self.bc_half_life)
+        floor = min(self.bc_floor, self.bc_weight)
+        return floor + (self.bc_weight - floor) * 0.5 ** (steps / self.bc_half_life)
 
 
 class DDPGLearner(LearnerBase):

@@ -218,10 +218,11 @@ def test_the_bc_weight_halves_toward_its_floor(demo_replay) -> None:
     weights = [learner.run(demo_replay, 1)["bc_weight"] for _ in range(5)]
     assert weights == pytest.approx([9.0, 1.0 + 8.0 * 0.5 ** 0.5, 5.0, 1.0 + 8.0 * 0.5 ** 1.5, 3.0])
     assert DDPGConfig(bc_weight=9.0, bc_half_life=2, bc_floor=1.0).bc_weight_at(10**6) == pytest.approx(1.0)
-    for bad in ({"bc_weight": 9.0, "bc_floor": 1.0}, {"bc_weight": 1.0, "bc_half_life": 2, "bc_floor": 2.0},
-                {"bc_weight": 1.0, "bc_half_life": 2, "bc_floor": -0.5}):
-        with pytest.raises(ConfigError, match="bc_floor"):
-            DDPGConfig(**bad)
+    # each of BC's defaults stays one flag to undo under a floor: no BC, and a constant weight
+    assert DDPGConfig(bc_weight=0.0, bc_half_life=2, bc_floor=1.0).bc_weight_at(0) == 0.0
+    assert DDPGConfig(bc_weight=9.0, bc_half_life=None, bc_floor=1.0).bc_weight_at(10**6) == 9.0
+    with pytest.raises(ConfigError, match="bc_floor"):
+        DDPGConfig(bc_weight=1.0, bc_half_life=2, bc_floor=-0.5)
 
 
 def test_a_critic_ensemble_learns_each_head_on_the_clipped_double_q_target(demo_replay) -> None:
