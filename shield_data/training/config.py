@@ -35,10 +35,10 @@ from shield_data.training.agents.sac import RLPDConfig, SACConfig
 from shield_data.training.data.features import FRAMES, WrenchConditioning
 from shield_data.training.data.replay import ReplayConfig
 
-DEFAULT_DDPG = DDPGConfig(hidden=(128, 128), bc_weight=10.0, bc_filter=False, bc_half_life=20_000, bc_floor=1.0)
+DEFAULT_DDPG = DDPGConfig(hidden=(128, 128), bc_weight=10.0, bc_filter=False, bc_half_life=20_000)
 """``train``'s learner: DDPG at 128x128 (twice the updates per CPU second of 256x256) with the demonstrations
-cloned, unfiltered, at weight 10 whose excess over 1 halves every 20,000 updates (issue 20's ablations,
-``docs/training.md``).
+cloned, unfiltered, at weight 10 halving every 20,000 updates (issue 20's ablations, ``docs/training.md``; a
+floor under the halving weight, ``--ddpg.bc-floor``, was measured and left out).
 ``DDPGConfig()`` itself stays plain DDPG (no BC), as a run recorded before these defaults reads its own."""
 DEFAULT_WRENCH = WrenchConditioning(tare=True, ema=0.5)
 """``train``'s wrench conditioning where the modality observes the wrench: tared at reset, EMA 0.5."""
