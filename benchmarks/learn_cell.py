@@ -55,7 +55,7 @@ PROTOCOLS["default"] = ""
 protocol (``learn_3mm.py``); HBC adds issue 20's first remedy, unfiltered behaviour cloning of the
 demonstrations at weight 10; HBCT its second, the wrench tared at reset and low-passed; ``default`` is
 ``train``'s defaults since issue 20: HBCT with the BC weight halving every 20,000 updates (the units tagged
-``HBCT-hl20k`` ran it as HBCT + ``--ddpg.bc-half-life 20000``). From fa378e6 to the commit after it the
+``HBCT-hl20k`` ran it as HBCT + ``--ddpg.bc-half-life 20000``). From fa378e6 until 07e1f46 the
 defaults decayed toward a floor of 1 (the unit tagged ``floor1-df25`` ran them); before and since, to 0."""
 LATERAL_TOL = 0.001
 """m: a timed-out plug this close to the hole (x/y) was over it (a jam or a yaw misalignment), else lost."""
