@@ -236,6 +236,15 @@ def summarise_diagnosis(eps: list[dict[str, Any]]) -> dict[str, Any]:
             "failure_max_force_n": mean([e["max_force_n"] for e in fail])}
 
 
+def spiral_file(spec: str) -> str:
+    """The baseline file of a spiral spec: ``eval_spiral.json`` for the task's tuning, else keyed by the spec."""
+    if spec == "spiral":
+        return "eval_spiral.json"
+    import hashlib
+
+    return f"eval_spiral_{hashlib.sha1(spec.encode()).hexdigest()[:10]}.json"
+
+
 # ----------------------------------------------------------------------------------------------- one unit
 def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, seed: int) -> dict[str, Any]:
     from shield_data.cli import main as cli
@@ -283,11 +292,11 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
         args.out / "baselines" / f"{args.task}_{cell}_eps{args.epsilon_mm:g}mm_seed{seed}_n{args.eval_episodes}_{tree}")
     base.mkdir(parents=True, exist_ok=True)
     evals = {}
-    for pol, n in ((str(run), args.eval_episodes), ("spiral", args.eval_episodes)):
+    for pol in (str(run), "spiral", *args.spirals):
         key = "policy" if pol == str(run) else pol
-        ev = work / "eval_policy.json" if key == "policy" else base / "eval_spiral.json"
+        ev = work / "eval_policy.json" if key == "policy" else base / spiral_file(pol)
         if not ev.exists():
-            assert cli(["eval", "--policy", pol, "--episodes", str(n), "--seed", str(EVAL_SEED + seed),
+            assert cli(["eval", "--policy", pol, "--episodes", str(args.eval_episodes), "--seed", str(EVAL_SEED + seed),
                         "--out", str(ev), *common]) == 0
         r = json.loads(ev.read_text())
         evals[key] = r
@@ -313,8 +322,10 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
         return {"k": r["successes"], "n": r["episodes"], "wilson95": r["wilson95"],
                 "time_mean_s": r["insertion_time_s"]["mean"]}
 
-    # spiral and policy on the same episodes: the episodes each solved, paired
-    both = [(p["success"], s["success"]) for p, s in zip(per, evals["spiral"]["per_episode"])]
+    def paired(spiral: str) -> dict[str, int]:  # a spiral and the policy on the same episodes: who solved which
+        both = [(p["success"], s["success"]) for p, s in zip(per, evals[spiral]["per_episode"])]
+        return {"policy_only": sum(p and not s for p, s in both), "spiral_only": sum(s and not p for p, s in both)}
+
     result = {
         "code": code_version(),
         "unit": name, "task": args.task, "robot": robot, "sensor_noise": noise, "yaw_deg": yaw_deg,
@@ -322,7 +333,8 @@ def run_unit(args: argparse.Namespace, robot: str, noise: bool, yaw_deg: float, 
         "train_options": train_opts, "cpu_minutes": args.cpu_minutes, "demos": args.demos,
         "demo_policy": args.demo_policy, "eval_seed": EVAL_SEED + seed,
         "policy": row(evals["policy"]), "spiral": row(evals["spiral"]),
-        "paired": {"policy_only": sum(p and not s for p, s in both), "spiral_only": sum(s and not p for p, s in both)},
+        "paired": paired("spiral"),
+        "spirals": {sp: {**row(evals[sp]), "paired": paired(sp)} for sp in args.spirals},
         "plunge": {"k": int(sum(plunge)), "n": n_plunge, "wilson95": list(wilson_interval(int(sum(plunge)), n_plunge))},
         "train": {k: summary.get(k) for k in ("cpu_s", "wall_s", "online_episodes", "env_steps", "stop_reason",
                                               "selected_actor", "corrections")},
@@ -346,6 +358,9 @@ def report(r: dict[str, Any]) -> None:
     print(f"{u}_success: {p['k']}/{p['n']} = {p['k'] / p['n']:.4f} [{p['wilson95'][0]:.4f}, {p['wilson95'][1]:.4f}]")
     print(f"{u}_time_s: {p['time_mean_s'] if p['time_mean_s'] is None else round(p['time_mean_s'], 3)}")
     print(f"{u}_spiral: {s['k']}/{s['n']} = {s['k'] / s['n']:.4f}  time_s {s['time_mean_s']:.3f}")
+    for sp, x in r.get("spirals", {}).items():
+        print(f"{u}_spiral[{sp}]: {x['k']}/{x['n']} = {x['k'] / x['n']:.4f}  time_s {x['time_mean_s']:.3f}  "
+              f"paired policy-only {x['paired']['policy_only']} spiral-only {x['paired']['spiral_only']}")
     print(f"{u}_plunge: {pl['k']}/{pl['n']}")
     print(f"{u}_cpu_s: {r['train']['cpu_s']:.0f} (ratio {r['cpu_ratio']:.3f})")
     d = r["diagnosis_failures"]
@@ -373,7 +388,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--factorial", action="store_true", help="all 8 robot x noise x yaw cells, seed by seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--demos", type=int, default=25)
-    ap.add_argument("--demo-policy", default="spiral")
+    ap.add_argument("--demo-policy", default="spiral",
+                    help="the demonstrations' policy: spiral, scripted, or either with overrides (spiral:pitch=0.0007)")
+    ap.add_argument("--spirals", nargs="*", default=[],
+                    help="more spiral specs (spiral:key=value,...) evaluated on the same held-out episodes")
     ap.add_argument("--cpu-minutes", type=float, default=15.0)
     ap.add_argument("--eval-episodes", type=int, default=500)
     ap.add_argument("--diagnose-episodes", type=int, default=100)

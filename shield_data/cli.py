@@ -58,7 +58,8 @@ class CollectConfig:
     task: str
     """task name, e.g. nist-usb (the registry: sim_collect.tasks)."""
     policy: str
-    """scripted | spiral | a training run directory."""
+    """scripted | spiral | a training run directory; a shipped policy takes overrides of its config's fields
+    after a colon, e.g. spiral:pitch=0.0007,spiral_speed=0.015,max_radius=0.006."""
     episodes: int
     """number of episodes."""
     out: pathlib.Path
@@ -262,13 +263,13 @@ def _episode_setup(cfg: CollectConfig | EvalConfig, *, modality: str | None = No
                    camera: bool | None = None) -> Any:
     """The ``EpisodeSetup`` worker processes build the env and policy from: the config's own fields."""
     from shield_data.sim_collect.collector import EpisodeSetup
-    from shield_data.sim_collect.policies import SCRIPTED_POLICIES
+    from shield_data.sim_collect.policies import is_scripted
     from shield_data.training.acting.policy import resolve_policy
 
     return EpisodeSetup(task=cfg.task, policy=cfg.policy, epsilon=None if cfg.epsilon is None else tuple(cfg.epsilon),
                         modality=modality, robot=cfg.robot, condition=cfg.condition, camera=camera,
                         sensor_noise=cfg.sensor_noise,
-                        policy_loader=None if cfg.policy in SCRIPTED_POLICIES else resolve_policy)
+                        policy_loader=None if is_scripted(cfg.policy) else resolve_policy)
 
 
 def cmd_collect(cfg: CollectConfig) -> int:

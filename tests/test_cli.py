@@ -197,6 +197,21 @@ def test_eval_baselines(policy, tmp_path, capsys) -> None:
     assert len(list_episode_logs(tmp_path / "logs")) == 3
 
 
+def test_eval_and_collect_take_a_spiral_spec(tmp_path, capsys) -> None:
+    spec = "spiral:pitch=0.0007,spiral_speed=0.015,max_radius=0.006"
+    out = tmp_path / "RESULTS.json"
+    ok(capsys, "eval", "--policy", spec, "--episodes", 2, "--seed", 2, "--out", out)
+    assert json.loads(out.read_text())["policy"] == spec
+    ok(capsys, "collect", "--task", "nist-usb", "--policy", spec, "--episodes", 1, "--out", tmp_path / "logs",
+       "--workers", 1)
+    assert len(list_episode_logs(tmp_path / "logs")) == 1
+    for verb, flag in (("eval", "--out"), ("collect", "--out")):
+        rc, _, err = run(capsys, verb, "--task", "nist-usb", "--policy", "spiral:pich=0.001", "--episodes", 1, flag,
+                         tmp_path / verb)
+        assert rc == 2 and "'pich=0.001'" in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / verb).exists()
+
+
 def test_view_log_and_dataset(scripted_logs, dataset, tmp_path, capsys) -> None:
     out = ok(capsys, "view", scripted_logs.paths[0], "--save", tmp_path / "log.rrd")
     assert "recording:" in out and f"({scripted_logs.results[0].steps} steps)" in out

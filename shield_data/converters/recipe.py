@@ -30,7 +30,7 @@ from typing import Any
 
 from shield_data.errors import ConfigError, DatasetError
 from shield_data.progress import ProgressSink
-from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, make_scripted_policy
+from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, is_scripted, make_scripted_policy
 from shield_data.sim_collect.tasks import TaskSpec
 
 PolicyResolver = Callable[[str, TaskSpec], tuple[Policy, str]]
@@ -131,7 +131,7 @@ def logs_dir(recipe: Recipe) -> pathlib.Path:
 
 def shipped_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
     """The default :data:`PolicyResolver`: the shipped seeded policies (``scripted``, ``spiral``) only."""
-    if spec not in SCRIPTED_POLICIES:
+    if not is_scripted(spec):
         raise ConfigError("collect.policy", spec, f"this build resolves only {list(SCRIPTED_POLICIES)}; pass a "
                                                   "resolver for run directories (shield-data build does)")
     return make_scripted_policy(spec, task), spec

@@ -21,7 +21,7 @@ from shield_data.logs import EpisodeBuffer, EpisodeSink, EpisodeWriter, FanOutSi
 from shield_data.progress import ProgressSink, StageAdvanced, StageFinished, StageStarted, emit
 from shield_data.sim_collect.env import InsertionEnv
 from shield_data.sim_collect.observation import CAMERA_NAME
-from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, make_scripted_policy
+from shield_data.sim_collect.policies import SCRIPTED_POLICIES, Policy, is_scripted, make_scripted_policy
 from shield_data.sim_collect.tasks import TaskSpec, get_task
 
 LOG_CHUNK_BYTES = 32 * 1024
@@ -84,7 +84,7 @@ class EpisodeSetup:
     policy_loader: Callable[[str, TaskSpec], tuple[Policy, str]] | None = None
 
     def __post_init__(self) -> None:
-        if self.policy_loader is None and self.policy not in SCRIPTED_POLICIES:
+        if self.policy_loader is None and not is_scripted(self.policy):
             raise ConfigError("policy", self.policy, f"needs a policy_loader (not one of {SCRIPTED_POLICIES})")
 
     def build(self) -> tuple[InsertionEnv, Policy]:

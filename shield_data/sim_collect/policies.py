@@ -366,22 +366,69 @@ class SpiralSearch:
 
 
 SCRIPTED_POLICIES = ("scripted", "spiral")
-"""Names :func:`make_scripted_policy` knows (the CLI's ``--policy`` values besides run directories)."""
+"""Names :func:`make_scripted_policy` knows (the CLI's ``--policy`` values besides run directories); each
+takes field overrides of its config after a colon, ``spiral:pitch=0.0007,spiral_speed=0.015``."""
 
 
-def make_scripted_policy(name: str, task_spec: Any) -> Policy:
-    """The shipped policy of this name, parameterised by the task's speeds and its tuning data
-    (``TaskSpec.demo`` / ``TaskSpec.spiral``: field overrides of the policy's config)."""
+_ENV_FIELDS = ("max_lin_speed", "max_rot_speed", "control_hz")
+"""Config fields that state what the env's actions mean: the task sets them, a spec may not."""
+
+
+def is_scripted(spec: str) -> bool:
+    """Whether ``spec`` names a shipped policy (``scripted``, ``spiral``, either with overrides)."""
+    return spec.partition(":")[0] in SCRIPTED_POLICIES
+
+
+def _scalar(spec: str, key: str, text: str, default: object) -> object:
+    """One override's value, of its field's default's type (a number, a bool or None)."""
+    low = text.strip().lower()
+    if low == "none":
+        return None
+    if isinstance(default, bool):
+        if low not in ("true", "false"):
+            raise ConfigError("--policy", spec, f"{key}={text!r}: must be true or false")
+        return low == "true"
+    if default is not None and not isinstance(default, (int, float)):
+        raise ConfigError("--policy", spec, f"{key} is not a scalar field; it cannot be set here")
+    try:
+        return int(text) if isinstance(default, int) else float(text)
+    except ValueError:
+        raise ConfigError("--policy", spec, f"{key}={text!r}: must be a number") from None
+
+
+def parse_scripted(spec: str) -> tuple[str, dict[str, object]]:
+    """``name[:key=value,...]`` -> (name, the overrides of its config's fields), refusing unknown fields."""
+    name, _, rest = spec.partition(":")
+    if name not in SCRIPTED_POLICIES:
+        raise ConfigError("--policy", spec, f"not a shipped policy (one of {list(SCRIPTED_POLICIES)})")
+    cls = DemonstratorConfig if name == "scripted" else SpiralConfig
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    over: dict[str, object] = {}
+    for item in filter(None, (x.strip() for x in rest.split(","))):
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or key not in defaults:
+            raise ConfigError("--policy", spec, f"{item!r}: want key=value with a key among {sorted(set(defaults) - set(_ENV_FIELDS))}")
+        if key in _ENV_FIELDS:
+            raise ConfigError("--policy", spec, f"{key} is the env's (the task sets it), not the policy's tuning")
+        over[key] = _scalar(spec, key, text, defaults[key])
+    return name, over
+
+
+def make_scripted_policy(spec: str, task_spec: Any) -> Policy:
+    """The shipped policy ``spec`` names, parameterised by the task's speeds and its tuning data
+    (``TaskSpec.demo`` / ``TaskSpec.spiral``: field overrides of the policy's config), then by the spec's own
+    overrides (:func:`parse_scripted`)."""
+    name, mine = parse_scripted(spec)
     if name == "scripted":
         over = dict(getattr(task_spec, "demo", ()))
         if getattr(task_spec, "motion", None) is not None:
             over.setdefault("track", True)
         if task_spec.control_hz != DemonstratorConfig.control_hz:
             over.setdefault("control_hz", task_spec.control_hz)
-        return ScriptedDemonstrator(DemonstratorConfig(max_lin_speed=task_spec.max_lin_speed,
-                                                       max_rot_speed=task_spec.max_rot_speed, **over))
-    if name == "spiral":
-        over = dict(getattr(task_spec, "spiral", ()))
-        return SpiralSearch(SpiralConfig(max_lin_speed=task_spec.max_lin_speed, control_hz=task_spec.control_hz,
-                                         max_rot_speed=task_spec.max_rot_speed, **over))
-    raise KeyError(name)
+        over.update(mine)
+        return ScriptedDemonstrator(DemonstratorConfig(**{"max_lin_speed": task_spec.max_lin_speed,
+                                                          "max_rot_speed": task_spec.max_rot_speed, **over}))
+    over = {"max_lin_speed": task_spec.max_lin_speed, "control_hz": task_spec.control_hz,
+            "max_rot_speed": task_spec.max_rot_speed, **dict(getattr(task_spec, "spiral", ())), **mine}
+    return SpiralSearch(SpiralConfig(**over))

@@ -42,7 +42,7 @@ class EvalConfig:
     """Evaluation of one policy on one task.
 
     Attributes:
-        policy: ``scripted``, ``spiral`` or a training run directory.
+        policy: ``scripted``, ``spiral`` (either with overrides, ``spiral:pitch=0.0007``) or a run directory.
         task: task name (``nist-usb``).
         episodes: number of evaluation episodes.
         seed: base seed; episode i uses a seed derived from (seed, i).

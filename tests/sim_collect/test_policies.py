@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
+from shield_data.errors import ConfigError
 from shield_data.schema import ActionSource
 from shield_data.sim_collect.collector import episode_seed, run_episode
 from shield_data.sim_collect.policies import (
@@ -12,8 +15,10 @@ from shield_data.sim_collect.policies import (
     ScriptedDemonstrator,
     SpiralConfig,
     SpiralSearch,
+    is_scripted,
     make_scripted_policy,
 )
+from shield_data.sim_collect.tasks import get_task
 
 EPISODES = 20
 SEED = 11  # a run seed none of the other tests collect with
@@ -46,8 +51,47 @@ def test_make_scripted_policy(task) -> None:
     assert demo.cfg.max_lin_speed == task.max_lin_speed
     assert isinstance(spiral, SpiralSearch) and spiral.name == "spiral"
     assert spiral.cfg.control_hz == task.control_hz
-    with pytest.raises(KeyError):
+    with pytest.raises(ConfigError, match="teleop"):
         make_scripted_policy("teleop", task)
+
+
+def test_a_spec_overrides_the_tasks_tuning_field_by_field() -> None:
+    task = get_task("nist-usb")
+    tuned = make_scripted_policy("spiral", task).cfg
+    wide = make_scripted_policy("spiral:pitch=0.0007, spiral_speed=0.015,max_radius=0.006,tare=false", task).cfg
+    assert (wide.pitch, wide.spiral_speed, wide.max_radius, wide.tare) == (0.0007, 0.015, 0.006, False)
+    assert wide.target_force == tuned.target_force == 10.0  # the task's tuning stays where not overridden
+    assert wide.max_lin_speed == task.max_lin_speed
+    assert make_scripted_policy("spiral:stall_force=none", get_task("nist-dsub")).cfg.stall_force is None
+    demo = make_scripted_policy("scripted:settle_steps=5,hole_noise=0.001", task).cfg
+    assert demo.settle_steps == 5 and isinstance(demo.settle_steps, int) and demo.hole_noise == 0.001
+    assert is_scripted("spiral:pitch=0.001") and not is_scripted("runs/spiral") and not is_scripted("spirals")
+
+
+def test_a_wider_faster_spiral_reaches_the_corners_the_tuned_one_cannot() -> None:
+    """The tuned spiral's reach is bound by the 10 s episode (10 mm/s, restart past 5 mm): at a +-4 mm
+    square's corner (5.6 mm out) it times out, where a spec sized to the square inserts."""
+    from shield_data.sim_collect.env import InsertionEnv
+
+    task = get_task("nist-usb")
+    env = InsertionEnv(task, "pose-ft", robot="floating", sensor_noise=False)
+    corner = {"offset": (0.004, 0.004, 0.0, 0.0)}
+    tuned = run_episode(env, make_scripted_policy("spiral", task), seed=1, options=corner)
+    wide = run_episode(env, make_scripted_policy("spiral:pitch=0.0007,spiral_speed=0.015,max_radius=0.006", task),
+                       seed=1, options=corner)
+    assert not tuned.success and tuned.steps == task.max_steps
+    assert wide.success and wide.steps < task.max_steps
+
+
+@pytest.mark.parametrize("spec, why", [
+    ("spiral:foo=1", "'foo=1': want key=value"), ("spiral:pitch", "want key=value"),
+    ("spiral:pitch=wide", "pitch='wide': must be a number"), ("spiral:tare=2", "must be true or false"),
+    ("scripted:hover=0.001", "hover is not a scalar field"), ("spiral:max_lin_speed=1", "is the env's"),
+    ("spiral:pitch=-0.001", "spiral.pitch=-0.001: must be a positive number"),
+])
+def test_a_bad_spec_names_its_field(spec: str, why: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(why)):
+        make_scripted_policy(spec, get_task("nist-usb"))
 
 
 def test_scripted_demonstrator_success_rate(make_env) -> None:

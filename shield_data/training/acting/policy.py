@@ -10,7 +10,7 @@ import torch
 
 from shield_data.errors import ConfigError, PolicyError
 from shield_data.schema import ActionSource
-from shield_data.sim_collect.policies import Policy, make_scripted_policy
+from shield_data.sim_collect.policies import Policy, is_scripted, make_scripted_policy
 from shield_data.sim_collect.tasks import TaskSpec
 from shield_data.training.data.features import FeatureStream, Featurizer, WrenchConditioning
 
@@ -52,8 +52,9 @@ class ActorPolicy:
 
 
 def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
-    """``scripted`` | ``spiral`` | a training run directory -> (policy, policy id for logs)."""
-    if spec in ("scripted", "spiral"):
+    """``scripted`` | ``spiral`` (either with field overrides, ``spiral:pitch=0.0007``) | a training run
+    directory -> (policy, policy id for logs)."""
+    if is_scripted(spec):
         return make_scripted_policy(spec, task), spec
     path = pathlib.Path(spec)
     if not path.exists():
