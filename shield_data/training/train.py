@@ -21,9 +21,9 @@ from shield_data import schema
 from shield_data.errors import ConfigError
 from shield_data.progress import Note, ProgressSink, StopReason, TrainFinished
 from shield_data.sim_collect.tasks import apply_condition, get_task
+from shield_data.training.agents.ddpg import DDPGConfig
 from shield_data.training.config import TrainConfig
 from shield_data.training.data.demos import DemoSource
-from shield_data.training.agents.ddpg import DDPGConfig
 from shield_data.training.data.features import GOAL_NAMES, Featurizer
 from shield_data.training.data.vae import load_vae
 from shield_data.training.model_card import write_model_card
