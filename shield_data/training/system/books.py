@@ -78,6 +78,7 @@ class Books:
             self.runlog.event(Note(f"curriculum: {note}"))
         if at_final:
             self.recent.append(bool(row["success"]))
+            st.recent_steps = [*st.recent_steps, int(row["steps"])][-(self.recent.maxlen or 1):]
 
     def add(self, ep: Episode) -> None:
         """An episode's transitions into the replay (with the camera's frames for image modalities)."""

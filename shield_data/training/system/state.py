@@ -34,6 +34,9 @@ class RunState:
     """the online episodes' own seconds in their actors (rows' ``seconds``), over ``env_steps``"""
     log_seconds: float = 0.0
     """the part of ``episode_seconds`` their MCAP logs took to write"""
+    recent_steps: list[int] = dataclasses.field(default_factory=list)
+    """the env steps of the window's episodes (``recent``'s), the newest last: what a validation of the
+    current policy at the final levels is likely to take"""
     validation_step_s: float | None = None
     """CPU seconds per env step of a validation episode (no corrector, no log), from one calibration episode"""
 

@@ -206,19 +206,31 @@ class Selection:
 
     def reserve_s(self) -> float:
         """CPU seconds the final selection would take if the run stopped now, which the CPU budget keeps for
-        it: ``select``'s candidates, each validated on ``selection`` episodes, at the seconds per episode this
-        run's validations have taken so far; before the first one, at the online episodes' CPU seconds per env
+        it: ``select``'s candidates, each validated on ``selection`` episodes, at the seconds per episode of
+        the run's newest validations that add up to ``selection`` episodes (all of them if fewer: a policy
+        that has learned ends its episodes sooner than the early validations, which ran to the time limit, so
+        the run's whole history would overprice it; a reserve priced low is safe, as ``select`` ends at the
+        budget); before the first one, at the online episodes' CPU seconds per env
         step less their MCAP logs' (a validation runs the same steps unlogged; the corrector's share stays in)
-        times the task's ``max_steps`` (a validation of a policy that still fails runs to the time limit);
+        times the mean length of the success window's episodes (the same noiseless actor at the final levels,
+        which is what a validation runs), or the task's ``max_steps`` before the window has any (a validation
+        of a policy that still fails runs to the time limit);
         before any online episode, at one calibration episode's seconds per step (``step_s``)."""
         if self.shipped or self.cfg.validation_episodes == 0:
             return 0.0
         st = self.state
         timed = [v for v in st.validations if v.get("episodes") and v.get("seconds") is not None]
-        if timed:
-            per_episode = sum(v["seconds"] for v in timed) / sum(v["episodes"] for v in timed)
+        recent: list[dict] = []
+        for v in reversed(timed):  # the newest validations that cover one candidate's selection episodes
+            recent.append(v)
+            if sum(r["episodes"] for r in recent) >= self.cfg.selection:
+                break
+        if recent:
+            per_episode = sum(v["seconds"] for v in recent) / sum(v["episodes"] for v in recent)
         elif st.env_steps > 0 and st.episode_seconds > 0:  # an online step less its log, as a validation runs it
-            per_episode = (st.episode_seconds - st.log_seconds) / st.env_steps * self.parts.task.max_steps
+            steps = (sum(st.recent_steps) / len(st.recent_steps) if st.recent_steps
+                     else self.parts.task.max_steps)
+            per_episode = (st.episode_seconds - st.log_seconds) / st.env_steps * steps
         else:
             per_episode = self.step_s() * self.parts.task.max_steps
         candidates = 1 + (self.best_state is not None) + (self.validated_state is not None)

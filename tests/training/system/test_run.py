@@ -109,7 +109,7 @@ def test_only_episodes_at_the_current_levels_count_for_the_curricula_and_the_win
     receive(3, 1, 0.5)
     assert run.state.episodes == 4 and run.state.env_steps == 20 and list(run.books.recent) == []
     receive(4, 1, 1.0)
-    assert list(run.books.recent) == [True]
+    assert list(run.books.recent) == [True] and run.state.recent_steps == [5]
 
 
 def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path, monkeypatch) -> None:
@@ -134,9 +134,19 @@ def test_the_cpu_budget_keeps_the_final_selections_validation_inside_it(tmp_path
     # validation step), times a timed-out episode's steps
     run.state.env_steps, run.state.episode_seconds, run.state.log_seconds = 1000, 0.05, 0.02
     assert run.selection.reserve_s() == pytest.approx(200 * 0.03 / 1000 * max_steps)
+    run.state.recent_steps = [60, 80, 100]  # the success window's episodes: a validation's likely length
+    assert run.selection.reserve_s() == pytest.approx(200 * 0.03 / 1000 * 80)
+    run.state.recent_steps = []
     run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
                              {"successes": 10, "episodes": 50, "seconds": 1.5}]  # 0.02 s an episode
     assert run.selection.reserve_s() == pytest.approx(200 * 0.02)  # the last weights only
+    # priced by the newest validations that cover the selection's 200 episodes, not the run's whole history
+    run.state.validations = [{"successes": 0, "episodes": 200, "seconds": 20.0},
+                             {"successes": 150, "episodes": 150, "seconds": 1.5},
+                             {"successes": 60, "episodes": 60, "seconds": 0.9}]
+    assert run.selection.reserve_s() == pytest.approx(200 * 2.4 / 210)
+    run.state.validations = [{"successes": 40, "episodes": 50, "seconds": 0.5},
+                             {"successes": 10, "episodes": 50, "seconds": 1.5}]
     assert not run.done()  # 50 + 4 <= 60
     run.selection.best_state = run.selection.validated_state = {"w": torch.ones(2)}
     assert run.selection.reserve_s() == pytest.approx(3 * 200 * 0.02)
