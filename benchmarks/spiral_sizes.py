@@ -17,11 +17,14 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import functools
 import json
 import math
 import pathlib
 import sys
 import time
+
+from learn_3mm import Plunge  # the straight plunge, as learn_3mm and learn_cell run it
 
 SPECS = {
     "tuned": "spiral",
@@ -46,14 +49,7 @@ def run_one(job: tuple[str, float, str, int, str]) -> dict:
     env = InsertionEnv(task, "pose-ft", robot=robot, sensor_noise=True)
     spec = SPECS.get(key, key)
     t0 = time.process_time()
-    if key == "plunge":
-        sys.path.insert(0, str(pathlib.Path(__file__).parent))
-        from learn_3mm import Plunge
-
-        make = Plunge
-    else:
-        def make():  # noqa: E306
-            return make_scripted_policy(spec, task)
+    make = Plunge if key == "plunge" else functools.partial(make_scripted_policy, spec, task)
     res = [run_episode(env, make(), seed=episode_seed(PROBE_SEED, i)) for i in range(n)]
     k = sum(r.success for r in res)
     times = [r.steps / task.control_hz for r in res if r.success]
@@ -83,7 +79,9 @@ def main(argv: list[str] | None = None) -> int:
         lo, hi = r["wilson95"]
         print(f"{r['epsilon_mm']:g}mm.{r['policy']}.success: {r['k']}/{r['n']} [{100 * lo:.1f}, {100 * hi:.1f}] %  {t}")
     if args.out is not None:
-        args.out.write_text(json.dumps({"task": args.task, "robot": args.robot, "sensor_noise": True, "yaw_deg": 2.0,
+        from shield_data.files import write_atomic
+
+        write_atomic(args.out, json.dumps({"task": args.task, "robot": args.robot, "sensor_noise": True, "yaw_deg": 2.0,
                                         "probe_seed": PROBE_SEED, "rows": rows}, indent=1))
     at4 = {r["policy"]: r["k"] / r["n"] for r in rows if r["epsilon_mm"] == 4.0}
     sized = [v for k, v in at4.items() if k not in ("tuned", "plunge")]
