@@ -34,6 +34,7 @@ from shield_data.training.agents.registry import ALGOS, LearnerConfig
 from shield_data.training.agents.sac import RLPDConfig, SACConfig
 from shield_data.training.data.features import FRAMES, WrenchConditioning
 from shield_data.training.data.replay import ReplayConfig
+from shield_data.training.data.residual import ResidualConfig
 
 DEFAULT_DDPG = DDPGConfig(hidden=(128, 128), bc_weight=10.0, bc_filter=False, bc_half_life=20_000)
 """``train``'s learner: DDPG at 128x128 (twice the updates per CPU second of 256x256) with the demonstrations
@@ -219,6 +220,9 @@ class TrainConfig:
             (``--wrench.tare``), low-passed (``--wrench.ema``), with a short history (``--wrench.history``).
             By default tared and EMA 0.5 where the modality observes the wrench (``DEFAULT_WRENCH``); off where
             it does not. An explicit conditioning needs a modality that observes the wrench.
+        residual: residual learning on the task's spiral search (``data.residual``): ``--residual.base spiral``
+            (or a spec with overrides) applies the spiral's action plus ``--residual.scale`` times the
+            network's, and the networks also see the spiral's action and progress; off by default.
         task: sim task for the online phase.
         modality: observation spec the networks see (``observation.MODALITIES``); None: the task's.
         condition: test condition of the online phase (``tasks.CONDITIONS``).
@@ -255,6 +259,7 @@ class TrainConfig:
     demos: bool = True
     obs_frame: str = "reset"
     wrench: WrenchConditioning = dataclasses.field(default_factory=lambda: DEFAULT_WRENCH)
+    residual: ResidualConfig = dataclasses.field(default_factory=ResidualConfig)
     task: str = "nist-usb"
     modality: str | None = None
     condition: str = "perturbation"
@@ -399,6 +404,7 @@ class TrainConfig:
         d["replay"] = ReplayConfig(**d.get("replay", {}))
         d["curriculum"] = CurriculumConfig(**d["curriculum"])
         d["wrench"] = WrenchConditioning.from_json(d.get("wrench"))  # runs from before it had none
+        d["residual"] = ResidualConfig.from_json(d.get("residual"))  # runs from before residuals: off
         if d.get("epsilon") is not None:
             d["epsilon"] = tuple(d["epsilon"])
         d["resume"] = None

@@ -25,6 +25,7 @@ from shield_data.training.agents.ddpg import DDPGConfig
 from shield_data.training.config import TrainConfig
 from shield_data.training.data.demos import DemoSource
 from shield_data.training.data.features import GOAL_NAMES, Featurizer
+from shield_data.training.data.residual import ResidualBase
 from shield_data.training.data.vae import load_vae
 from shield_data.training.model_card import write_model_card
 from shield_data.training.run_dir import RunDir
@@ -71,6 +72,7 @@ def _run_record(cfg: TrainConfig, demos: DemoSource, featurizer: Featurizer) -> 
             "modality": cfg.modality, "robot": cfg.robot, "obs_indices": featurizer.indices,
             "obs_scale": featurizer.scale, "obs_names": featurizer.names, "obs_frame": featurizer.frame,
             "obs_origin": featurizer.origin, "obs_wrench": dataclasses.asdict(featurizer.wrench),
+            "obs_residual": None if featurizer.residual is None else featurizer.residual.to_json(),
             "critic_privileged": GOAL_NAMES if featurizer.privileged else [], "vae": "vae" if cfg.vae is not None else None,
             "action_names": demos.action_names, "state_names": schema.STATE_NAMES, "demos": demos.describe(),
             "train": cfg.to_json()}
@@ -98,7 +100,8 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     vae = None if cfg.vae is None else load_vae(run_dir.vae if resuming else cfg.vae)
     featurizer = Featurizer(cfg.modality, vae, frame=cfg.obs_frame,
                             origin=obs_origin(cfg) if cfg.obs_frame == "base" else None, wrench=cfg.wrench,
-                            privileged=isinstance(cfg.learner, DDPGConfig) and cfg.learner.asymmetric)
+                            privileged=isinstance(cfg.learner, DDPGConfig) and cfg.learner.asymmetric,
+                            residual=ResidualBase(cfg.residual, cfg.task) if cfg.residual.on else None)
     if cfg.demos:
         demos = DemoSource.open(dataset=cfg.dataset, repo_id=cfg.repo_id, feature_map=cfg.feature_map,
                                 camera=cfg.camera if featurizer.image else None, modality=cfg.modality)
@@ -117,6 +120,9 @@ def train(cfg: TrainConfig, *, progress: ProgressSink | None = None) -> dict[str
     if featurizer.privileged and not demos.offline_only and apply_condition(task, cfg.condition).motion is not None:
         raise ConfigError("ddpg.asymmetric", True, f"task {task.name} ({cfg.condition}) moves its socket: the "
                                                    "asymmetric critic's goal is one pose per episode")
+    if featurizer.residual is not None and list(demos.action_names) != schema.ACTION_NAMES_XYZRZ:
+        raise ConfigError("residual.base", cfg.residual.base, f"the spiral commands {schema.ACTION_NAMES_XYZRZ}, "
+                                                              f"the dataset's actions are {list(demos.action_names)}")
     parts = build_parts(cfg, demos, featurizer, task)
     run_dir.root.mkdir(parents=True, exist_ok=True)
     if cfg.vae is not None and not resuming:  # the run carries its frozen encoder, so eval needs nothing else

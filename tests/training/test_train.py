@@ -163,3 +163,26 @@ def test_a_conditioned_wrench_run_on_the_realistic_cell_records_it_for_eval_and_
     policy, _ = resolve_policy(str(tmp_path / "run"), get_task("nist-usb"))
     assert policy.featurizer.wrench == wrench and policy.featurizer.dim == 30
     assert TrainConfig.from_json({**recorded["train"], "out": str(tmp_path / "run")}).wrench == wrench
+
+
+def test_a_residual_run_records_its_base_for_eval_and_resume(dataset, tmp_path) -> None:
+    """``--residual.base spiral:...``: the networks see the spiral's 8 columns too, the run records its base,
+    eval's actor acts on top of the same spiral, and a resumed run reads it back."""
+    from shield_data.sim_collect.tasks import get_task
+    from shield_data.training.acting.policy import resolve_policy
+    from shield_data.training.data.residual import COLUMNS, ResidualConfig
+
+    residual = ResidualConfig("spiral:pitch=0.0007", scale=0.25)
+    cfg = TrainConfig(dataset=dataset.root, repo_id=dataset.repo_id, out=tmp_path / "run", residual=residual,
+                      system=SystemConfig(sync=True), validation=ValidationConfig(validation_episodes=0),
+                      budget=BudgetConfig(offline_steps=2, online_episodes=1))
+    train(cfg)
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert recorded["obs_residual"] == {"base": "spiral:pitch=0.0007", "scale": 0.25, "task": "nist-usb"}
+    assert recorded["obs_names"][-len(COLUMNS):] == COLUMNS and len(recorded["obs_indices"]) == 18 + len(COLUMNS)
+    policy, _ = resolve_policy(str(tmp_path / "run"), get_task("nist-usb"))
+    assert policy.featurizer.residual is not None and policy.featurizer.residual.cfg == residual
+    assert TrainConfig.from_json({**recorded["train"], "out": str(tmp_path / "run")}).residual == residual
+    plain = json.loads((tmp_path / "run" / "config.json").read_text())["train"]
+    plain.pop("residual")  # a run from before residuals: off
+    assert not TrainConfig.from_json({**plain, "out": str(tmp_path / "run")}).residual.on

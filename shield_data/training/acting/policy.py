@@ -13,11 +13,13 @@ from shield_data.schema import ActionSource
 from shield_data.sim_collect.policies import Policy, is_scripted, make_scripted_policy
 from shield_data.sim_collect.tasks import TaskSpec
 from shield_data.training.data.features import FeatureStream, Featurizer, WrenchConditioning
+from shield_data.training.data.residual import ResidualBase
 
 
 class ActorPolicy:
     """Deterministic actor on the featurizer's row of ``info["state"]`` (+ ``info["image"]`` for image
-    modalities); its encoder picks the modality's parts.
+    modalities); its encoder picks the modality's parts. A residual featurizer's actor acts on top of its base
+    controller (``data.residual``): the action returned, and logged, is the one applied.
 
     ``modality`` is the observation spec the env must run with (so image modalities render the camera).
     """
@@ -48,6 +50,8 @@ class ActorPolicy:
         a = self.actor(torch.from_numpy(state)).numpy()
         if self.noise > 0 and self._rng is not None:
             a = np.clip(a + self._rng.normal(0.0, self.noise, a.shape), -1.0, 1.0).astype(np.float32)
+        if self.featurizer is not None and self.featurizer.residual is not None:  # the base's action + the network's
+            a = self.featurizer.residual.applied(state[self.featurizer.base_action], a)
         return a, ActionSource.AGENT
 
 
@@ -74,7 +78,8 @@ def resolve_policy(spec: str, task: TaskSpec) -> tuple[Policy, str]:
         vae = load_vae(path / cfg["vae"])
     try:
         featurizer = Featurizer(modality, vae, frame=cfg.get("obs_frame", "reset"), origin=cfg.get("obs_origin"),
-                                wrench=WrenchConditioning.from_json(cfg.get("obs_wrench")))
+                                wrench=WrenchConditioning.from_json(cfg.get("obs_wrench")),
+                                residual=ResidualBase.from_json(cfg.get("obs_residual")))
     except ConfigError as exc:
         raise PolicyError(spec, f"run config does not match its files: {exc}") from exc
     return ActorPolicy(actor, featurizer, name=f"{algo}:{path.name}"), f"{algo}:{path.resolve()}"

@@ -119,11 +119,15 @@ def from_episode(ep: Episode, camera: str | None = None, *, goal: bool = False) 
 
 
 def add_episodes(replay: UniformReplay, featurizer: Featurizer, episodes: Iterable[EpisodeData]) -> int:
-    """Featurize each episode's states (and frames) and add it to ``replay``; returns the episodes read."""
+    """Featurize each episode's states (and frames) and add it to ``replay``; returns the episodes read. A
+    residual featurizer's replay gets each step's residual, not its applied action."""
     n = 0
     for e in episodes:
         rows = featurizer.rows(e.states, e.images if featurizer.image else None, reset_pose=e.reset_pose,
                                goal=e.goal)
-        replay.add_episode(rows, e.actions, e.rewards, e.terminated, e.sources, bootstrap_last=e.bootstrap_last)
+        actions = e.actions
+        if featurizer.residual is not None:  # the network's part of each applied action (``data.residual``)
+            actions = featurizer.residual.residual(rows[:len(actions), featurizer.base_action], np.asarray(actions))
+        replay.add_episode(rows, actions, e.rewards, e.terminated, e.sources, bootstrap_last=e.bootstrap_last)
         n += 1
     return n

@@ -37,6 +37,7 @@ import numpy as np
 from shield_data import geometry, schema
 from shield_data.errors import ConfigError, DatasetError
 from shield_data.sim_collect.observation import EXT_STATE_NAMES, get_modality, tcp_frame_twist
+from shield_data.training.data.residual import ResidualBase
 from shield_data.training.data.vae import BetaVAE
 
 EXT_SCALE = schema.STATE_SCALE + schema.STATE_SCALE[6:12]
@@ -186,11 +187,14 @@ class Featurizer:
         privileged: append the privileged goal (:data:`GOAL_NAMES`) to every row ``rows`` builds, for an
             asymmetric critic: ``critic_indices`` / ``critic_scale`` select it, ``indices`` / ``scale`` (the
             actor's) never do, and ``stream`` rows (acting) do not carry it.
+        residual: the base controller of a residual run (``data.residual``): its action and progress are
+            appended to every row (before a privileged goal), computed from the raw states in order.
     """
 
     def __init__(self, modality: str, vae: BetaVAE | None = None, *, frame: str = "reset",
                  origin: tuple[float, float, float, float] | list[float] | None = None,
-                 wrench: WrenchConditioning | None = None, privileged: bool = False) -> None:
+                 wrench: WrenchConditioning | None = None, privileged: bool = False,
+                 residual: ResidualBase | None = None) -> None:
         if frame not in FRAMES:
             raise ConfigError("obs_frame", frame, f"unknown observation frame; known: {', '.join(FRAMES)}")
         if (frame == "base") != (origin is not None) or (origin is not None and len(origin) != 4):
@@ -229,6 +233,13 @@ class Featurizer:
             self.names = self.names + [f"{n}_prev{k}" for k in range(1, self.wrench.history)
                                        for n in schema.STATE_NAMES[WRENCH]]
             self.dim += self.wrench.extra
+        self._core_dim = self.dim  # the columns ``_rows`` builds
+        self.residual = residual
+        if residual is not None:
+            self.indices = self.indices + list(range(self.dim, self.dim + residual.width))
+            self.scale = self.scale + residual.scale_vector
+            self.names = self.names + residual.names
+            self.dim += residual.width
         self.privileged = privileged
         self.critic_indices, self.critic_scale = list(self.indices), list(self.scale)
         if privileged:
@@ -241,6 +252,11 @@ class Featurizer:
         """Columns of an acting row (``stream``): the replay row less the privileged goal."""
         return self.dim - (len(GOAL_NAMES) if self.privileged else 0)
 
+    @property
+    def base_action(self) -> slice:
+        """A residual run's columns of the base controller's action in a row."""
+        return slice(self._core_dim, self._core_dim + len(schema.ACTION_NAMES_XYZRZ))
+
     def stream(self) -> FeatureStream:
         """The rows of one episode, one state at a time (acting): the conditioning's causal state carried."""
         return FeatureStream(self)
@@ -252,6 +268,8 @@ class Featurizer:
         episode's (``frame="base"``); ``goal``: its privileged goal (:func:`goal_in_reset_frame`), which a
         ``privileged`` featurizer needs."""
         rows = self._rows(states, images, reset_pose=reset_pose, batch=batch)[0]
+        if self.residual is not None:
+            rows = np.concatenate([rows, self.residual.columns(states)], axis=1)
         if not self.privileged:
             return rows
         if goal is None or np.shape(goal) != (len(GOAL_NAMES),):
@@ -281,8 +299,8 @@ class Featurizer:
             raise ValueError(f"modality {self.modality} needs one wrist frame per state: "
                              f"{len(states)} states, {None if images is None else len(images)} frames")
         assert self.vae is not None
-        out = np.empty((len(states), self.acting_dim), np.float32)
-        n18, end = len(schema.STATE_NAMES), self.acting_dim - self.wrench.extra
+        out = np.empty((len(states), self._core_dim), np.float32)
+        n18, end = len(schema.STATE_NAMES), self._core_dim - self.wrench.extra
         out[:, :n18] = states
         out[:, n18:n18 + 6] = tcp_frame_twist(states[:, 0:6], states[:, 6:12])
         for i in range(0, len(states), batch):
@@ -299,10 +317,13 @@ class FeatureStream:
     def __init__(self, featurizer: Featurizer) -> None:
         self.featurizer = featurizer
         self._carry: WrenchCarry | None = None
+        self._base = None if featurizer.residual is None else featurizer.residual.run()
 
     def row(self, state: np.ndarray, image: np.ndarray | None = None, *,
             reset_pose: np.ndarray | None = None) -> np.ndarray:
         rows, self._carry = self.featurizer._rows(np.asarray(state)[None],
                                                   None if image is None else np.asarray(image)[None],
                                                   reset_pose=reset_pose, carry=self._carry)
-        return rows[0]
+        if self._base is None:
+            return rows[0]
+        return np.concatenate([rows[0], self._base.step(state)])

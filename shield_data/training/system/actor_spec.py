@@ -33,6 +33,7 @@ class ActorSpec:
         obs_frame: the frame of the observed pose (``features.FRAMES``).
         obs_origin: the base frame's origin where ``obs_frame`` is ``base``.
         obs_wrench: the wrench's conditioning (``features.WrenchConditioning`` as a dict).
+        obs_residual: a residual run's base controller (``residual.ResidualBase.to_json``), else None.
         algo: the learner whose acting network this is (``registry.ALGOS``).
         hidden: the acting network's hidden layers.
         latent_dim: a SAC actor's latent width (None for DDPG).
@@ -70,6 +71,7 @@ class ActorSpec:
     heartbeat_s: float = 0.5
     start_index: int = 0
     obs_wrench: dict[str, Any] = dataclasses.field(default_factory=dict)
+    obs_residual: dict[str, Any] | None = None
 
     def for_validation(self) -> ActorSpec:
         """The spec a validation runs: no corrector and no exploration noise."""
@@ -93,6 +95,7 @@ def build_actor(spec: ActorSpec) -> EpisodeActor:
     from shield_data.training.acting.corrector import make_corrector
     from shield_data.training.agents.registry import actor_network
     from shield_data.training.data.features import Featurizer, WrenchConditioning
+    from shield_data.training.data.residual import ResidualBase
 
     task = get_task(spec.task)
     if spec.epsilon is not None:
@@ -101,7 +104,8 @@ def build_actor(spec: ActorSpec) -> EpisodeActor:
 
     vae = load_vae(pathlib.Path(spec.vae)) if spec.vae else None
     featurizer = Featurizer(spec.modality, vae, frame=spec.obs_frame, origin=spec.obs_origin,
-                            wrench=WrenchConditioning.from_json(spec.obs_wrench))
+                            wrench=WrenchConditioning.from_json(spec.obs_wrench),
+                            residual=ResidualBase.from_json(spec.obs_residual))
     env = InsertionEnv(task, spec.modality, robot=spec.robot, condition=spec.condition,
                        sensor_noise=spec.sensor_noise)
     # the run's algo's acting network (DDPG's actor, SAC's mean action)

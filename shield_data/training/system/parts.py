@@ -65,7 +65,9 @@ def actor_spec(cfg: TrainConfig, demos: DemoSource, featurizer: Featurizer) -> A
         robot=cfg.robot, condition=cfg.condition, sensor_noise=cfg.sensor_noise,
         vae=None if cfg.vae is None else str(RunDir(cfg.out).vae), obs_indices=featurizer.indices,
         obs_scale=featurizer.scale, action_dim=demos.action_dim, obs_frame=featurizer.frame,
-        obs_origin=featurizer.origin, obs_wrench=dataclasses.asdict(featurizer.wrench), algo=cfg.algo, hidden=list(lc.hidden), latent_dim=lc.latent_dim if isinstance(lc, SACConfig) else None,
+        obs_origin=featurizer.origin, obs_wrench=dataclasses.asdict(featurizer.wrench),
+        obs_residual=None if featurizer.residual is None else featurizer.residual.to_json(), algo=cfg.algo,
+        hidden=list(lc.hidden), latent_dim=lc.latent_dim if isinstance(lc, SACConfig) else None,
         corrector=cfg.corrector, seed=cfg.seed, policy_id=f"{cfg.algo}:{cfg.out.name}",
         noise=lc.exploration_noise if isinstance(lc, DDPGConfig) else 0.0, actors=cfg.system.actors,
         deadline_s=cfg.system.heartbeat_deadline_s)
