@@ -15,8 +15,8 @@ from shield_data.training.config import BudgetConfig, SystemConfig, TrainConfig,
 from shield_data.training.data.features import WrenchConditioning
 
 RECORDED_KEYS = [
-    "dataset", "out", "algo", "repo_id", "resume", "feature_map", "demos", "obs_frame", "wrench", "task", "modality",
-    "condition", "robot", "vae", "camera", "epsilon", "seed", "sync", "actors", "executor", "ray_address",
+    "dataset", "out", "algo", "repo_id", "resume", "feature_map", "demos", "obs_frame", "wrench", "residual", "task",
+    "modality", "condition", "robot", "vae", "camera", "epsilon", "seed", "sync", "actors", "executor", "ray_address",
     "publish_every", "heartbeat_deadline_s", "corrector", "correction_budget", "offline_steps", "online_episodes",
     "online_minutes", "cpu_minutes", "updates_per_step", "target_success", "window", "validation_episodes",
     "validate_at", "validation_rounds", "revalidate_after", "selection_episodes", "log_online", "sensor_noise",

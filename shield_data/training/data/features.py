@@ -21,6 +21,9 @@ after everything the actor observes. It is read from the episode's meta (``nomin
 which a sim log records exactly and a real robot does not know (it knows only the taught pose): a real
 robot's dataset trains without it. Acting rows (:class:`FeatureStream`) never carry it.
 
+A residual run (``--residual.base``, :mod:`shield_data.training.data.residual`) appends its base spiral's
+action and progress to every row, recomputed from the raw states in order (before a privileged goal).
+
 Rows are built from logged quantities only (the TCP-frame twist is derived from the relative pose and the
 reset-frame twist with :func:`observation.tcp_frame_twist`), so a dataset row and the row the actor sees in
 sim agree exactly.
